@@ -1,0 +1,90 @@
+#include "comm/collective.hpp"
+
+#include <cmath>
+#include <cstring>
+
+namespace granular::comm {
+
+void check_mpi(int rc, const char* what) {
+  if (rc != MPI_SUCCESS) {
+    char msg[MPI_MAX_ERROR_STRING];
+    int len = 0;
+    MPI_Error_string(rc, msg, &len);
+    throw IOError(std::string("MPI call failed in ") + what + ": " + std::string(msg, len));
+  }
+}
+
+void agree(MPI_Comm comm, const Error* local) {
+  int rank = 0;
+  MPI_Comm_rank(comm, &rank);
+  // encode (code, rank) so that MIN picks the lowest code, then the lowest rank
+  int size = 1;
+  MPI_Comm_size(comm, &size);
+  long key = local ? static_cast<long>(local->code) * size + rank : 0x7fffffffL;
+  long best = 0;
+  check_mpi(MPI_Allreduce(&key, &best, 1, MPI_LONG, MPI_MIN, comm), "agree");
+  if (best == 0x7fffffffL) return;
+  int code = static_cast<int>(best / size);
+  int root = static_cast<int>(best % size);
+  std::string msg = local && rank == root ? std::string(local->what()) : std::string();
+  int len = static_cast<int>(msg.size());
+  MPI_Bcast(&len, 1, MPI_INT, root, comm);
+  msg.resize(len);
+  MPI_Bcast(msg.data(), len, MPI_CHAR, root, comm);
+  throw Error(code, msg);
+}
+
+void ExactAccumulator::add(double x) {
+  // 2^-60 units; |x| < 2^40 keeps |x| * 2^60 below 2^100 and sums of up to 2^26 terms inside int128.
+  if (!(std::fabs(x) < 1099511627776.0)) {
+    overflow = true;
+    return;
+  }
+  double s = std::ldexp(x, 60);
+  // split into high and low 64-bit parts so the conversion is exact for |s| up to 2^100
+  double hi = std::trunc(std::ldexp(s, -64));
+  double lo = s - std::ldexp(hi, 64);  // exact: |lo| < 2^64 and s, hi*2^64 share the exponent range
+  acc += (static_cast<__int128>(static_cast<long long>(hi)) << 64) + static_cast<__int128>(lo);
+}
+
+double ExactAccumulator::global(MPI_Comm comm) const {
+  int size = 1;
+  MPI_Comm_size(comm, &size);
+  int bad = overflow ? 1 : 0, anybad = 0;
+  check_mpi(MPI_Allreduce(&bad, &anybad, 1, MPI_INT, MPI_MAX, comm), "exact_sum");
+  if (anybad) throw UnstableError("a value of 2^40 or more (or not finite) entered an exact sum");
+  std::vector<__int128> all(size);
+  check_mpi(MPI_Allgather(&acc, sizeof(__int128), MPI_BYTE, all.data(), sizeof(__int128), MPI_BYTE, comm),
+            "exact_sum");
+  __int128 total = 0;
+  for (auto t : all) total += t;  // integer addition: associative, so every rank gets the same bits
+  // back to double: split to keep precision
+  bool neg = total < 0;
+  unsigned __int128 u = neg ? static_cast<unsigned __int128>(-total) : static_cast<unsigned __int128>(total);
+  double hi = static_cast<double>(static_cast<std::uint64_t>(u >> 64));
+  double lo = static_cast<double>(static_cast<std::uint64_t>(u));
+  double r = std::ldexp(hi, 64 - 60) + std::ldexp(lo, -60);
+  return neg ? -r : r;
+}
+
+double exact_sum(MPI_Comm comm, const double* terms, std::size_t n) {
+  ExactAccumulator a;
+  for (std::size_t i = 0; i < n; ++i) a.add(terms[i]);
+  return a.global(comm);
+}
+
+void exact_sums(MPI_Comm comm, const std::vector<const double*>& terms, std::size_t n, double* sums) {
+  for (std::size_t k = 0; k < terms.size(); ++k) sums[k] = exact_sum(comm, terms[k], n);
+}
+
+std::int64_t exscan(MPI_Comm comm, std::int64_t mine, std::int64_t* total) {
+  std::int64_t off = 0;
+  int rank = 0;
+  MPI_Comm_rank(comm, &rank);
+  check_mpi(MPI_Exscan(&mine, &off, 1, MPI_INT64_T, MPI_SUM, comm), "exscan");
+  if (rank == 0) off = 0;  // MPI_Exscan leaves rank 0's result undefined
+  if (total) check_mpi(MPI_Allreduce(&mine, total, 1, MPI_INT64_T, MPI_SUM, comm), "exscan total");
+  return off;
+}
+
+}  // namespace granular::comm

@@ -1,0 +1,5 @@
+# Pure per-rank compute: no MPI here, so every kernel is testable alone.
+target_sources(granular_core PRIVATE
+  restitution.cpp
+  fit.cpp
+)

@@ -2,4 +2,5 @@
 target_sources(granular_core PRIVATE
   collective.cpp
   exchange.cpp
+  slab.cpp
 )

@@ -44,7 +44,7 @@ void ExactAccumulator::add(double x) {
   // split into high and low 64-bit parts so the conversion is exact for |s| up to 2^100
   double hi = std::trunc(std::ldexp(s, -64));
   double lo = s - std::ldexp(hi, 64);  // exact: |lo| < 2^64 and s, hi*2^64 share the exponent range
-  acc += (static_cast<__int128>(static_cast<long long>(hi)) << 64) + static_cast<__int128>(lo);
+  acc += (static_cast<int128>(static_cast<long long>(hi)) << 64) + static_cast<int128>(lo);
 }
 
 double ExactAccumulator::global(MPI_Comm comm) const {
@@ -53,14 +53,14 @@ double ExactAccumulator::global(MPI_Comm comm) const {
   int bad = overflow ? 1 : 0, anybad = 0;
   check_mpi(MPI_Allreduce(&bad, &anybad, 1, MPI_INT, MPI_MAX, comm), "exact_sum");
   if (anybad) throw UnstableError("a value of 2^40 or more (or not finite) entered an exact sum");
-  std::vector<__int128> all(size);
-  check_mpi(MPI_Allgather(&acc, sizeof(__int128), MPI_BYTE, all.data(), sizeof(__int128), MPI_BYTE, comm),
+  std::vector<int128> all(size);
+  check_mpi(MPI_Allgather(&acc, sizeof(int128), MPI_BYTE, all.data(), sizeof(int128), MPI_BYTE, comm),
             "exact_sum");
-  __int128 total = 0;
+  int128 total = 0;
   for (auto t : all) total += t;  // integer addition: associative, so every rank gets the same bits
   // back to double: split to keep precision
   bool neg = total < 0;
-  unsigned __int128 u = neg ? static_cast<unsigned __int128>(-total) : static_cast<unsigned __int128>(total);
+  uint128 u = neg ? static_cast<uint128>(-total) : static_cast<uint128>(total);
   double hi = static_cast<double>(static_cast<std::uint64_t>(u >> 64));
   double lo = static_cast<double>(static_cast<std::uint64_t>(u));
   double r = std::ldexp(hi, 64 - 60) + std::ldexp(lo, -60);

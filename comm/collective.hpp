@@ -10,6 +10,9 @@
 
 namespace granular::comm {
 
+__extension__ typedef __int128 int128;
+__extension__ typedef unsigned __int128 uint128;
+
 // Aborts with a message if an MPI call failed (MPI_ERRORS_RETURN is set on the world communicator at start).
 void check_mpi(int rc, const char* what);
 
@@ -26,7 +29,7 @@ double exact_sum(MPI_Comm comm, const double* terms, std::size_t n);
 void exact_sums(MPI_Comm comm, const std::vector<const double*>& terms, std::size_t n, double* sums);
 // Local part of exact_sum, for callers that combine their own terms (e.g. squares formed on the fly).
 struct ExactAccumulator {
-  __int128 acc = 0;
+  int128 acc = 0;
   bool overflow = false;
   void add(double x);
   double global(MPI_Comm comm) const;  // collective

@@ -1,5 +1,6 @@
 # Pure per-rank compute: no MPI here, so every kernel is testable alone.
 target_sources(granular_core PRIVATE
+  cells.cpp
   restitution.cpp
   fit.cpp
 )

@@ -1,0 +1,211 @@
+#include "comm/slab.hpp"
+
+#include <algorithm>
+#include <cstring>
+#include <string>
+
+#include "comm/collective.hpp"
+#include "kernels/errors.hpp"
+
+namespace granular::comm {
+
+namespace {
+constexpr int kTagToLeft = 11, kTagToRight = 12, kTagCount = 13;
+}
+
+Slab::Slab(MPI_Comm comm, int dim, double L, double cutoff) : comm_(comm) {
+  MPI_Comm_rank(comm, &rank_);
+  MPI_Comm_size(comm, &size_);
+  left_ = (rank_ - 1 + size_) % size_;
+  right_ = (rank_ + 1) % size_;
+  grid_ = make_grid(dim, L, cutoff);
+  if (grid_.nc[0] < 3)
+    throw InputError("the box side L = " + std::to_string(L) + " holds fewer than 3 neighbour cells of side 2R + skin = " +
+                     std::to_string(cutoff) + " (needs L >= " + std::to_string(3 * cutoff) +
+                     "): use more particles, a lower system.volume_fraction, or a smaller neighbor.skin");
+  if (size_ > grid_.nc[0])
+    throw InputError(std::to_string(size_) + " ranks exceed the " + std::to_string(grid_.nc[0]) +
+                     " slab layers this box has (L / (2R + skin)); run at most " + std::to_string(grid_.nc[0]) +
+                     " ranks and use more OpenMP threads per rank");
+  std::vector<int> ls(size_ + 1);
+  for (int r = 0; r <= size_; ++r) ls[r] = static_cast<int>(static_cast<long>(grid_.nc[0]) * r / size_);
+  set_layer_start(ls);
+}
+
+void Slab::set_layer_start(const std::vector<int>& ls) {
+  layer_start_ = ls;
+  grid_.cx0 = ls[rank_];
+  grid_.nl = ls[rank_ + 1] - ls[rank_];
+}
+
+int Slab::owner_of_x(double x) const {
+  const int gx = grid_.global_layer(x);
+  // last r with layer_start[r] <= gx
+  auto it = std::upper_bound(layer_start_.begin(), layer_start_.end(), gx);
+  return static_cast<int>(it - layer_start_.begin()) - 1;
+}
+
+void Slab::migrate(Particles& p) {
+  const int d = p.dim;
+  const std::size_t rl = 1 + 3 * static_cast<std::size_t>(d);
+  std::vector<int> scount(size_, 0), rcount(size_, 0);
+  mig_dest_.resize(p.nlocal);
+  std::size_t leaving = 0;
+  for (std::size_t i = 0; i < p.nlocal; ++i) {
+    const int o = owner_of_x(p.x[0][i]);
+    mig_dest_[i] = o;
+    if (o != rank_) {
+      scount[o] += static_cast<int>(rl);
+      ++leaving;
+    }
+  }
+  check_mpi(MPI_Alltoall(scount.data(), 1, MPI_INT, rcount.data(), 1, MPI_INT, comm_), "migrate counts");
+  std::vector<int> sdisp(size_, 0), rdisp(size_, 0);
+  for (int r = 1; r < size_; ++r) {
+    sdisp[r] = sdisp[r - 1] + scount[r - 1];
+    rdisp[r] = rdisp[r - 1] + rcount[r - 1];
+  }
+  mig_send_.resize(leaving * rl);
+  mig_recv_.resize(static_cast<std::size_t>(rdisp[size_ - 1] + rcount[size_ - 1]));
+  std::vector<int> fill(sdisp);
+  std::size_t keep = 0;
+  for (std::size_t i = 0; i < p.nlocal; ++i) {
+    const int o = mig_dest_[i];
+    if (o != rank_) {
+      double* r = &mig_send_[fill[o]];
+      fill[o] += static_cast<int>(rl);
+      std::memcpy(&r[0], &p.id[i], sizeof(double));
+      for (int k = 0; k < d; ++k) {
+        r[1 + k] = p.x[k][i];
+        r[1 + d + k] = p.v[k][i];
+        r[1 + 2 * d + k] = p.a[k][i];
+      }
+    } else {
+      if (keep != i) {
+        p.id[keep] = p.id[i];
+        for (int k = 0; k < d; ++k) {
+          p.x[k][keep] = p.x[k][i];
+          p.v[k][keep] = p.v[k][i];
+          p.a[k][keep] = p.a[k][i];
+        }
+      }
+      ++keep;
+    }
+  }
+  check_mpi(MPI_Alltoallv(mig_send_.data(), scount.data(), sdisp.data(), MPI_DOUBLE, mig_recv_.data(),
+                          rcount.data(), rdisp.data(), MPI_DOUBLE, comm_),
+            "migrate");
+  const std::size_t nin = mig_recv_.size() / rl;
+  p.nghost = 0;
+  p.reserve_total(keep + nin);
+  for (std::size_t q = 0; q < nin; ++q) {
+    const double* r = &mig_recv_[q * rl];
+    const std::size_t i = keep + q;
+    std::memcpy(&p.id[i], &r[0], sizeof(double));
+    for (int k = 0; k < d; ++k) {
+      p.x[k][i] = r[1 + k];
+      p.v[k][i] = r[1 + d + k];
+      p.a[k][i] = r[1 + 2 * d + k];
+    }
+  }
+  p.nlocal = keep + nin;
+  counters_.migrated += leaving;
+  counters_.migrate_bytes += leaving * rl * sizeof(double);
+}
+
+void Slab::pack(const Particles& p, std::size_t b, std::size_t e, bool with_v, bool with_id,
+                std::vector<double>& buf) {
+  const int d = p.dim;
+  const std::size_t rl = (with_id ? 1 : 0) + static_cast<std::size_t>(d) * (with_v ? 2 : 1);
+  buf.resize((e - b) * rl);
+  double* out = buf.data();
+  for (std::size_t i = b; i < e; ++i) {
+    if (with_id) std::memcpy(out++, &p.id[i], sizeof(double));
+    for (int k = 0; k < d; ++k) *out++ = p.x[k][i];
+    if (with_v)
+      for (int k = 0; k < d; ++k) *out++ = p.v[k][i];
+  }
+}
+
+namespace {
+void unpack(Particles& p, std::size_t at, std::size_t n, bool with_v, bool with_id, const std::vector<double>& buf) {
+  const int d = p.dim;
+  const double* in = buf.data();
+  for (std::size_t q = 0; q < n; ++q) {
+    const std::size_t i = at + q;
+    if (with_id) std::memcpy(&p.id[i], in++, sizeof(double));
+    for (int k = 0; k < d; ++k) p.x[k][i] = *in++;
+    if (with_v)
+      for (int k = 0; k < d; ++k) p.v[k][i] = *in++;
+  }
+}
+}  // namespace
+
+void Slab::build_ghosts(Particles& p, bool with_v) {
+  const int x0 = grid_.cx0, xl = grid_.cx0 + grid_.nl - 1;
+  // owned particles are sorted by layer: first layer is a prefix, last layer a suffix
+  std::size_t e1 = 0;
+  while (e1 < p.nlocal && grid_.global_layer(p.x[0][e1]) == x0) ++e1;
+  std::size_t bl = p.nlocal;
+  while (bl > 0 && grid_.global_layer(p.x[0][bl - 1]) == xl) --bl;
+  send_left_end_ = e1;
+  send_right_begin_ = bl;
+  long to_left = static_cast<long>(e1), to_right = static_cast<long>(p.nlocal - bl), from_left = 0, from_right = 0;
+  check_mpi(MPI_Sendrecv(&to_left, 1, MPI_LONG, left_, kTagCount, &from_right, 1, MPI_LONG, right_, kTagCount, comm_,
+                         MPI_STATUS_IGNORE),
+            "ghost counts");
+  check_mpi(MPI_Sendrecv(&to_right, 1, MPI_LONG, right_, kTagCount + 1, &from_left, 1, MPI_LONG, left_,
+                         kTagCount + 1, comm_, MPI_STATUS_IGNORE),
+            "ghost counts");
+  n_left_ = static_cast<std::size_t>(from_left);
+  n_right_ = static_cast<std::size_t>(from_right);
+  const std::size_t rl = 1 + static_cast<std::size_t>(p.dim) * (with_v ? 2 : 1);
+  pack(p, 0, e1, with_v, true, sbuf_l_);
+  pack(p, bl, p.nlocal, with_v, true, sbuf_r_);
+  rbuf_l_.resize(n_left_ * rl);
+  rbuf_r_.resize(n_right_ * rl);
+  check_mpi(MPI_Sendrecv(sbuf_l_.data(), static_cast<int>(sbuf_l_.size()), MPI_DOUBLE, left_, kTagToLeft,
+                         rbuf_r_.data(), static_cast<int>(rbuf_r_.size()), MPI_DOUBLE, right_, kTagToLeft, comm_,
+                         MPI_STATUS_IGNORE),
+            "ghost exchange");
+  check_mpi(MPI_Sendrecv(sbuf_r_.data(), static_cast<int>(sbuf_r_.size()), MPI_DOUBLE, right_, kTagToRight,
+                         rbuf_l_.data(), static_cast<int>(rbuf_l_.size()), MPI_DOUBLE, left_, kTagToRight, comm_,
+                         MPI_STATUS_IGNORE),
+            "ghost exchange");
+  p.reserve_total(p.nlocal + n_left_ + n_right_);
+  unpack(p, p.nlocal, n_left_, with_v, true, rbuf_l_);
+  unpack(p, p.nlocal + n_left_, n_right_, with_v, true, rbuf_r_);
+  p.nghost = n_left_ + n_right_;
+  counters_.ghost_messages += 2;
+  counters_.ghost_bytes += (sbuf_l_.size() + sbuf_r_.size()) * sizeof(double);
+}
+
+void Slab::begin_update(const Particles& p, bool with_v) {
+  const std::size_t rl = static_cast<std::size_t>(p.dim) * (with_v ? 2 : 1);
+  upd_with_v_ = with_v;
+  pack(p, 0, send_left_end_, with_v, false, sbuf_l_);
+  pack(p, send_right_begin_, p.nlocal, with_v, false, sbuf_r_);
+  rbuf_l_.resize(n_left_ * rl);
+  rbuf_r_.resize(n_right_ * rl);
+  check_mpi(MPI_Irecv(rbuf_l_.data(), static_cast<int>(rbuf_l_.size()), MPI_DOUBLE, left_, kTagToRight, comm_, &req_[0]),
+            "ghost update");
+  check_mpi(MPI_Irecv(rbuf_r_.data(), static_cast<int>(rbuf_r_.size()), MPI_DOUBLE, right_, kTagToLeft, comm_, &req_[1]),
+            "ghost update");
+  check_mpi(MPI_Isend(sbuf_l_.data(), static_cast<int>(sbuf_l_.size()), MPI_DOUBLE, left_, kTagToLeft, comm_, &req_[2]),
+            "ghost update");
+  check_mpi(MPI_Isend(sbuf_r_.data(), static_cast<int>(sbuf_r_.size()), MPI_DOUBLE, right_, kTagToRight, comm_, &req_[3]),
+            "ghost update");
+  in_flight_ = true;
+  counters_.ghost_messages += 2;
+  counters_.ghost_bytes += (sbuf_l_.size() + sbuf_r_.size()) * sizeof(double);
+}
+
+void Slab::end_update(Particles& p) {
+  if (!in_flight_) return;
+  check_mpi(MPI_Waitall(4, req_, MPI_STATUSES_IGNORE), "ghost update wait");
+  in_flight_ = false;
+  unpack(p, p.nlocal, n_left_, upd_with_v_, false, rbuf_l_);
+  unpack(p, p.nlocal + n_left_, n_right_, upd_with_v_, false, rbuf_r_);
+}
+
+}  // namespace granular::comm

@@ -1,0 +1,68 @@
+// Slab decomposition along x: each rank owns a run of cell layers; ghosts are the neighbours' boundary layers.
+//
+// Send lists are index ranges: after the cell sort, a rank's first layer is [0, send_left_end) and its last
+// layer is [send_right_begin, nlocal), so a ghost refresh packs two contiguous ranges, built once per rebuild and
+// reused every step until the next. The refresh is non-blocking (begin_update / end_update) so the force on
+// interior particles is computed while it is in flight. With one rank both neighbours are this rank itself and
+// the same code runs: there is no special case.
+#pragma once
+#include <mpi.h>
+
+#include <vector>
+
+#include "kernels/cells.hpp"
+#include "kernels/particles.hpp"
+
+namespace granular::comm {
+
+struct CommCounters {
+  std::uint64_t ghost_messages = 0, ghost_bytes = 0, migrated = 0, migrate_bytes = 0;
+};
+
+class Slab {
+ public:
+  // Cells of side >= cutoff; layers split evenly over the ranks. Throws InputError when the box holds fewer than 3
+  // cells per side or fewer x-layers than ranks (with the limit in the message).
+  Slab(MPI_Comm comm, int dim, double L, double cutoff);
+
+  const CellGrid& grid() const { return grid_; }
+  int rank() const { return rank_; }
+  int size() const { return size_; }
+  const std::vector<int>& layer_start() const { return layer_start_; }
+  int owner_of_x(double x) const;
+  double x_lo() const { return grid_.cx0 * grid_.w[0]; }
+  double x_hi() const { return (grid_.cx0 + grid_.nl) * grid_.w[0]; }
+  // Moves the slab boundaries (load balancing); takes effect at the next migrate().
+  void set_layer_start(const std::vector<int>& ls);
+
+  // Sends owned particles outside this rank's layers to their owners (general: any distance).
+  void migrate(Particles& p);
+  // After the owned particles are sorted by cell: exchanges the boundary layers (id, x and, when asked, v) and
+  // appends them as ghosts: layer 0 first (n_left_ghosts of them), then layer nl + 1.
+  void build_ghosts(Particles& p, bool with_velocity);
+  std::size_t n_left_ghosts() const { return n_left_; }
+  std::size_t send_left_end() const { return send_left_end_; }
+  std::size_t send_right_begin() const { return send_right_begin_; }
+
+  // Ghost refresh between rebuilds: same particles, same order, new coordinates (and velocities).
+  void begin_update(const Particles& p, bool with_velocity);
+  void end_update(Particles& p);
+
+  const CommCounters& counters() const { return counters_; }
+
+ private:
+  void pack(const Particles& p, std::size_t b, std::size_t e, bool with_v, bool with_id, std::vector<double>& buf);
+  MPI_Comm comm_;
+  int rank_ = 0, size_ = 1, left_ = 0, right_ = 0;
+  CellGrid grid_;
+  std::vector<int> layer_start_;  // size + 1 global layer boundaries
+  std::size_t n_left_ = 0, n_right_ = 0, send_left_end_ = 0, send_right_begin_ = 0;
+  std::vector<double> sbuf_l_, sbuf_r_, rbuf_l_, rbuf_r_;
+  MPI_Request req_[4];
+  bool in_flight_ = false, upd_with_v_ = false;
+  std::vector<double> mig_send_, mig_recv_;
+  std::vector<int> mig_dest_;
+  CommCounters counters_;
+};
+
+}  // namespace granular::comm

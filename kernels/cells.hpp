@@ -1,0 +1,53 @@
+// Cell grid, cell sort and Verlet neighbour lists of one rank (no MPI).
+//
+// The global box is cut into nc[0] x nc[1] (x nc[2]) cells of side >= list cutoff (2R + skin). A rank owns the
+// x-layers [cx0, cx0 + nl) and holds two ghost layers: local layer 0 (copies of the left neighbour's last layer)
+// and nl + 1 (the right neighbour's first). Owned particles sit in local layers 1..nl. y and z are periodic inside
+// the rank, x periodicity comes from the ghost layers; coordinates are never shifted, distances use the minimum
+// image. With at least 3 cells per side a pair is found once, and a particle never meets its own image.
+#pragma once
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "kernels/particles.hpp"
+
+namespace granular {
+
+struct CellGrid {
+  int dim = 3;
+  double L = 0, half_L = 0;
+  int nc[3] = {1, 1, 1};  // global cells per side
+  double w[3] = {1, 1, 1};
+  int cx0 = 0, nl = 0;  // first owned global x-layer, owned layer count
+  int layers() const { return nl + 2; }
+  int cells_per_layer() const { return nc[1] * nc[2]; }
+  int ncells() const { return layers() * cells_per_layer(); }
+  int cell_yz(double y, double z) const;  // index inside a layer of the cell holding (y, z)
+  int global_layer(double x) const;
+};
+
+// Chooses the cells: nc = floor(L / cutoff) per side (at least 3 required; checked by the caller).
+CellGrid make_grid(int dim, double L, double cutoff);
+
+struct NeighborLists {
+  std::vector<std::size_t> cell_start;  // per local cell, into the particle arrays (storage order: owned
+                                        // layers 1..nl, then ghost layer 0, then ghost layer nl+1)
+  std::vector<std::size_t> cell_count;  // particles per local cell
+  std::vector<std::uint32_t> offset;    // per owned particle i: neighbours in index[offset[i], offset[i+1])
+  std::vector<std::uint32_t> index;     // local particle indices (owned or ghost), sorted by global id
+};
+
+// Sorts the owned particles [0, nlocal) by (cell, id), permuting id, x, v, a. scratch is reused.
+void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t>& scratch_order,
+                        std::vector<double>& scratch);
+
+// Fills cell_start for owned (layers 1..nl, already sorted) and ghosts: ghosts [nlocal, nlocal + n_left) are
+// layer 0, the rest layer nl + 1, each already in cell order (their senders sorted them the same way).
+void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left_ghosts, NeighborLists& nl);
+
+// Builds full neighbour lists (each pair in both particles' lists) of pairs closer than rlist, each list
+// sorted by global id: the canonical summation order that makes the forces independent of the decomposition.
+void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
+
+}  // namespace granular

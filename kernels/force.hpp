@@ -1,0 +1,58 @@
+// The pair loop: owner computes. Each owned particle sums the contacts in its own (id-sorted) neighbour list and
+// writes only its own acceleration, so there are no atomics and the bits do not depend on thread or rank counts.
+#pragma once
+#include <cstddef>
+#include <cstdint>
+
+#include "kernels/cells.hpp"
+#include "kernels/contact.hpp"
+
+namespace granular {
+
+struct ForceStats {
+  std::uint64_t contacts = 0;  // contacts counted from both sides (pairs = contacts / 2)
+  double max_overlap = 0;
+  void merge(const ForceStats& o) {
+    contacts += o.contacts;
+    max_overlap = o.max_overlap > max_overlap ? o.max_overlap : max_overlap;
+  }
+};
+
+template <int D, unsigned F>
+inline void compute_accel(const Particles& p, const NeighborLists& nl, const ContactLaw& law, double L,
+                          std::size_t b, std::size_t e, double* const* a, ForceStats& st) {
+  const double hL = 0.5 * L;
+  const std::uint32_t* off = nl.offset.data();
+  const std::uint32_t* idx = nl.index.data();
+  const double* x[D];
+  const double* v[D];
+  for (int k = 0; k < D; ++k) {
+    x[k] = p.x[k].data();
+    v[k] = p.v[k].data();
+  }
+  std::uint64_t contacts = 0;
+  double worst = st.max_overlap;
+  for (std::size_t i = b; i < e; ++i) {
+    double acc[D];
+    for (int k = 0; k < D; ++k) acc[k] = 0.0;
+    for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
+      const std::uint32_t j = idx[q];
+      double dx[D], dv[D];
+      for (int k = 0; k < D; ++k) {
+        dx[k] = min_image(x[k][i] - x[k][j], L, hL);
+        if constexpr ((F & (kNormalDamping | kTangentialDamping)) != 0) dv[k] = v[k][i] - v[k][j];
+        else dv[k] = 0.0;
+      }
+      const double xi = contact_accel<D, F>(law, dx, dv, acc);
+      if (xi > 0.0) {
+        ++contacts;
+        worst = xi > worst ? xi : worst;
+      }
+    }
+    for (int k = 0; k < D; ++k) a[k][i] = acc[k];
+  }
+  st.contacts += contacts;
+  st.max_overlap = worst;
+}
+
+}  // namespace granular

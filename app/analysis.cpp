@@ -1,0 +1,167 @@
+#include "app/analysis.hpp"
+
+#include <algorithm>
+#include <limits>
+
+#include <fmt/format.h>
+
+#include "comm/collective.hpp"
+#include "comm/fft_grid.hpp"
+#include "io/fields.hpp"
+#include "kernels/boxcount.hpp"
+#include "kernels/errors.hpp"
+
+namespace granular {
+
+Analyzer::Analyzer(MPI_Comm comm, const AnalysisConfig& cfg) : cfg_(cfg) {
+  if (cfg.dim != 2 && cfg.dim != 3) throw InputError(fmt::format("analysis: dimension must be 2 or 3, not {}", cfg.dim));
+  if (cfg.grid < 2) throw InputError(fmt::format("analysis.grid must be at least 2, not {}", cfg.grid));
+  if (!(cfg.L > 0)) throw InputError(fmt::format("analysis: the box side must be positive, not {}", cfg.L));
+  if (cfg.pdf && cfg.pdf_bins < 1) throw InputError(fmt::format("analysis.pdf_bins must be >= 1, not {}", cfg.pdf_bins));
+  if (cfg.pdf && cfg.pdf_max < 0) throw InputError(fmt::format("analysis.pdf_max must be >= 0, not {}", cfg.pdf_max));
+  comm::check_mpi(MPI_Comm_dup(comm, &comm_), "Analyzer");
+  grid_ = density::Grid{cfg.dim, cfg.grid, cfg.L};
+  fft_ = std::make_unique<comm::FftGrid>(comm_, cfg.dim, cfg.grid, cfg.spectrum);
+  if (cfg.fields && !cfg.fields_path.empty())
+    writer_ = std::make_unique<io::FieldsWriter>(comm_, cfg.fields_path, cfg.dim, cfg.grid, cfg.L, cfg.fields_append);
+}
+
+Analyzer::~Analyzer() {
+  writer_.reset();
+  fft_.reset();
+  if (comm_ != MPI_COMM_NULL) MPI_Comm_free(&comm_);
+}
+
+std::ptrdiff_t Analyzer::x0() const { return fft_->x0(); }
+std::ptrdiff_t Analyzer::nx() const { return fft_->nx(); }
+
+Frame Analyzer::measure(const double* const* x, const double* const* v, std::size_t n, double t, std::int64_t step,
+                        double E_total) {
+  Frame f;
+  f.t = t;
+  f.step = step;
+  const int d = cfg_.dim;
+  const int fields = 1 + d;  // weight, weighted velocity
+  const std::size_t plane = grid_.plane(), width = plane * fields;
+  const double cells = static_cast<double>(grid_.cells());
+
+  std::int64_t mine = static_cast<std::int64_t>(n), ntot = 0;
+  comm::check_mpi(MPI_Allreduce(&mine, &ntot, 1, MPI_INT64_T, MPI_SUM, comm_), "Analyzer::measure");
+  if (ntot == 0) throw InputError("analysis: no particles to measure");
+
+  // bin: the planes this rank's particles touch
+  density::touched_planes(grid_, cfg_.cic, x[0], n, planes_);
+  slot_.assign(static_cast<std::size_t>(grid_.g), -1);
+  for (std::size_t s = 0; s < planes_.size(); ++s) slot_[planes_[s]] = static_cast<int>(s);
+  partial_.assign(planes_.size() * width, 0.0);
+  density::deposit(grid_, cfg_.cic, x, v, n, slot_.data(), fields, partial_.data());
+
+  // gather onto the FFT slabs
+  const std::size_t local = fft_->local_cells();
+  slab_.resize(local * fields);
+  comm::sum_planes_to_owners(comm_, fft_->layout(), planes_, partial_.data(), width, slab_.data());
+
+  // reduce: rho, E_k, drho2, max
+  const double rho_m = static_cast<double>(ntot) / cells;
+  rho_.resize(local);
+  comm::ExactAccumulator ek, var;
+  double rmax = 0;
+  for (std::size_t c = 0; c < local; ++c) {
+    const double* s = &slab_[c * fields];
+    const double r = s[0] / rho_m;
+    rho_[c] = r;
+    rmax = std::max(rmax, r);
+    var.add((r - 1) * (r - 1));
+    if (s[0] > 0) {
+      double p2 = 0;
+      for (int k = 0; k < d; ++k) p2 += s[1 + k] * s[1 + k];
+      ek.add(cfg_.mass * p2 / (2 * s[0]));  // |P_c|^2 / (2 M_c) with P_c = m sum w v, M_c = m sum w
+    }
+  }
+  f.E_k = ek.global(comm_);
+  f.E_f = E_total - f.E_k;
+  f.drho2 = var.global(comm_) / cells;
+  double gmax = 0;
+  comm::check_mpi(MPI_Allreduce(&rmax, &gmax, 1, MPI_DOUBLE, MPI_MAX, comm_), "Analyzer::measure");
+
+  if (cfg_.pdf) {
+    const int bins = cfg_.pdf_bins;
+    const double hi = cfg_.pdf_max > 0 ? cfg_.pdf_max : (gmax > 0 ? std::nextafter(gmax, INFINITY) : 1.0);
+    std::vector<std::int64_t> lc(bins, 0), gc(bins, 0);
+    density::histogram(rho_.data(), local, hi, bins, lc.data());
+    comm::check_mpi(MPI_Allreduce(lc.data(), gc.data(), bins, MPI_INT64_T, MPI_SUM, comm_), "Analyzer::measure");
+    const double w = hi / bins;
+    f.pdf_edges.resize(bins + 1);
+    for (int b = 0; b <= bins; ++b) f.pdf_edges[b] = hi * b / bins;
+    f.pdf.resize(bins);
+    for (int b = 0; b < bins; ++b) f.pdf[b] = static_cast<double>(gc[b]) / (cells * w);
+    // the tail: one standard deviation above the mean and beyond
+    f.pdf_tail_slope = density::exp_tail_slope(f.pdf_edges, gc, 1 + std::sqrt(f.drho2));
+  }
+
+  if (cfg_.spectrum) {
+    fluct_.resize(local);
+    for (std::size_t c = 0; c < local; ++c) fluct_[c] = rho_[c] - 1;
+    f.spectrum = fft_->spectrum(fluct_.data());
+    f.spectrum_k.resize(f.spectrum.size());
+    for (std::size_t K = 0; K < f.spectrum.size(); ++K) f.spectrum_k[K] = static_cast<double>(K);
+    f.lambda = density::mean_cluster_size(f.spectrum);
+    f.K_max = density::peak_wavenumber(f.spectrum);
+  }
+
+  if (cfg_.fractal) {
+    const std::vector<int> sizes = boxcount::box_sizes(grid_.g);
+    occupied_.resize(local);
+    for (double c : cfg_.fractal_thresholds) {
+      for (std::size_t i = 0; i < local; ++i) occupied_[i] = rho_[i] >= c;
+      PowerFit fit = boxcount::dimension_fit(sizes, fft_->box_counts(occupied_.data(), sizes), grid_.g, grid_.L);
+      f.df.push_back(fit.exponent);
+      f.df_err.push_back(fit.exponent_stderr);
+      f.df_eps_lo.push_back(fit.t_lo);
+      f.df_eps_hi.push_back(fit.t_hi);
+    }
+  }
+
+  if (writer_) {
+    rho_f_.resize(local);
+    for (std::size_t c = 0; c < local; ++c) rho_f_[c] = static_cast<float>(rho_[c]);
+  }
+  return f;
+}
+
+void Analyzer::write_frame(const Frame& f) {
+  if (!writer_) throw InputError("analysis: write_frame without a fields file (analysis.fields with a path)");
+  writer_->write(f.t, f.step, rho_f_.data(), fft_->x0(), fft_->nx(), f.pdf_edges, f.pdf, f.spectrum_k, f.spectrum);
+}
+
+std::vector<std::string> Analyzer::columns() const {
+  std::vector<std::string> c{"E_k", "E_f", "drho2"};
+  if (cfg_.spectrum) {
+    c.push_back("lambda");
+    c.push_back("K_max");
+  }
+  if (cfg_.pdf) c.push_back("pdf_slope");
+  if (cfg_.fractal)
+    for (double th : cfg_.fractal_thresholds) {
+      c.push_back(fmt::format("df_{}", th));
+      c.push_back(fmt::format("df_{}_err", th));
+    }
+  return c;
+}
+
+std::vector<double> Analyzer::row(const Frame& f) const {
+  std::vector<double> r{f.E_k, f.E_f, f.drho2};
+  if (cfg_.spectrum) {
+    r.push_back(f.lambda);
+    r.push_back(f.K_max);
+  }
+  if (cfg_.pdf) r.push_back(f.pdf_tail_slope);
+  if (cfg_.fractal)
+    for (std::size_t i = 0; i < cfg_.fractal_thresholds.size(); ++i) {
+      r.push_back(i < f.df.size() ? f.df[i] : NAN);
+      r.push_back(i < f.df_err.size() ? f.df_err[i] : NAN);
+    }
+  return r;
+}
+
+}  // namespace granular

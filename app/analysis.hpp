@@ -50,6 +50,13 @@ struct AnalysisConfig {
   bool fields_append = false;  // continue an existing fields file (restart) instead of replacing it
 };
 
+// One analysis time. E_k = sum over cells |P_c|^2 / (2 M_c), E_f = E_total - E_k; drho2 = <(rho - 1)^2> (rho in
+// units of rho_m); pdf on [pdf_edges[0], pdf_edges.back()) normalized by the number of cells, pdf_tail_slope the
+// slope of log pdf over the bins from rho = 1 + sqrt(drho2) up (kernels/density.hpp exp_tail_slope);
+// spectrum[K] = E(K) for K = spectrum_k[K] = 0, 1, ..., with sum_K E(K) = drho2; K_max its peak (K >= 1) and
+// lambda = sum E / sum K E; df[i] the box-counting dimension of {rho >= fractal_thresholds[i]} with its standard
+// error and the box sizes [df_eps_lo, df_eps_hi] it was fitted over (NaN: empty set or fewer than 2 sizes).
+// Quantities not asked for stay NaN or empty.
 struct Frame {
   double t = 0;
   std::int64_t step = 0;

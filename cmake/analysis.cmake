@@ -19,4 +19,6 @@ if(GRANULAR_BUILD_TESTS)
     granular_mpi_test(test_spectrum ${np} 1)
     granular_mpi_test(test_analysis ${np} 1)
   endforeach()
+  # the analysis is not threaded; one 2-thread run guards against that changing silently
+  granular_mpi_test(test_analysis 2 2)
 endif()

@@ -1,5 +1,6 @@
 cmake_minimum_required(VERSION 3.24)
 project(granular VERSION 0.1.0 LANGUAGES C CXX)
+add_compile_definitions(GRANULAR_VERSION="${PROJECT_VERSION}")
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)

@@ -1,2 +1,3 @@
 target_sources(granular_core PRIVATE
+  report.cpp
 )

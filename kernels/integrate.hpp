@@ -17,25 +17,39 @@ inline double wrap(double x, double L) {
   return x;
 }
 
-// First half of the step for particles [b, e): half kick and drift. Returns the largest squared displacement of
-// this step, for the skin check.
+struct DriftStats {
+  double step2 = 0;   // largest squared displacement in this step
+  double since2 = 0;  // largest squared displacement since the positions x0 (the last neighbour rebuild)
+  bool finite = true;
+};
+
+// First half of the step for particles [b, e): half kick and drift. With x0 given, also the largest displacement
+// since x0 (minimum image), for the skin check.
 template <int D>
-inline double kick_drift(double* const* x, double* const* v, const double* const* a, std::size_t b, std::size_t e,
-                         double dt, double L) {
-  const double h = 0.5 * dt;
-  double worst = 0.0;
+inline DriftStats kick_drift(double* const* x, double* const* v, const double* const* a, const double* const* x0,
+                             std::size_t b, std::size_t e, double dt, double L) {
+  const double h = 0.5 * dt, hL = 0.5 * L;
+  DriftStats st;
   for (std::size_t i = b; i < e; ++i) {
-    double s2 = 0.0;
+    double s2 = 0.0, d2 = 0.0;
     for (int k = 0; k < D; ++k) {
       const double vk = v[k][i] + h * a[k][i];
       v[k][i] = vk;
       const double step = vk * dt;
       s2 += step * step;
-      x[k][i] = wrap(x[k][i] + step, L);
+      const double xn = wrap(x[k][i] + step, L);
+      x[k][i] = xn;
+      if (x0) {
+        double d = xn - x0[k][i];
+        d = d > hL ? d - L : (d < -hL ? d + L : d);
+        d2 += d * d;
+      }
     }
-    worst = s2 > worst ? s2 : worst;
+    if (!(s2 <= 1e300)) st.finite = false;  // catches NaN and inf
+    st.step2 = s2 > st.step2 ? s2 : st.step2;
+    st.since2 = d2 > st.since2 ? d2 : st.since2;
   }
-  return worst;
+  return st;
 }
 
 // Second half kick for particles [b, e).

@@ -1,0 +1,129 @@
+// granular: the command line (CLI11). A thin main over the library that the tests and benchmarks link too.
+#include <mpi.h>
+#include <omp.h>
+
+#include <CLI/CLI.hpp>
+#include <chrono>
+#include <cstdio>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "app/converge.hpp"
+#include "app/scene.hpp"
+#include "app/simulation.hpp"
+#include "kernels/errors.hpp"
+
+namespace {
+
+// Ends every rank with the same status. If all ranks reach here (the error was raised collectively) they leave
+// through MPI_Finalize; if some rank never arrives (an error only one rank saw), MPI_Abort takes all down.
+int finish_error(int code, const std::string& msg, bool print_anyway) {
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  if (rank == 0 || print_anyway) std::fprintf(stderr, "error: %s\n", msg.c_str());
+  std::fflush(stderr);
+  MPI_Request req;
+  MPI_Ibarrier(MPI_COMM_WORLD, &req);
+  int done = 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  while (!done && std::chrono::steady_clock::now() - t0 < std::chrono::seconds(10)) {
+    MPI_Test(&req, &done, MPI_STATUS_IGNORE);
+    if (!done) std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  if (!done) MPI_Abort(MPI_COMM_WORLD, code);
+  MPI_Finalize();
+  return code;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  int provided = 0;
+  MPI_Init_thread(&argc, &argv, MPI_THREAD_SERIALIZED, &provided);
+  MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);
+  int rank = 0, size = 1;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  if (provided < MPI_THREAD_SERIALIZED && omp_get_max_threads() > 1)
+    return finish_error(granular::kExitInput,
+                        "the MPI library provides no MPI_THREAD_SERIALIZED support; run with OMP_NUM_THREADS=1", false);
+
+  CLI::App app{"granular: hybrid MPI+OpenMP simulation of freely cooling granular gases and their clustering"};
+  app.set_version_flag("--version", std::string("granular ") + GRANULAR_VERSION);
+  app.require_subcommand(0, 1);
+  bool help_keys = false;
+  app.add_flag("--help-keys", help_keys, "list every scene key with its default");
+
+  granular::RunOptions ro;
+  auto* run = app.add_subcommand("run", "run a scene (default: the embedded paper scene)");
+  run->add_option("scene", ro.scene_file, "scene file (TOML)");
+  run->add_option("--set", ro.sets, "override a scene key: SECTION.KEY=VALUE (repeatable)");
+  run->add_option("--out", ro.out_dir, "output folder (overrides output.dir)");
+  run->add_option("--restart", ro.restart, "continue from a checkpoint file (or the newest in a folder)");
+  run->add_flag("--allow-physics-change", ro.allow_physics_change, "let --set change the physics on restart");
+  run->add_flag("--quiet", ro.quiet, "no progress lines or summary");
+
+  std::string info_scene;
+  std::vector<std::string> info_sets;
+  bool info_json = false, info_no_measure = false;
+  auto* info = app.add_subcommand("info", "print the derived quantities of a scene without running it");
+  info->add_option("scene", info_scene, "scene file (TOML)");
+  info->add_option("--set", info_sets, "override a scene key: SECTION.KEY=VALUE (repeatable)");
+  info->add_flag("--json", info_json, "print JSON");
+  info->add_flag("--no-measure", info_no_measure, "skip the binary-collision restitution calibration");
+
+  granular::ConvergeOptions co;
+  auto* conv = app.add_subcommand("converge", "error against run time over a ladder of time steps");
+  conv->add_option("scene", co.scene_file, "scene file (TOML)");
+  conv->add_option("--set", co.sets, "override a scene key: SECTION.KEY=VALUE (repeatable)");
+  conv->add_option("--out", co.out_dir, "output folder (default: output.dir of the scene + /converge)");
+  conv->add_option("--levels", co.levels, "number of time steps in the ladder (>= 5; each halves dt)");
+  conv->add_option("--t-window", co.t_window, "simulated time of each ladder run");
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    if (rank == 0) app.exit(e);
+    MPI_Finalize();
+    return 0;
+  } catch (const CLI::CallForVersion& e) {
+    if (rank == 0) app.exit(e);
+    MPI_Finalize();
+    return 0;
+  } catch (const CLI::ParseError& e) {
+    return finish_error(granular::kExitInput, std::string(e.what()) + " (see granular --help)", false);
+  }
+  try {
+    if (help_keys) {
+      if (rank == 0) std::printf("Scene keys (section.key = default    meaning):\n%s", granular::scene_key_help().c_str());
+    } else if (*run) {
+      const int rc = granular::run_simulation(MPI_COMM_WORLD, ro);
+      MPI_Finalize();
+      return rc;
+    } else if (*info) {
+      const granular::Scene sc = granular::load_scene(info_scene, info_sets);
+      const std::string js = granular::scene_info_json(sc, size, omp_get_max_threads(), !info_no_measure);
+      if (rank == 0) {
+        if (info_json) {
+          std::printf("%s\n", js.c_str());
+        } else {
+          const auto j = nlohmann::json::parse(js);
+          for (const auto& [k, v] : j.items()) std::printf("%-36s %s\n", k.c_str(), v.dump().c_str());
+        }
+      }
+    } else if (*conv) {
+      const int rc = granular::run_converge(MPI_COMM_WORLD, co);
+      MPI_Finalize();
+      return rc;
+    } else {
+      if (rank == 0) std::printf("%s", app.help().c_str());
+    }
+  } catch (const granular::Error& e) {
+    return finish_error(e.code, e.what(), false);
+  } catch (const std::exception& e) {
+    return finish_error(1, std::string("internal: ") + e.what(), true);
+  }
+  MPI_Finalize();
+  return 0;
+}

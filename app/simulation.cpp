@@ -1,0 +1,873 @@
+#include "app/simulation.hpp"
+
+#include <omp.h>
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cmath>
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
+#include <fmt/core.h>
+#include <memory>
+#include <nlohmann/json.hpp>
+
+#include "app/analysis.hpp"
+#include "app/timers.hpp"
+#include "comm/collective.hpp"
+#include "comm/slab.hpp"
+#include "io/checkpoint.hpp"
+#include "io/report.hpp"
+#include "kernels/cells.hpp"
+#include "kernels/fit.hpp"
+#include "kernels/force.hpp"
+#include "kernels/hash.hpp"
+#include "kernels/integrate.hpp"
+#include "kernels/rng.hpp"
+
+#ifndef GRANULAR_VERSION
+#define GRANULAR_VERSION "0.1.0"
+#endif
+
+namespace granular {
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+volatile std::sig_atomic_t g_signal = 0;
+extern "C" void on_signal(int s) { g_signal = s; }
+
+using json = nlohmann::json;
+
+// Enskog pair correlation at contact: Carnahan-Starling in 3D, Henderson in 2D.
+double chi_contact(double alpha, int dim) {
+  return dim == 3 ? (1.0 - alpha / 2.0) / std::pow(1.0 - alpha, 3) : (1.0 - 7.0 * alpha / 16.0) / std::pow(1.0 - alpha, 2);
+}
+// Enskog collision frequency per particle at temperature T (T = m <v_k^2>).
+double collision_frequency(const Scene& sc, double T) {
+  const double n = static_cast<double>(sc.particles) / std::pow(sc.L, sc.dim);
+  const double chi = chi_contact(sc.alpha, sc.dim);
+  return sc.dim == 3 ? 16.0 * std::sqrt(kPi) * n * sc.R * sc.R * chi * std::sqrt(T / sc.mass)
+                     : 4.0 * sc.R * n * chi * std::sqrt(kPi * T / sc.mass);
+}
+// Energy lost per collision in units of the normal relative energy (PHYSICS.md): (1 - r_n^2) + (1 - r_s^2).
+double eps_loss(const Scene& sc) {
+  const auto e = sc.exact();
+  return (1.0 - e.normal * e.normal) + (1.0 - e.tangential * e.tangential);
+}
+// Haff time t0 (T = T_s / (1 + t/t0)^2): t0 = 2 d / (eps omega(T_s)); in 3D this is PHYSICS.md's formula.
+double haff_t0(const Scene& sc, double T) { return 2.0 * sc.dim / (eps_loss(sc) * collision_frequency(sc, T)); }
+
+double peak_rss_bytes() {
+  struct rusage ru {};
+  getrusage(RUSAGE_SELF, &ru);
+  return static_cast<double>(ru.ru_maxrss) * 1024.0;
+}
+
+std::vector<std::int64_t> sample_steps(const Scene& sc) {
+  std::vector<std::int64_t> s{0};
+  const int n = sc.samples;
+  for (int k = 0; k < n; ++k) {
+    double t;
+    if (sc.spacing == "log" && sc.t_first < sc.t_end)
+      t = sc.t_first * std::pow(sc.t_end / sc.t_first, n > 1 ? static_cast<double>(k) / (n - 1) : 1.0);
+    else
+      t = sc.t_end * (k + 1.0) / n;
+    s.push_back(std::clamp<std::int64_t>(std::llround(t / sc.dt), 1, sc.steps));
+  }
+  s.push_back(sc.steps);
+  std::sort(s.begin(), s.end());
+  s.erase(std::unique(s.begin(), s.end()), s.end());
+  return s;
+}
+
+struct Chunk {
+  std::size_t b, e;
+};
+
+class Engine {
+ public:
+  Engine(MPI_Comm comm, Scene sc, const RunOptions& opt)
+      : comm_(comm), sc_(std::move(sc)), opt_(opt), law_(sc_.law()), slab_(comm, sc_.dim, sc_.L, 2.0 * sc_.R + sc_.skin) {
+    MPI_Comm_rank(comm_, &rank_);
+    MPI_Comm_size(comm_, &size_);
+    threads_ = omp_get_max_threads();
+    p_.dim = sc_.dim;
+    with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
+    dissipative_ = with_v_;
+  }
+
+  int run();
+
+ private:
+  void init_lattice();
+  void init_restart(const CheckpointMeta& meta);
+  void rebuild();
+  template <int D, unsigned F>
+  int loop();
+  template <int D, unsigned F>
+  ForceStats forces(bool refresh);
+  template <int D>
+  DriftStats integrate_first();
+  template <int D>
+  void integrate_second();
+  double kinetic_energy();
+  std::string state_hash();
+  void sample(std::int64_t step);
+  void write_checkpoint_now(std::int64_t step, const char* why);
+  void finish(std::int64_t step, const std::string& stop_reason);
+  void progress(std::int64_t step, bool force_line);
+  json timers_json();
+  void print_timer_table();
+
+ public:
+  MPI_Comm comm_;
+  Scene sc_;
+  RunOptions opt_;
+  ContactLaw law_;
+  comm::Slab slab_;
+  int rank_ = 0, size_ = 1, threads_ = 1;
+  bool with_v_ = true, dissipative_ = true;
+  Particles p_;
+  NeighborLists nl_;
+  std::array<std::vector<double>, 3> x0_;
+  std::vector<std::size_t> sort_order_;
+  std::vector<double> sort_scratch_;
+  std::vector<Chunk> chunks_;
+  std::size_t n_interior_ = 0;
+  std::vector<ForceStats> chunk_stats_;
+  Timers tm_;
+  std::int64_t step0_ = 0, rebuilds_ = 0;
+  double wall0_ = 0, last_ckpt_wall_ = 0, last_ckpt_seconds_ = 0, last_progress_ = 0;
+  std::string last_checkpoint_;
+  ForceStats fstats_;  // of the latest force evaluation
+  double max_overlap_run_ = 0;
+  std::vector<std::int64_t> samples_;
+  std::size_t next_sample_ = 0;
+  std::unique_ptr<Analyzer> analyzer_;
+  std::vector<std::string> columns_, analysis_columns_;
+  std::vector<double> series_t_, series_E_;
+  std::vector<std::vector<double>> analysis_rows_;
+  SeriesWriter series_;
+  double E_initial_ = NAN, E_last_ = NAN, E_prev_sample_ = NAN;
+  MeasuredRestitution measured_;
+  ExactRestitution exact_;
+  std::string out_;
+  bool restarted_ = false;
+  std::string restart_note_;
+};
+
+void Engine::init_lattice() {
+  const std::int64_t N = sc_.particles;
+  const int d = sc_.dim;
+  const std::int64_t side = static_cast<std::int64_t>(std::ceil(std::pow(static_cast<double>(N), 1.0 / d) - 1e-9));
+  const double a = sc_.L / static_cast<double>(side);
+  const std::int64_t lo = N * rank_ / size_, hi = N * (rank_ + 1) / size_;
+  const std::size_t n = static_cast<std::size_t>(hi - lo);
+  p_.reserve_total(n);
+  p_.nlocal = n;
+  p_.nghost = 0;
+  const double sd = std::sqrt(sc_.sigma);
+  for (std::size_t q = 0; q < n; ++q) {
+    const std::uint64_t id = static_cast<std::uint64_t>(lo) + q;
+    CounterRng pos(sc_.seed, id, 1), vel(sc_.seed, id, 2);
+    std::uint64_t rem = id;
+    for (int k = 0; k < d; ++k) {
+      const std::uint64_t ik = rem % static_cast<std::uint64_t>(side);
+      rem /= static_cast<std::uint64_t>(side);
+      const double jitter = sc_.perturbation * (pos.uniform(k) - 0.5);
+      p_.x[k][q] = wrap((static_cast<double>(ik) + 0.5 + jitter) * a, sc_.L);
+      p_.v[k][q] = sd * vel.normal(k);
+      p_.a[k][q] = 0.0;
+    }
+    p_.id[q] = id;
+  }
+  // remove the total momentum exactly: the mean is an exact sum, the same bits on every decomposition
+  for (int k = 0; k < d; ++k) {
+    const double mean = comm::exact_sum(comm_, p_.v[k].data(), n) / static_cast<double>(N);
+    for (std::size_t q = 0; q < n; ++q) p_.v[k][q] -= mean;
+  }
+}
+
+void Engine::rebuild() {
+  {
+    Scoped s(tm_, kComm);
+    slab_.migrate(p_);
+  }
+  {
+    Scoped s(tm_, kNeighbor);
+    sort_owned_by_cell(p_, slab_.grid(), sort_order_, sort_scratch_);
+  }
+  {
+    Scoped s(tm_, kComm);
+    slab_.build_ghosts(p_, with_v_);
+  }
+  Scoped s(tm_, kNeighbor);
+  index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
+  build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
+  for (int k = 0; k < sc_.dim; ++k) {
+    if (x0_[k].size() < p_.nlocal) x0_[k].resize(p_.id.size());
+    std::copy(p_.x[k].begin(), p_.x[k].begin() + static_cast<std::ptrdiff_t>(p_.nlocal), x0_[k].begin());
+  }
+  // task blocks: runs of consecutive (sorted) cells, interior ones first
+  const std::size_t n = p_.nlocal, e1 = std::min(slab_.send_left_end(), n);
+  const std::size_t bl = std::max(e1, slab_.send_right_begin());
+  chunks_.clear();
+  const std::size_t target = std::max<std::size_t>(256, (bl - e1) / (8 * static_cast<std::size_t>(threads_)) + 1);
+  for (std::size_t b = e1; b < bl; b += target) chunks_.push_back({b, std::min(bl, b + target)});
+  n_interior_ = chunks_.size();
+  for (std::size_t b = 0; b < e1; b += target) chunks_.push_back({b, std::min(e1, b + target)});
+  for (std::size_t b = bl; b < n; b += target) chunks_.push_back({b, std::min(n, b + target)});
+  chunk_stats_.assign(chunks_.size(), ForceStats{});
+  ++rebuilds_;
+}
+
+template <int D, unsigned F>
+ForceStats Engine::forces(bool refresh) {
+  double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
+  for (auto& c : chunk_stats_) c = ForceStats{};
+  double t_post = MPI_Wtime();
+  if (refresh) slab_.begin_update(p_, with_v_);
+  const double t0 = MPI_Wtime();
+  tm_.add(kComm, t0 - t_post);
+  double wait = 0, wait_start = t0;
+  const std::size_t nc = chunks_.size(), ni = n_interior_;
+  // Owner computes over blocks of sorted cells: interior blocks while the ghost refresh is in flight, then the
+  // thread that posted it (the only one calling MPI: MPI_THREAD_SERIALIZED) waits, then the boundary blocks.
+#pragma omp parallel
+#pragma omp single
+  {
+    for (std::size_t c = 0; c < ni; ++c) {
+#pragma omp task firstprivate(c)
+      compute_accel<D, F>(p_, nl_, law_, sc_.L, chunks_[c].b, chunks_[c].e, a, chunk_stats_[c]);
+    }
+    if (refresh) {
+      wait_start = MPI_Wtime();
+      slab_.end_update(p_);
+      wait = MPI_Wtime() - wait_start;
+    }
+    for (std::size_t c = ni; c < nc; ++c) {
+#pragma omp task firstprivate(c)
+      compute_accel<D, F>(p_, nl_, law_, sc_.L, chunks_[c].b, chunks_[c].e, a, chunk_stats_[c]);
+    }
+#pragma omp taskwait
+  }
+  const double total = MPI_Wtime() - t0;
+  tm_.add(kComm, wait);
+  tm_.add(kForce, total - wait);
+  if (refresh) tm_.comm_hidden += wait_start - t0;
+  ForceStats st;
+  for (const auto& c : chunk_stats_) st.merge(c);
+  return st;
+}
+
+template <int D>
+DriftStats Engine::integrate_first() {
+  Scoped s(tm_, kIntegrate);
+  double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+  double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+  const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
+  const double* x0[3] = {x0_[0].data(), x0_[1].data(), x0_[2].data()};
+  DriftStats all;
+  const std::size_t n = p_.nlocal;
+#pragma omp parallel
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    const std::size_t b = n * t / nt, e = n * (t + 1) / nt;
+    const DriftStats mine = kick_drift<D>(x, v, a, x0, b, e, sc_.dt, sc_.L);
+#pragma omp critical
+    {
+      all.step2 = std::max(all.step2, mine.step2);
+      all.since2 = std::max(all.since2, mine.since2);
+      all.finite = all.finite && mine.finite;
+    }
+  }
+  return all;
+}
+
+template <int D>
+void Engine::integrate_second() {
+  Scoped s(tm_, kIntegrate);
+  double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+  const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
+  const std::size_t n = p_.nlocal;
+#pragma omp parallel
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    kick<D>(v, a, n * t / nt, n * (t + 1) / nt, sc_.dt);
+  }
+}
+
+double Engine::kinetic_energy() {
+  comm::ExactAccumulator acc;
+  for (std::size_t i = 0; i < p_.nlocal; ++i) {
+    double v2 = 0;
+    for (int k = 0; k < sc_.dim; ++k) v2 += p_.v[k][i] * p_.v[k][i];
+    acc.add(v2);
+  }
+  return 0.5 * sc_.mass * acc.global(comm_);
+}
+
+std::string Engine::state_hash() {
+  HashLanes h;
+  double w[6];
+  for (std::size_t i = 0; i < p_.nlocal; ++i) {
+    for (int k = 0; k < sc_.dim; ++k) {
+      w[k] = p_.x[k][i];
+      w[sc_.dim + k] = p_.v[k][i];
+    }
+    h.add(p_.id[i], w, 2 * sc_.dim);
+  }
+  std::uint64_t mine[2] = {h.a, h.b}, all[2] = {0, 0};
+  comm::check_mpi(MPI_Allreduce(mine, all, 2, MPI_UINT64_T, MPI_SUM, comm_), "state hash");
+  return fmt::format("{:016x}{:016x}", all[0], all[1]);
+}
+
+void Engine::sample(std::int64_t step) {
+  Scoped s(tm_, kAnalysis);
+  const double t = static_cast<double>(step) * sc_.dt;
+  const double E = kinetic_energy();
+  std::uint64_t c = fstats_.contacts, call = 0;
+  double mo = fstats_.max_overlap, moall = 0;
+  comm::check_mpi(MPI_Allreduce(&c, &call, 1, MPI_UINT64_T, MPI_SUM, comm_), "sample");
+  comm::check_mpi(MPI_Allreduce(&mo, &moall, 1, MPI_DOUBLE, MPI_MAX, comm_), "sample");
+  if (std::isnan(E_initial_)) E_initial_ = E;
+  if (dissipative_ && sc_.check_energy && std::isfinite(E_prev_sample_) && E > 1.05 * E_prev_sample_ + 1e-12 * E_initial_)
+    throw UnstableError(fmt::format(
+        "step {} (t = {:.6g}): the kinetic energy of a dissipative gas rose from {:.6g} to {:.6g}: the integration is "
+        "unstable; reduce run.dt (now {:g}) or contact.stiffness",
+        step, t, E_prev_sample_, E, sc_.dt));
+  E_prev_sample_ = E;
+  E_last_ = E;
+  series_t_.push_back(t);
+  series_E_.push_back(E);
+  std::vector<double> arow;
+  if (analyzer_) {
+    const double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+    const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+    Frame f = analyzer_->measure(x, v, p_.nlocal, t, step, E);
+    if (sc_.fields) {
+      Scoped io(tm_, kIO);
+      analyzer_->write_frame(f);
+    }
+    arow = analyzer_->row(f);
+    analysis_rows_.push_back(arow);
+  }
+  if (rank_ == 0) {
+    std::vector<double> row{t, E};
+    // E_k, E_f right after E (contract order), then contacts, max_overlap, then the rest of the analysis columns
+    std::size_t q = 0;
+    for (; q < analysis_columns_.size() && q < 2; ++q) row.push_back(arow[q]);
+    row.push_back(static_cast<double>(call / 2));
+    row.push_back(moall / sc_.R);
+    for (; q < analysis_columns_.size(); ++q) row.push_back(arow[q]);
+    row.push_back(static_cast<double>(step));
+    series_.row(row);
+  }
+}
+
+void Engine::write_checkpoint_now(std::int64_t step, const char* why) {
+  Scoped s(tm_, kIO);
+  const double w0 = MPI_Wtime();
+  CheckpointMeta m;
+  m.step = step;
+  m.time = static_cast<double>(step) * sc_.dt;
+  m.dim = sc_.dim;
+  m.box = sc_.L;
+  m.particles = sc_.particles;
+  m.scene_toml = sc_.resolved;
+  m.seed = sc_.seed;
+  m.rebuilds = rebuilds_;
+  last_checkpoint_ = write_checkpoint(comm_, out_ + "/checkpoints", p_, m, sc_.keep);
+  last_ckpt_seconds_ = MPI_Wtime() - w0;
+  last_ckpt_wall_ = MPI_Wtime();
+  if (rank_ == 0 && !opt_.quiet)
+    std::fprintf(stderr, "%scheckpoint (%s) step %lld -> %s (%.2f s)\n", isatty(2) ? "\r\033[K" : "", why,
+                 static_cast<long long>(step), last_checkpoint_.c_str(), last_ckpt_seconds_);
+}
+
+void Engine::progress(std::int64_t step, bool force_line) {
+  if (rank_ != 0 || opt_.quiet) return;
+  const double now = MPI_Wtime();
+  const bool tty = isatty(2);
+  const double every = tty ? 0.5 : sc_.progress_seconds;
+  if (!force_line && now - last_progress_ < every) return;
+  last_progress_ = now;
+  const double el = now - wall0_;
+  const double done = static_cast<double>(step - step0_);
+  const double rate = el > 0 ? done / el : 0;
+  const double eta = rate > 0 ? static_cast<double>(sc_.steps - step) / rate : 0;
+  std::fprintf(stderr, "%st = %.4g / %.4g  step %lld / %lld  %.0f steps/s  %.3g particle-steps/s  ETA %.0f s%s",
+               tty ? "\r\033[K" : "", static_cast<double>(step) * sc_.dt, sc_.t_end, static_cast<long long>(step),
+               static_cast<long long>(sc_.steps), rate, rate * static_cast<double>(sc_.particles), eta,
+               tty ? "" : "\n");
+  if (tty && force_line) std::fprintf(stderr, "\n");
+}
+
+template <int D, unsigned F>
+int Engine::loop() {
+  std::int64_t step = step0_;
+  const double half_skin2 = 0.25 * sc_.skin * sc_.skin, skin2 = sc_.skin * sc_.skin;
+  if (!restarted_) fstats_ = forces<D, F>(false);  // a(0); a restart takes a from the checkpoint
+  max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
+  if (next_sample_ < samples_.size() && samples_[next_sample_] == step) {
+    sample(step);
+    ++next_sample_;
+  }
+  auto ckpt_index = [&](std::int64_t s) {
+    return sc_.checkpoint_every > 0 ? static_cast<std::int64_t>(std::floor(static_cast<double>(s) * sc_.dt / sc_.checkpoint_every + 1e-9)) : 0;
+  };
+  while (step < sc_.steps) {
+    const DriftStats ds = integrate_first<D>();
+    ++step;
+    // One Allreduce (MAX) per step decides everything collective: rebuild, blow-up, signals, wall clock.
+    double loc[7] = {ds.since2, ds.step2, ds.finite ? 0.0 : 1.0, g_signal ? 1.0 : 0.0, 0.0, 0.0, fstats_.max_overlap};
+    if (rank_ == 0) {
+      const double now = MPI_Wtime();
+      if (sc_.checkpoint_wall > 0 && now - last_ckpt_wall_ >= sc_.checkpoint_wall) loc[4] = 1.0;
+      if (sc_.walltime > 0 && now - wall0_ >= sc_.walltime - std::max(2.0 * last_ckpt_seconds_ + 0.5, 0.05 * sc_.walltime))
+        loc[5] = 1.0;
+    }
+    double glob[7];
+    {
+      Scoped s(tm_, kComm);
+      comm::check_mpi(MPI_Allreduce(loc, glob, 7, MPI_DOUBLE, MPI_MAX, comm_), "step decision");
+    }
+    const double t = static_cast<double>(step) * sc_.dt;
+    if (glob[2] > 0) {
+      std::unique_ptr<UnstableError> e;
+      for (std::size_t i = 0; i < p_.nlocal && !e; ++i)
+        for (int k = 0; k < D; ++k)
+          if (!std::isfinite(p_.x[k][i]) || !std::isfinite(p_.v[k][i])) {
+            e = std::make_unique<UnstableError>(fmt::format(
+                "step {} (t = {:.6g}): particle {} has a non-finite position or velocity (last force evaluation: max "
+                "overlap {:.3g} R): the integration blew up; reduce run.dt (now {:g}, stability limit {:.3g})",
+                step, t, p_.id[i], fstats_.max_overlap / sc_.R, sc_.dt,
+                stability_limit_dt(exact_.omega0, exact_.b)));
+            break;
+          }
+      comm::agree(comm_, e.get());
+      throw UnstableError(fmt::format("step {}: a non-finite value appeared", step));
+    }
+    if (glob[6] > sc_.max_overlap_fraction * sc_.R)
+      throw UnstableError(fmt::format(
+          "step {} (t = {:.6g}): an overlap of {:.3g} R exceeds stability.max_overlap = {:g} R: contacts are not "
+          "resolved; reduce run.dt (now {:g}; {:.1f} steps per collision) or the impact speeds, or raise "
+          "contact.stiffness",
+          step, t, glob[6] / sc_.R, sc_.max_overlap_fraction, sc_.dt, exact_.t_coll / sc_.dt));
+    if (glob[1] > skin2)
+      throw UnstableError(fmt::format(
+          "step {} (t = {:.6g}): a particle moved {:.3g} in one step, more than the neighbour skin {:g}: contacts "
+          "would be missed; reduce run.dt (now {:g}) or raise neighbor.skin",
+          step, t, std::sqrt(glob[1]), sc_.skin, sc_.dt));
+    const bool rb = glob[0] > half_skin2;
+    if (rb) rebuild();
+    fstats_ = forces<D, F>(!rb);
+    max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
+    integrate_second<D>();
+    if (next_sample_ < samples_.size() && samples_[next_sample_] == step) {
+      sample(step);
+      ++next_sample_;
+    }
+    const bool by_signal = glob[3] > 0, by_budget = glob[5] > 0;
+    if (by_signal || by_budget) {
+      write_checkpoint_now(step, by_signal ? "signal" : "wall-time budget");
+      finish(step, by_signal ? "signal" : "walltime");
+      return kExitOk;
+    }
+    if (step < sc_.steps &&
+        ((sc_.checkpoint_steps > 0 && step % sc_.checkpoint_steps == 0) || ckpt_index(step) > ckpt_index(step - 1) ||
+         glob[4] > 0))
+      write_checkpoint_now(step, "cadence");
+    progress(step, false);
+  }
+  if (sc_.checkpoint_at_end) write_checkpoint_now(step, "end of run");
+  finish(step, "t_end");
+  return kExitOk;
+}
+
+json Engine::timers_json() {
+  json j;
+  const double loop = MPI_Wtime() - wall0_;
+  std::array<double, kPhases> mine = tm_.t;
+  double known = 0;
+  for (int q = 0; q < kOther; ++q) known += mine[q];
+  mine[kOther] = std::max(0.0, loop - known);
+  std::array<double, kPhases> mn{}, mx{}, sm{};
+  MPI_Allreduce(mine.data(), mn.data(), kPhases, MPI_DOUBLE, MPI_MIN, comm_);
+  MPI_Allreduce(mine.data(), mx.data(), kPhases, MPI_DOUBLE, MPI_MAX, comm_);
+  MPI_Allreduce(mine.data(), sm.data(), kPhases, MPI_DOUBLE, MPI_SUM, comm_);
+  for (int q = 0; q < kPhases; ++q) j[phase_name(q)] = {{"min", mn[q]}, {"avg", sm[q] / size_}, {"max", mx[q]}};
+  double hid[3], h = tm_.comm_hidden;
+  MPI_Allreduce(&h, &hid[0], 1, MPI_DOUBLE, MPI_MIN, comm_);
+  MPI_Allreduce(&h, &hid[1], 1, MPI_DOUBLE, MPI_SUM, comm_);
+  MPI_Allreduce(&h, &hid[2], 1, MPI_DOUBLE, MPI_MAX, comm_);
+  j["comm_hidden"] = {{"min", hid[0]}, {"avg", hid[1] / size_}, {"max", hid[2]}};
+  return j;
+}
+
+void Engine::finish(std::int64_t step, const std::string& stop_reason) {
+  const double wall = MPI_Wtime() - wall0_;
+  if (sc_.snapshot && sc_.analysis) {
+    Scoped s(tm_, kIO);
+    double lo[3] = {0, 0, 0}, hi[3] = {sc_.L / 4, sc_.L / 4, sc_.L / 4};
+    write_snapshot(comm_, out_ + "/snapshot.h5", p_, lo, hi, static_cast<double>(step) * sc_.dt);
+  }
+  const std::string hash = state_hash();
+  if (opt_.final_hash) *opt_.final_hash = hash;
+  if (opt_.final_state) {
+    *opt_.final_state = p_;
+    opt_.final_state->nghost = 0;
+  }
+  json timers = timers_json();
+  long nloc = static_cast<long>(p_.nlocal), nmin = 0, nmax = 0, nsum = 0;
+  MPI_Allreduce(&nloc, &nmin, 1, MPI_LONG, MPI_MIN, comm_);
+  MPI_Allreduce(&nloc, &nmax, 1, MPI_LONG, MPI_MAX, comm_);
+  MPI_Allreduce(&nloc, &nsum, 1, MPI_LONG, MPI_SUM, comm_);
+  double rss = peak_rss_bytes(), rss_max = 0, rss_sum = 0;
+  MPI_Allreduce(&rss, &rss_max, 1, MPI_DOUBLE, MPI_MAX, comm_);
+  MPI_Allreduce(&rss, &rss_sum, 1, MPI_DOUBLE, MPI_SUM, comm_);
+  double mo = max_overlap_run_, mo_all = 0;
+  MPI_Allreduce(&mo, &mo_all, 1, MPI_DOUBLE, MPI_MAX, comm_);
+  const auto cc = slab_.counters();
+  std::uint64_t cnt[4] = {cc.ghost_messages, cc.ghost_bytes, cc.migrated, cc.migrate_bytes}, cnt_all[4];
+  MPI_Allreduce(cnt, cnt_all, 4, MPI_UINT64_T, MPI_SUM, comm_);
+  if (rank_ != 0) return;
+
+  json r;
+  r["version"] = GRANULAR_VERSION;
+  r["scene"] = json::parse(sc_.resolved_json);
+  r["scene_source"] = sc_.source;
+  r["ranks"] = size_;
+  r["threads"] = threads_;
+  r["particles"] = sc_.particles;
+  r["steps"] = step;
+  r["steps_this_run"] = step - step0_;
+  r["time"] = static_cast<double>(step) * sc_.dt;
+  r["stop_reason"] = stop_reason;
+  r["wall_seconds"] = wall;
+  r["particle_steps_per_second"] =
+      wall > 0 ? static_cast<double>(sc_.particles) * static_cast<double>(step - step0_) / wall : 0.0;
+  r["collision_time"] = exact_.overdamped ? json(nullptr) : json(exact_.t_coll);
+  r["steps_per_collision"] = exact_.t_coll / sc_.dt;
+  r["restitution"] = {{"normal", exact_.normal},
+                      {"tangential", exact_.tangential},
+                      {"effective", exact_.effective},
+                      {"normal_measured", measured_.normal},
+                      {"tangential_measured", measured_.tangential},
+                      {"effective_measured", measured_.effective},
+                      {"normal_measured_min", measured_.normal_min},
+                      {"normal_measured_max", measured_.normal_max},
+                      {"overdamped", exact_.overdamped}};
+  r["error_estimate"] = {{"restitution_error", measured_.normal - exact_.normal},
+                         {"effective_restitution_error", measured_.effective - exact_.effective},
+                         {"max_overlap_over_R", mo_all / sc_.R},
+                         {"dt", sc_.dt},
+                         {"stability_limit_dt", stability_limit_dt(exact_.omega0, exact_.b)}};
+  r["energy"] = {{"initial", std::isfinite(E_initial_) ? json(E_initial_) : json(nullptr)},
+                 {"final", std::isfinite(E_last_) ? json(E_last_) : json(nullptr)}};
+  // cooling fit over the window (default: after five initial mean free times, when the lattice has melted)
+  const double T0 = sc_.mass * sc_.sigma;
+  const double omega = collision_frequency(sc_, T0);
+  const double t_lo = sc_.fit_start >= 0 ? sc_.fit_start : 5.0 / omega;
+  const double t_hi = sc_.fit_end > 0 ? sc_.fit_end : sc_.t_end;
+  const CoolingFit fit = fit_cooling(series_t_, series_E_, t_lo, t_hi);
+  json fj = {{"beta", nullptr}, {"beta_stderr", nullptr}, {"t_c", nullptr}, {"t_c_stderr", nullptr},
+             {"window", {t_lo, t_hi}}, {"points", fit.points}};
+  if (fit.ok) {
+    fj["beta"] = fit.beta;
+    fj["beta_stderr"] = fit.beta_stderr;
+    fj["t_c"] = fit.t_c;
+    fj["t_c_stderr"] = fit.t_c_stderr;
+    fj["E_s"] = fit.E_s;
+    fj["window"] = {fit.t_lo, fit.t_hi};
+    // Enskog/Haff prediction from the temperature at the window start
+    const double Ts = 2.0 * fit.E_s / (sc_.dim * static_cast<double>(sc_.particles));
+    fj["t_c_haff"] = haff_t0(sc_, Ts);  // t0 of T = T_s / (1 + t/t0)^2: the t_c a beta = 2 fit should find
+  }
+  r["fit"] = fj;
+  // growth laws of the paper's measurements
+  json growth = json::object();
+  if (analyzer_ && !analysis_rows_.empty()) {
+    auto col = [&](const std::string& name) {
+      std::vector<double> ts, ys;
+      for (std::size_t q = 0; q < analysis_columns_.size(); ++q)
+        if (analysis_columns_[q] == name)
+          for (std::size_t rr = 0; rr < analysis_rows_.size(); ++rr) {
+            ts.push_back(series_t_[series_t_.size() - analysis_rows_.size() + rr]);
+            ys.push_back(analysis_rows_[rr][q]);
+          }
+      return std::make_pair(ts, ys);
+    };
+    for (const char* name : {"drho2", "lambda"}) {
+      auto [ts, ys] = col(name);
+      if (ts.empty()) continue;
+      const PowerFit pf = fit_power_law(ts, ys, t_lo, t_hi);
+      growth[name] = {{"exponent", std::isfinite(pf.exponent) ? json(pf.exponent) : json(nullptr)},
+                      {"exponent_stderr", std::isfinite(pf.exponent_stderr) ? json(pf.exponent_stderr) : json(nullptr)},
+                      {"window", {t_lo, t_hi}},
+                      {"points", pf.points}};
+    }
+  }
+  r["growth"] = growth;
+  r["haff"] = {{"t0_initial", haff_t0(sc_, T0)}, {"collision_frequency_initial", omega}, {"eps", eps_loss(sc_)}};
+  r["timers"] = timers;
+  r["rebuilds"] = rebuilds_;
+  r["particles_per_rank"] = {{"min", nmin}, {"avg", static_cast<double>(nsum) / size_}, {"max", nmax}};
+  r["memory"] = {{"peak_rss_max_bytes", rss_max}, {"peak_rss_total_bytes", rss_sum},
+                 {"bytes_per_particle", rss_sum / static_cast<double>(sc_.particles)}};
+  r["comm"] = {{"ghost_messages", cnt_all[0]}, {"ghost_bytes", cnt_all[1]}, {"migrated", cnt_all[2]},
+               {"migrate_bytes", cnt_all[3]}};
+  r["last_checkpoint"] = last_checkpoint_.empty() ? json(nullptr) : json(last_checkpoint_);
+  r["restart"] = restart_note_.empty() ? json(nullptr) : json(restart_note_);
+  r["state_hash"] = hash;
+  write_json_atomic(out_ + "/report.json", r);
+
+  if (opt_.quiet) return;
+  progress(step, true);
+  std::fprintf(stderr, "\n%-10s %10s %10s %10s %8s\n", "phase", "min (s)", "avg (s)", "max (s)", "%total");
+  double tot = 0;
+  for (int q = 0; q < kPhases; ++q) tot += timers[phase_name(q)]["avg"].get<double>();
+  for (int q = 0; q < kPhases; ++q) {
+    const auto& t = timers[phase_name(q)];
+    std::fprintf(stderr, "%-10s %10.3f %10.3f %10.3f %7.1f%%\n", phase_name(q), t["min"].get<double>(),
+                 t["avg"].get<double>(), t["max"].get<double>(), tot > 0 ? 100.0 * t["avg"].get<double>() / tot : 0.0);
+  }
+  std::fprintf(stderr,
+               "ghost refresh overlapped with interior forces: %.3f s (avg over ranks); exposed comm wait is in 'comm'\n"
+               "particles per rank: min %ld avg %.1f max %ld; neighbour rebuilds: %lld\n"
+               "%lld particles, %lld steps in %.2f s: %.4g particle-steps/s on %d rank(s) x %d thread(s)\n",
+               timers["comm_hidden"]["avg"].get<double>(), nmin, static_cast<double>(nsum) / size_, nmax,
+               static_cast<long long>(rebuilds_), static_cast<long long>(sc_.particles),
+               static_cast<long long>(step - step0_), wall, r["particle_steps_per_second"].get<double>(), size_, threads_);
+  if (fit.ok)
+    std::fprintf(stderr, "energy fit over t in [%.3g, %.3g]: beta = %.3f +- %.3f, t_c = %.4g +- %.2g\n", fit.t_lo,
+                 fit.t_hi, fit.beta, fit.beta_stderr, fit.t_c, fit.t_c_stderr);
+  std::fprintf(stderr, "restitution r_n: exact %.4f, measured %.4f (error %.2g at dt = %g); max overlap %.3g R\n",
+               exact_.normal, measured_.normal, measured_.normal - exact_.normal, sc_.dt, mo_all / sc_.R);
+  std::fprintf(stderr, "report: %s/report.json  series: %s/series.csv  state_hash %s  (stopped by %s)\n", out_.c_str(),
+               out_.c_str(), hash.c_str(), stop_reason.c_str());
+}
+
+int Engine::run() {
+  out_ = opt_.out_dir.empty() ? sc_.out_dir : opt_.out_dir;
+  {
+    std::unique_ptr<Error> e;
+    if (rank_ == 0) {
+      std::error_code ec;
+      std::filesystem::create_directories(out_ + "/checkpoints", ec);
+      if (ec) e = std::make_unique<IOError>(out_ + ": cannot create the output folder: " + ec.message());
+    }
+    comm::agree(comm_, e.get());
+  }
+  exact_ = sc_.exact();
+  const double limit = stability_limit_dt(exact_.omega0, exact_.b);
+  if (sc_.dt >= limit)
+    throw InputError(fmt::format(
+        "{}: run.dt = {:g} is beyond the integrator's stability limit {:.4g} for contact.stiffness = {:g}, gamma = {:g} "
+        "({} convention); use run.dt <= {:.3g} (about 25 steps per collision)",
+        sc_.source, sc_.dt, limit, sc_.Y, sc_.gamma, sc_.convention, exact_.t_coll / 25.0));
+  if (rank_ == 0 && !opt_.quiet) {
+    if (exact_.overdamped)
+      std::fprintf(stderr, "warning: gamma = %g is at or past the critical damping %g: contacts do not rebound (r_n = 0)\n",
+                   sc_.gamma, exact_.critical_gamma);
+    else if (exact_.t_coll / sc_.dt < 10.0)
+      std::fprintf(stderr, "warning: only %.1f steps per collision (run.dt = %g, t_coll = %.4g): restitution error is large\n",
+                   exact_.t_coll / sc_.dt, sc_.dt, exact_.t_coll);
+  }
+  measured_ = measure_restitution(law_, sc_.dim, sc_.dt, sc_.restitution_phases, 4);
+  std::signal(SIGTERM, on_signal);
+  std::signal(SIGUSR1, on_signal);
+
+  std::vector<std::vector<double>> keep_rows;
+  if (!opt_.restart.empty()) {
+    restarted_ = true;
+  } else {
+    init_lattice();
+  }
+  if (sc_.analysis) {
+    AnalysisConfig ac;
+    ac.dim = sc_.dim;
+    ac.L = sc_.L;
+    ac.mass = sc_.mass;
+    ac.particles = sc_.particles;
+    ac.grid = sc_.grid;
+    ac.cic = sc_.cic;
+    ac.pdf = sc_.pdf;
+    ac.pdf_bins = sc_.pdf_bins;
+    ac.spectrum = sc_.spectrum;
+    ac.fractal = sc_.fractal;
+    ac.fractal_thresholds = sc_.fractal_thresholds;
+    ac.fields = sc_.fields;
+    ac.fields_path = sc_.fields ? out_ + "/fields.h5" : std::string();
+    ac.fields_append = restarted_;
+    analyzer_ = std::make_unique<Analyzer>(comm_, ac);
+    analysis_columns_ = analyzer_->columns();
+  }
+  columns_ = {"t", "E"};
+  std::size_t q = 0;
+  for (; q < analysis_columns_.size() && q < 2; ++q) columns_.push_back(analysis_columns_[q]);
+  columns_.push_back("contacts");
+  columns_.push_back("max_overlap");
+  for (; q < analysis_columns_.size(); ++q) columns_.push_back(analysis_columns_[q]);
+  columns_.push_back("step");
+  if (restarted_ && rank_ == 0) {
+    // continue the series of the earlier links of a chain: keep its rows up to the restart step
+    std::vector<std::string> cols;
+    std::vector<std::vector<double>> rows;
+    if (read_series(out_ + "/series.csv", cols, rows) && cols == columns_)
+      for (auto& r : rows)
+        if (r.back() <= static_cast<double>(step0_)) keep_rows.push_back(r);
+  }
+  for (const auto& r : keep_rows) {
+    series_t_.push_back(r[0]);
+    series_E_.push_back(r[1]);
+    if (std::isnan(E_initial_)) E_initial_ = r[1];
+  }
+  if (rank_ == 0) series_.open(out_ + "/series.csv", columns_, keep_rows);
+  rebuild();
+  samples_ = sample_steps(sc_);
+  next_sample_ = 0;
+  while (next_sample_ < samples_.size() && samples_[next_sample_] <= step0_ && restarted_) ++next_sample_;
+  wall0_ = MPI_Wtime();
+  last_ckpt_wall_ = wall0_;
+  last_progress_ = wall0_;
+  const unsigned f = law_.flags();
+  auto go = [&](auto dimc) -> int {
+    constexpr int D = decltype(dimc)::value;
+    switch (f) {
+      case 0: return loop<D, 0>();
+      case kNormalDamping: return loop<D, kNormalDamping>();
+      case kTangentialDamping: return loop<D, kTangentialDamping>();
+      case kNormalDamping | kTangentialDamping: return loop<D, kNormalDamping | kTangentialDamping>();
+      case kClamp: return loop<D, kClamp>();
+      case kClamp | kNormalDamping: return loop<D, kClamp | kNormalDamping>();
+      case kClamp | kTangentialDamping: return loop<D, kClamp | kTangentialDamping>();
+      default: return loop<D, kClamp | kNormalDamping | kTangentialDamping>();
+    }
+  };
+  return sc_.dim == 2 ? go(std::integral_constant<int, 2>{}) : go(std::integral_constant<int, 3>{});
+}
+
+// Physics fields compared on restart.
+std::vector<std::pair<std::string, std::string>> physics_diff(const Scene& a, const Scene& b) {
+  std::vector<std::pair<std::string, std::string>> d;
+  auto cmp = [&](const char* key, double x, double y) {
+    if (x != y) d.emplace_back(key, fmt::format("{:g} -> {:g}", x, y));
+  };
+  cmp("system.dimension", a.dim, b.dim);
+  cmp("system.particles", static_cast<double>(a.particles), static_cast<double>(b.particles));
+  cmp("system.box", a.L, b.L);
+  cmp("system.radius", a.R, b.R);
+  cmp("system.mass", a.mass, b.mass);
+  cmp("contact.stiffness", a.Y, b.Y);
+  cmp("contact.normal_damping", a.gamma, b.gamma);
+  cmp("contact.tangential_damping", a.gamma_s, b.gamma_s);
+  cmp("contact.clamp", a.clamp, b.clamp);
+  cmp("run.dt", a.dt, b.dt);
+  if (a.convention != b.convention) d.emplace_back("contact.convention", a.convention + " -> " + b.convention);
+  return d;
+}
+
+}  // namespace
+
+int run_simulation(MPI_Comm comm, const RunOptions& opt) {
+  g_signal = 0;
+  if (opt.restart.empty()) {
+    Scene sc = load_scene(opt.scene_file, opt.sets);
+    Engine e(comm, sc, opt);
+    return e.run();
+  }
+  // restart: the scene is the checkpoint's own, with the --set overrides
+  std::string path = opt.restart;
+  if (std::filesystem::is_directory(path)) {
+    std::string found = newest_checkpoint(path);
+    if (found.empty()) found = newest_checkpoint(path + "/checkpoints");
+    if (found.empty()) throw InputError("--restart " + path + ": no checkpoint_<step>.h5 in this folder");
+    path = found;
+  }
+  Particles p;
+  CheckpointMeta meta = read_checkpoint(comm, path, p);
+  Scene old = load_scene_text(meta.scene_toml, path, {});
+  Scene sc = load_scene_text(meta.scene_toml, path, opt.sets);
+  const auto diff = physics_diff(old, sc);
+  std::string note = "restarted from " + path + " at step " + std::to_string(meta.step);
+  if (!diff.empty()) {
+    std::string what;
+    for (const auto& [k, v] : diff) what += (what.empty() ? "" : ", ") + k + " " + v;
+    if (!opt.allow_physics_change)
+      throw InputError("--restart " + path + ": the --set options change the physics (" + what +
+                       "); add --allow-physics-change to do it anyway");
+    note += "; physics changed on restart: " + what;
+  }
+  if (meta.particles != sc.particles || meta.dim != sc.dim)
+    throw InputError("--restart " + path + ": the checkpoint holds " + std::to_string(meta.particles) +
+                     " particles in " + std::to_string(meta.dim) + "D, the scene asks for " +
+                     std::to_string(sc.particles));
+  if (meta.step >= sc.steps)
+    throw InputError(fmt::format("--restart {}: the checkpoint is at t = {:g}, already at or past run.t_end = {:g}; "
+                                 "extend it with --set run.t_end=...",
+                                 path, meta.time, sc.t_end));
+  Engine e(comm, sc, opt);
+  e.p_ = std::move(p);
+  e.p_.dim = sc.dim;
+  e.step0_ = meta.step;
+  e.rebuilds_ = meta.rebuilds;
+  e.restart_note_ = note;
+  return e.run();
+}
+
+std::string scene_info_json(const Scene& sc, int ranks, int threads, bool measure) {
+  json j;
+  const ExactRestitution ex = sc.exact();
+  j["source"] = sc.source;
+  j["dimension"] = sc.dim;
+  j["particles"] = sc.particles;
+  j["box"] = sc.L;
+  j["volume_fraction"] = sc.alpha;
+  j["convention"] = sc.convention;
+  j["stiffness"] = sc.Y;
+  j["normal_damping"] = sc.gamma;
+  j["tangential_damping"] = sc.gamma_s;
+  j["restitution"] = {{"normal", ex.normal}, {"tangential", ex.tangential}, {"effective", ex.effective},
+                      {"overdamped", ex.overdamped}, {"critical_normal_damping", ex.critical_gamma}};
+  if (measure) {
+    const MeasuredRestitution m = measure_restitution(sc.law(), sc.dim, sc.dt, sc.restitution_phases, 4);
+    j["restitution"]["normal_measured"] = m.normal;
+    j["restitution"]["tangential_measured"] = m.tangential;
+    j["restitution"]["effective_measured"] = m.effective;
+    j["restitution"]["normal_measured_spread"] = {m.normal_min, m.normal_max};
+  }
+  j["collision_time"] = ex.overdamped ? json(nullptr) : json(ex.t_coll);
+  j["steps_per_collision"] = ex.t_coll / sc.dt;
+  j["dt"] = sc.dt;
+  j["stability_limit_dt"] = stability_limit_dt(ex.omega0, ex.b);
+  j["t_end"] = sc.t_end;
+  j["steps"] = sc.steps;
+  const double T0 = sc.mass * sc.sigma;
+  j["collision_frequency_initial"] = collision_frequency(sc, T0);
+  j["mean_free_time_initial"] = 1.0 / collision_frequency(sc, T0);
+  j["haff_t0_initial"] = haff_t0(sc, T0);
+  const double cutoff = 2.0 * sc.R + sc.skin;
+  const int layers = static_cast<int>(std::floor(sc.L / cutoff));
+  j["slab_layers"] = layers;
+  j["max_ranks"] = layers;
+  // memory: id 8 + x, v, a 3 d doubles + x0 d doubles + list offsets 4 + sort scratch 16 bytes, plus ghosts and lists
+  const double n = static_cast<double>(sc.particles) / std::pow(sc.L, sc.dim);
+  const double shell = sc.dim == 3 ? 4.0 / 3.0 * kPi * std::pow(cutoff, 3) : kPi * cutoff * cutoff;
+  const double per = 8.0 + 4.0 * 8.0 * sc.dim + 4.0 + 16.0 + 4.0 * n * shell;
+  const double ghost_frac = std::min(1.0, 2.0 * ranks / std::max(1, layers));
+  j["memory_estimate_bytes"] = static_cast<double>(sc.particles) * per * (1.0 + ghost_frac);
+  j["memory_estimate_bytes_per_particle"] = per * (1.0 + ghost_frac);
+  // run time from the throughput measured on this project's 2-core machine (bench/RESULTS.md)
+  constexpr double kParticleStepsPerCoreSecond = 1.5e7;
+  const double est = static_cast<double>(sc.particles) * static_cast<double>(sc.steps) /
+                     (kParticleStepsPerCoreSecond * ranks * threads);
+  j["estimated_run_seconds"] = est;
+  j["ranks"] = ranks;
+  j["threads"] = threads;
+  return j.dump(2);
+}
+
+}  // namespace granular

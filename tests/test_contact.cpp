@@ -1,0 +1,147 @@
+// Analytic checks of the contact law, the restitution formulas and the integrator's own error.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+
+#include "kernels/contact.hpp"
+#include "kernels/integrate.hpp"
+#include "kernels/restitution.hpp"
+
+using namespace granular;
+
+namespace {
+constexpr unsigned kFull = kNormalDamping | kTangentialDamping;
+}
+
+// Hand computation: particles at distance 1.9 along (3,4,0)/5, overlap 0.1, relative velocity dv = (1, -2, 0.5).
+// n = (0.6, 0.8, 0); dv.n = 0.6 - 1.6 = -1.0; v_t = dv - (dv.n) n = (1.6, -1.2, 0.5).
+// paper (s = 1/2): a_i = 0.5 [Y xi n - gamma (dv.n) n - gamma_s v_t], literal: twice that.
+TEST(Contact, HandComputedPairForceBothConventions) {
+  const double Y = 1e5, g = 102, gs = 51;
+  const double dx[3] = {1.9 * 0.6, 1.9 * 0.8, 0.0}, dv[3] = {1.0, -2.0, 0.5};
+  for (double s : {0.5, 1.0}) {
+    const ContactLaw c = make_contact_law(1.0, Y, g, gs, s, false);
+    double a[3] = {0, 0, 0};
+    const double xi = contact_accel<3, kFull>(c, dx, dv, a);
+    EXPECT_NEAR(xi, 0.1, 1e-14);
+    const double fn = Y * 0.1 + g * 1.0;  // Y xi - gamma (dv.n)
+    const double expect[3] = {s * (fn * 0.6 - gs * 1.6), s * (fn * 0.8 + gs * 1.2), s * (-gs * 0.5)};
+    for (int k = 0; k < 3; ++k) EXPECT_NEAR(a[k], expect[k], 1e-9 * std::fabs(fn)) << "s = " << s << " k = " << k;
+  }
+}
+
+// f_i = -f_j bit for bit, and across the periodic boundary through the minimum image.
+TEST(Contact, NewtonThirdLawBitwiseAcrossPeriodicBoundary) {
+  const double L = 50.0, hL = 25.0;
+  const ContactLaw c = make_contact_law(1.0, 1e5, 102, 51, 0.5, false);
+  const double xi[3] = {0.3, 10.0, 49.9}, xj[3] = {49.2, 10.7, 0.6};  // touching through x = 0 and z = 0
+  const double vi[3] = {1.0, 0.2, -0.3}, vj[3] = {-0.5, 0.1, 0.4};
+  double dij[3], dji[3], vij[3], vji[3];
+  for (int k = 0; k < 3; ++k) {
+    dij[k] = min_image(xi[k] - xj[k], L, hL);
+    dji[k] = min_image(xj[k] - xi[k], L, hL);
+    vij[k] = vi[k] - vj[k];
+    vji[k] = vj[k] - vi[k];
+  }
+  EXPECT_NEAR(dij[0], 1.1, 1e-12);
+  EXPECT_NEAR(dij[2], -0.7, 1e-12);
+  double ai[3] = {0, 0, 0}, aj[3] = {0, 0, 0};
+  const double o1 = contact_accel<3, kFull>(c, dij, vij, ai);
+  const double o2 = contact_accel<3, kFull>(c, dji, vji, aj);
+  EXPECT_GT(o1, 0.0);
+  EXPECT_EQ(o1, o2);
+  for (int k = 0; k < 3; ++k) EXPECT_EQ(ai[k], -aj[k]);
+  // not touching: nothing added
+  const double far[3] = {2.0001, 0, 0};
+  double a0[3] = {0, 0, 0};
+  EXPECT_EQ((contact_accel<3, kFull>(c, far, vij, a0)), 0.0);
+  EXPECT_EQ(a0[0], 0.0);
+}
+
+// PHYSICS.md's table.
+TEST(Restitution, ExactValuesOfBothConventions) {
+  const auto p = exact_restitution(1e5, 102, 51, 0.5);
+  EXPECT_NEAR(p.normal, 0.5985, 5e-4);
+  EXPECT_NEAR(p.tangential, 0.5985, 5e-4);
+  EXPECT_NEAR(p.t_coll, 0.01007, 1e-5);
+  EXPECT_NEAR(p.critical_gamma, 632.5, 0.1);
+  const auto l = exact_restitution(1e5, 102, 51, 1.0);
+  EXPECT_NEAR(l.normal, 0.4791, 5e-4);
+  EXPECT_NEAR(l.tangential, 0.4791, 5e-4);
+  EXPECT_NEAR(l.t_coll, 0.00722, 1e-5);
+  EXPECT_NEAR(l.critical_gamma, 447.2, 0.1);
+  // overdamped: no rebound, no NaN
+  const auto o = exact_restitution(1e5, 1000, 0, 0.5);
+  EXPECT_TRUE(o.overdamped);
+  EXPECT_EQ(o.normal, 0.0);
+  EXPECT_TRUE(std::isfinite(o.t_coll));
+}
+
+TEST(Restitution, InverseRecoversGamma) {
+  for (double s : {0.5, 1.0}) {
+    const auto e = exact_restitution(1e5, 102, 51, s);
+    const double g = gamma_for_restitution(e.effective, 0.5, 1e5, s);
+    EXPECT_NEAR(g, 102.0, 1e-6) << "s = " << s;
+  }
+  EXPECT_EQ(gamma_for_restitution(1.0, 0.5, 1e5, 0.5), 0.0);
+}
+
+// Binary collisions with the run's kernel and integrator: the phase-averaged r_n approaches the exact value, with
+// an error of first order in dt (PHYSICS.md: 0.4725 for an exact 0.4791 at dt = 4e-4 in the literal convention).
+TEST(Restitution, MeasuredHeadOnFirstOrderInDt) {
+  const ContactLaw c = make_contact_law(1.0, 1e5, 102, 51, 1.0, false);
+  const auto ex = exact_restitution(1e5, 102, 51, 1.0);
+  double err[3];
+  const double dts[3] = {4e-4, 2e-4, 1e-4};
+  for (int q = 0; q < 3; ++q) err[q] = measure_restitution(c, 3, dts[q], 32, 1).normal - ex.normal;
+  EXPECT_NEAR(err[0], 0.4725 - 0.4791, 0.002);  // the value PHYSICS.md quotes
+  const double order = std::log(err[0] / err[2]) / std::log(4.0);
+  EXPECT_NEAR(order, 1.0, 0.3);
+  EXPECT_LT(std::fabs(err[2]), 0.003);
+}
+
+TEST(Restitution, MeasuredObliqueTangentialMatchesExact) {
+  const ContactLaw c = make_contact_law(1.0, 1e5, 102, 51, 0.5, false);
+  const auto ex = exact_restitution(1e5, 102, 51, 0.5);
+  const auto m = measure_restitution(c, 3, 5e-5, 16, 4);
+  EXPECT_NEAR(m.normal, ex.normal, 0.01);
+  EXPECT_NEAR(m.tangential, ex.tangential, 0.01);
+  EXPECT_NEAR(m.effective, ex.effective, 0.01);
+  // 2D uses the same kernel
+  const auto m2 = measure_restitution(c, 2, 5e-5, 16, 4);
+  EXPECT_NEAR(m2.normal, ex.normal, 0.01);
+}
+
+// Elastic contacts give back the energy up to the integrator's O(dt^2) error.
+TEST(Restitution, ElasticContactRebounds) {
+  const ContactLaw c = make_contact_law(1.0, 1e5, 0, 0, 0.5, false);
+  const auto m = measure_restitution(c, 3, 4e-4, 16, 4);
+  EXPECT_NEAR(m.normal, 1.0, 2e-3);
+  EXPECT_NEAR(m.tangential, 1.0, 1e-3);  // not exactly 1: the normal turns a little during an oblique contact
+}
+
+TEST(Stability, LimitOfTheDampedOscillator) {
+  // undamped: Verlet's 2 / omega0
+  EXPECT_NEAR(stability_limit_dt(100.0, 0.0), 0.02, 1e-15);
+  // Just below the limit a bound oscillator stays bounded, just above it grows: the run's own kick_drift and kick
+  // (integrate.hpp) with a = -w^2 x - 2 b v evaluated at the half-step velocity, as the force kernel does.
+  const double w = 300.0, b = 60.0, lim = stability_limit_dt(w, b);
+  for (double f : {0.98, 1.02}) {
+    const double dt = f * lim;
+    const double x_c = 1e6;  // the spring's centre, far from the wrap at 0
+    double x = x_c + 1.0, v = 0.0, acc = -w * w * 1.0;
+    double* xp[1] = {&x};
+    double* vp[1] = {&v};
+    const double* ap[1] = {&acc};
+    double peak = 0;
+    for (int i = 0; i < 4000 && peak < 1e5; ++i) {
+      kick_drift<1>(xp, vp, ap, nullptr, 0, 1, dt, 1e300);
+      acc = -w * w * (x - x_c) - 2.0 * b * v;
+      kick<1>(vp, ap, 0, 1, dt);
+      peak = std::max(peak, std::fabs(x - x_c));
+    }
+    if (f < 1) EXPECT_LT(peak, 10.0);
+    else EXPECT_GT(peak, 1e5);
+  }
+}

@@ -1,0 +1,116 @@
+// Engine invariants on the communicator the test runs on (ctest runs it on 1-4 ranks and 1-2 threads).
+#include <gtest/gtest.h>
+#include <mpi.h>
+#include <omp.h>
+
+#include <cmath>
+
+#include "comm/collective.hpp"
+#include "engine_util.hpp"
+
+using namespace granular;
+using namespace granular::testing;
+
+namespace {
+
+// A small, fairly dense scene with many collisions, migrations and rebuilds in 1500 steps.
+std::vector<std::string> busy_scene() {
+  return {"system.particles=3000", "system.volume_fraction=0.15", "run.steps=1500", "analysis.enabled=false",
+          "output.checkpoint_at_end=false"};
+}
+
+std::string bcast_string(std::string s, int root, MPI_Comm comm) {
+  int n = static_cast<int>(s.size());
+  MPI_Bcast(&n, 1, MPI_INT, root, comm);
+  s.resize(n);
+  MPI_Bcast(s.data(), n, MPI_CHAR, root, comm);
+  return s;
+}
+
+}  // namespace
+
+// The final state is bitwise the same on this run's ranks x threads as on one rank with one thread.
+TEST(Engine, StateHashIndependentOfDecomposition) {
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  const RunOut world = run_scene(MPI_COMM_WORLD, busy_scene(), "hash_world");
+  ASSERT_EQ(world.rc, 0);
+  MPI_Comm solo;
+  MPI_Comm_split(MPI_COMM_WORLD, rank == 0 ? 0 : MPI_UNDEFINED, 0, &solo);
+  std::string ref;
+  if (rank == 0) {
+    const int threads = omp_get_max_threads();
+    omp_set_num_threads(1);
+    const RunOut one = run_scene(solo, busy_scene(), "hash_one");
+    omp_set_num_threads(threads);
+    ASSERT_EQ(one.rc, 0);
+    ref = one.hash;
+    MPI_Comm_free(&solo);
+  }
+  ref = bcast_string(ref, 0, MPI_COMM_WORLD);
+  EXPECT_EQ(world.hash.size(), 32u);
+  EXPECT_EQ(world.hash, ref);
+  // the report carries the same digest
+  if (rank == 0) {
+    EXPECT_EQ(read_report(world.dir)["state_hash"].get<std::string>(), world.hash);
+  }
+}
+
+// Inelastic many-body run: particle count and ids conserved under migration, total momentum zero to round-off.
+TEST(Engine, ParticlesAndMomentumConserved) {
+  const RunOut r = run_scene(MPI_COMM_WORLD, busy_scene(), "momentum");
+  ASSERT_EQ(r.rc, 0);
+  const Particles& p = r.state;
+  long n = static_cast<long>(p.nlocal), ntot = 0;
+  MPI_Allreduce(&n, &ntot, 1, MPI_LONG, MPI_SUM, MPI_COMM_WORLD);
+  EXPECT_EQ(ntot, 3000);
+  // ids 0..N-1 each exactly once: count, sum and sum of squares
+  unsigned long long s1 = 0, s2 = 0, t1 = 0, t2 = 0;
+  for (std::size_t i = 0; i < p.nlocal; ++i) {
+    s1 += p.id[i];
+    s2 += p.id[i] * p.id[i];
+  }
+  MPI_Allreduce(&s1, &t1, 1, MPI_UNSIGNED_LONG_LONG, MPI_SUM, MPI_COMM_WORLD);
+  MPI_Allreduce(&s2, &t2, 1, MPI_UNSIGNED_LONG_LONG, MPI_SUM, MPI_COMM_WORLD);
+  EXPECT_EQ(t1, 2999ull * 3000 / 2);
+  EXPECT_EQ(t2, 2999ull * 3000 * 5999 / 6);
+  // momentum: started at zero exactly (exact mean removal); pair forces are antisymmetric bit for bit, so what
+  // remains is the rounding of the per-particle sums: far below one particle's thermal momentum (2)
+  for (int k = 0; k < 3; ++k) {
+    const double P = comm::exact_sum(MPI_COMM_WORLD, p.v[k].data(), p.nlocal);
+    EXPECT_LT(std::fabs(P), 1e-9) << "component " << k;
+  }
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  if (rank == 0) {
+    const auto rep = read_report(r.dir);
+    EXPECT_GT(rep["rebuilds"].get<long>(), 2);
+    EXPECT_GT(rep["energy"]["initial"].get<double>(), rep["energy"]["final"].get<double>());
+    if (rep["ranks"].get<int>() > 1) {
+      EXPECT_GT(rep["comm"]["migrated"].get<long>(), 0);
+    }
+  }
+}
+
+// Elastic gas (gamma = gamma_s = 0): the kinetic energy is kept up to the elastic energy stored in the contacts
+// at a sampling time (dilute gas: a few per mille) and the integrator's O(dt^2) error. Tolerance: 1%.
+TEST(Engine, ElasticGasKeepsItsEnergy) {
+  std::vector<std::string> s = {"system.particles=4000", "contact.normal_damping=0", "contact.tangential_damping=0",
+                                "run.steps=4000", "analysis.enabled=false", "output.checkpoint_at_end=false",
+                                "analysis.spacing=linear", "analysis.samples=20"};
+  const RunOut r = run_scene(MPI_COMM_WORLD, s, "elastic");
+  ASSERT_EQ(r.rc, 0);
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  if (rank != 0) return;
+  const auto E = series_column(r.dir, "E");
+  const auto contacts = series_column(r.dir, "contacts");
+  ASSERT_GE(E.size(), 20u);
+  double worst = 0, total_contacts = 0;
+  for (std::size_t i = 0; i < E.size(); ++i) {
+    worst = std::max(worst, std::fabs(E[i] - E[0]) / E[0]);
+    total_contacts += contacts[i];
+  }
+  EXPECT_LT(worst, 0.01);
+  EXPECT_GT(total_contacts, 0) << "the test needs collisions to mean anything";
+}

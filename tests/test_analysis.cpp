@@ -5,6 +5,7 @@
 #include <mpi.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <fstream>
 #include <random>
 #include <sstream>
@@ -283,8 +284,10 @@ TEST(Analysis, ColumnsMatchRow) {
 TEST(Analysis, FieldsFileRoundTrip) {
   const double L = 30;
   const int rank = world_rank(), size = world_size();
-  const std::string path = "test_analysis_fields_np" + std::to_string(size) + ".h5";
-  const std::string xdmf = "test_analysis_fields_np" + std::to_string(size) + ".xdmf";
+  // one file per ctest case (ranks and threads), so cases running at once do not share it
+  const char* threads = std::getenv("OMP_NUM_THREADS");
+  const std::string stem = "test_analysis_fields_np" + std::to_string(size) + "_t" + (threads ? threads : "1");
+  const std::string path = stem + ".h5", xdmf = stem + ".xdmf";
   Set all = clustered(3, 20000, L, 8);
   Set mine = share(all, L, 1);
   AnalysisConfig cfg;

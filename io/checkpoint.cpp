@@ -43,8 +43,7 @@ namespace {
 
 using u64 = std::uint64_t;
 
-// ---- checksum
-// --------------------------------------------------------------------------------------------------
+// ---- checksum ---------------------------------------------------------------------------------------------
 constexpr u64 kGolden = 0x9e3779b97f4a7c15ULL;
 inline u64 mix(u64 z) {  // splitmix64 finaliser: a bijection with full avalanche
   z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
@@ -57,14 +56,15 @@ inline u64 bits(double d) {
   return u;
 }
 
-// Sum over this rank's particles of their hashes, reading row-major (n x d) buffers.
-u64 particle_hash_sum(int d, std::size_t n, const u64* id, const double* x, const double* v,
-                      const double* a) {
+// Sum of the hashes of rows [0, n), row j being particle where[j] of the SoA arrays of p.
+u64 particle_hash_sum(const Particles& p, std::size_t n, const std::size_t* where) {
+  const int d = p.dim;
   u64 s = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    u64 h = mix(id[i] + kGolden);
-    for (const double* f : {x, v, a})
-      for (int k = 0; k < d; ++k) h = mix(h ^ bits(f[i * d + k]));
+  for (std::size_t j = 0; j < n; ++j) {
+    const std::size_t i = where ? where[j] : j;
+    u64 h = mix(p.id[i] + kGolden);
+    for (const auto* f : {&p.x, &p.v, &p.a})
+      for (int k = 0; k < d; ++k) h = mix(h ^ bits((*f)[k][i]));
     s += h;
   }
   return s;
@@ -104,8 +104,7 @@ std::string hex(u64 v) {
   return buf;
 }
 
-// ---- collective error handling
-// ---------------------------------------------------------------------------------
+// ---- collective error handling ----------------------------------------------------------------------------
 [[noreturn]] void rethrow_typed(const Error& e) {
   switch (e.code) {
     case kExitInput:
@@ -135,9 +134,8 @@ void collectively(MPI_Comm comm, F&& f) {
   }
 }
 
-// ---- HDF5 plumbing
-// --------------------------------------------------------------------------------------------- Turns off
-// HDF5's automatic error-stack printing for the duration of a call, and restores what was there.
+// ---- HDF5 plumbing --------------------------------------------------------------------------------------
+// Turns off HDF5's automatic error-stack printing for the duration of a call, and restores what was there.
 class QuietHdf5 {
  public:
   QuietHdf5() {
@@ -263,16 +261,39 @@ void put_string_attr(hid_t obj, const char* name, const std::string& s, const Ch
   ck.ok(H5Awrite(at.get(), t.get(), buf.data()), name);
 }
 
-// Collective. Transfers rows [off, off + n) of a dataset whose rows have `cols` elements of `elem` bytes,
-// from or into a packed row-major buffer, in rounds of at most 1 GiB per rank (MPI-IO counts are ints, and
-// ROMIO/OMPIO handle transfers near 2 GiB poorly); all ranks make the same number of calls, empty selections
-// included.
-void transfer_rows(MPI_Comm comm, hid_t dset, hid_t mem_type, int cols, std::size_t elem, std::int64_t off,
-                   std::size_t n, void* buf, bool write, const Checker& ck, const char* name) {
-  const std::size_t row_bytes = elem * static_cast<std::size_t>(cols);
-  const std::size_t per_round = std::max<std::size_t>(1, (std::size_t{1} << 30) / row_bytes);
+// Scratch that persists across calls: first-touch page faults, not bandwidth, dominate a fresh multi-MB
+// buffer (measured ~170 MB/s on the 2-core VM against ~8 GB/s for memset of touched memory), and a checkpoint
+// is written many times per run. Calls are serialised by the caller (MPI_THREAD_SERIALIZED), so one instance
+// serves.
+struct Scratch {
+  Particles q;                     // the id-block copy, when the ranks do not hold their blocks already
+  std::vector<int> dest;           // redistribution targets
+  std::vector<std::size_t> where;  // row j of this rank's block is particle where[j]
+  std::vector<double> stage;       // one round of rows, packed for HDF5
+};
+Scratch& scratch() {
+  static Scratch s;
+  return s;
+}
+
+// Rows staged per round: 8 MiB of doubles per rank. Small enough to stay resident and reused, large enough
+// that the per-call cost of a collective H5Dwrite (a few collectives) is noise; MPI-IO counts stay far below
+// 2^31.
+constexpr std::size_t kStageDoubles = std::size_t{1} << 20;
+
+// Collective. Transfers rows [off, off + n) of a dataset of shape (N) (cols 1) or (N x cols) of 8-byte
+// elements through the staging buffer, in rounds; pack(j0, j1, buf) fills rows [j0, j1) before a write,
+// unpack(j0, j1, buf) consumes them after a read. All ranks make the same number of H5Dwrite/H5Dread calls,
+// empty selections included, and agree after each, so a failure on one rank never strands the others in a
+// collective.
+template <class Pack, class Unpack>
+void transfer_rows(MPI_Comm comm, hid_t dset, hid_t mem_type, int cols, std::int64_t off, std::size_t n,
+                   bool write, Pack&& pack, Unpack&& unpack, const Checker& ck, const char* name) {
+  const std::size_t per_round = std::max<std::size_t>(1, kStageDoubles / static_cast<std::size_t>(cols));
   long long mine = static_cast<long long>((n + per_round - 1) / per_round), rounds = 0;
   comm::check_mpi(MPI_Allreduce(&mine, &rounds, 1, MPI_LONG_LONG, MPI_MAX, comm), "checkpoint rounds");
+  std::vector<double>& stage = scratch().stage;
+  collectively(comm, [&] { stage.resize(std::min(n, per_round) * cols + 1); });
   Hid dxpl(ck.id(H5Pcreate(H5P_DATASET_XFER), "H5Pcreate(transfer)"), H5Pclose);
   ck.ok(H5Pset_dxpl_mpio(dxpl.get(), H5FD_MPIO_COLLECTIVE), "H5Pset_dxpl_mpio");
   for (long long r = 0; r < std::max(rounds, 1LL); ++r) {
@@ -280,8 +301,7 @@ void transfer_rows(MPI_Comm comm, hid_t dset, hid_t mem_type, int cols, std::siz
       const std::size_t b = std::min(n, static_cast<std::size_t>(r) * per_round);
       const std::size_t e = std::min(n, b + per_round);
       Hid fspace(ck.id(H5Dget_space(dset), "H5Dget_space"), H5Sclose);
-      const hsize_t count_el = static_cast<hsize_t>((e - b) * cols);
-      const hsize_t mdims[1] = {std::max<hsize_t>(1, count_el)};
+      const hsize_t mdims[1] = {std::max<hsize_t>(1, static_cast<hsize_t>((e - b) * cols))};
       Hid mspace = ck.space(1, mdims);
       if (e > b) {
         const hsize_t start[2] = {static_cast<hsize_t>(off) + b, 0};
@@ -292,21 +312,18 @@ void transfer_rows(MPI_Comm comm, hid_t dset, hid_t mem_type, int cols, std::siz
         ck.ok(H5Sselect_none(fspace.get()), "H5Sselect_none");
         ck.ok(H5Sselect_none(mspace.get()), "H5Sselect_none");
       }
-      static double dummy;  // HDF5 wants a non-null buffer even for an empty selection
-      void* p = e > b ? static_cast<char*>(buf) + b * row_bytes : static_cast<void*>(&dummy);
-      if (write)
-        ck.ok(H5Dwrite(dset, mem_type, mspace.get(), fspace.get(), dxpl.get(), p), name);
-      else
-        ck.ok(H5Dread(dset, mem_type, mspace.get(), fspace.get(), dxpl.get(), p), name);
+      if (write) {
+        if (e > b) pack(b, e, stage.data());
+        ck.ok(H5Dwrite(dset, mem_type, mspace.get(), fspace.get(), dxpl.get(), stage.data()), name);
+      } else {
+        ck.ok(H5Dread(dset, mem_type, mspace.get(), fspace.get(), dxpl.get(), stage.data()), name);
+        if (e > b) unpack(b, e, stage.data());
+      }
     });
   }
 }
-
-// Unpacks a row-major (n x d) buffer into component arrays f[0..d).
-void unpack(int d, std::size_t n, const std::vector<double>& in, std::array<std::vector<double>, 3>& f) {
-  for (std::size_t i = 0; i < n; ++i)
-    for (int k = 0; k < d; ++k) f[k][i] = in[i * d + k];
-}
+inline void no_unpack(std::size_t, std::size_t, const double*) {}
+inline void no_pack(std::size_t, std::size_t, double*) {}
 
 __extension__ typedef __int128 i128;  // N * r must not overflow for any N < 2^63
 
@@ -368,8 +385,7 @@ std::string newest_checkpoint(const std::string& dir) {
   return all.empty() ? std::string() : all.back().second;
 }
 
-// ---- write
-// -----------------------------------------------------------------------------------------------------
+// ---- write ------------------------------------------------------------------------------------------------
 std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Particles& p,
                              const CheckpointMeta& meta_in, int keep) {
   QuietHdf5 quiet;
@@ -402,57 +418,57 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
                      " but the ranks hold " +
                      std::to_string(counted));  // same values on every rank, so every rank throws
 
-  // 2. Every rank takes the contiguous id block [b, e), in id order.
+  // 2. Every rank takes the contiguous id block [b, e). Skipped when the ranks hold their blocks already (one
+  // rank; or right after a restart, before migration); otherwise a copy is redistributed.
   const std::int64_t b = block_begin(n_total, rank, size), e = block_begin(n_total, rank + 1, size);
   const std::size_t n = static_cast<std::size_t>(e - b);
   const int d = p.dim;
-  Particles q;
-  q.dim = d;
-  q.reserve_total(p.nlocal);
-  std::copy_n(p.id.begin(), p.nlocal, q.id.begin());
-  for (int k = 0; k < d; ++k) {
-    std::copy_n(p.x[k].begin(), p.nlocal, q.x[k].begin());
-    std::copy_n(p.v[k].begin(), p.nlocal, q.v[k].begin());
-    std::copy_n(p.a[k].begin(), p.nlocal, q.a[k].begin());
+  Scratch& s = scratch();
+  int in_blocks = p.nlocal == n, all_in_blocks = 0;
+  for (std::size_t i = 0; i < p.nlocal && in_blocks; ++i)
+    in_blocks = p.id[i] >= static_cast<u64>(b) && p.id[i] < static_cast<u64>(e);
+  comm::check_mpi(MPI_Allreduce(&in_blocks, &all_in_blocks, 1, MPI_INT, MPI_MIN, comm), "write_checkpoint");
+  const Particles* src = &p;
+  if (!all_in_blocks) {
+    Particles& q = s.q;
+    q.dim = d;
+    q.nghost = 0;
+    q.reserve_total(p.nlocal);
+    std::copy_n(p.id.begin(), p.nlocal, q.id.begin());
+    for (int k = 0; k < d; ++k) {
+      if (q.x[k].size() < q.id.size()) {  // q may have been 2D before
+        q.x[k].resize(q.id.size());
+        q.v[k].resize(q.id.size());
+        q.a[k].resize(q.id.size());
+      }
+      std::copy_n(p.x[k].begin(), p.nlocal, q.x[k].begin());
+      std::copy_n(p.v[k].begin(), p.nlocal, q.v[k].begin());
+      std::copy_n(p.a[k].begin(), p.nlocal, q.a[k].begin());
+    }
+    q.nlocal = p.nlocal;
+    s.dest.resize(q.nlocal);
+    for (std::size_t i = 0; i < q.nlocal; ++i) s.dest[i] = block_owner(n_total, q.id[i], size);
+    comm::redistribute(comm, q, s.dest);
+    src = &q;
   }
-  q.nlocal = p.nlocal;
-  {
-    std::vector<int> dest(q.nlocal);
-    for (std::size_t i = 0; i < q.nlocal; ++i) dest[i] = block_owner(n_total, q.id[i], size);
-    comm::redistribute(comm, q, dest);
-  }
-  // Place each particle at row id - b (an O(n) sort that also proves the ids are unique and complete).
-  std::vector<u64> ids(n);
-  std::vector<double> xs, vs, as;
+  // Row j of the block is particle where[j] of src: an O(n) sort that also proves the ids unique and
+  // complete.
   collectively(comm, [&] {
-    if (q.nlocal != n)
-      throw InputError("write_checkpoint: particle ids are not unique (" + std::to_string(q.nlocal) +
+    if (src->nlocal != n)
+      throw InputError("write_checkpoint: particle ids are not unique (" + std::to_string(src->nlocal) +
                        " particles fall in the id block [" + std::to_string(b) + ", " + std::to_string(e) +
                        "))");
-    std::vector<std::size_t> where(n, n);
+    s.where.assign(n, n);
     for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t j = static_cast<std::size_t>(q.id[i] - static_cast<u64>(b));
-      if (where[j] != n)
-        throw InputError("write_checkpoint: particle ids are not unique (id " + std::to_string(q.id[i]) +
+      const std::size_t j = static_cast<std::size_t>(src->id[i] - static_cast<u64>(b));
+      if (s.where[j] != n)
+        throw InputError("write_checkpoint: particle ids are not unique (id " + std::to_string(src->id[i]) +
                          " appears twice)");
-      where[j] = i;
-    }
-    xs.resize(n * d);
-    vs.resize(n * d);
-    as.resize(n * d);
-    for (std::size_t j = 0; j < n; ++j) {
-      const std::size_t i = where[j];
-      ids[j] = q.id[i];
-      for (int k = 0; k < d; ++k) {
-        xs[j * d + k] = q.x[k][i];
-        vs[j * d + k] = q.v[k][i];
-        as[j * d + k] = q.a[k][i];
-      }
+      s.where[j] = i;
     }
   });
-  q = Particles{};  // release the copy before the file buffers grow
-  const u64 checksum =
-      global_checksum(comm, particle_hash_sum(d, n, ids.data(), xs.data(), vs.data(), as.data()), meta);
+  const std::size_t* where = s.where.data();
+  const u64 checksum = global_checksum(comm, particle_hash_sum(*src, n, where), meta);
 
   // 3. The temporary file; any failure from here on removes it and leaves the final name alone.
   const bool inject_failure = test_write_failure_requested();
@@ -496,12 +512,12 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
       const char* name;
       hid_t file_type, mem_type;
       int cols;
-      void* buf;
+      const std::array<std::vector<double>, 3>* field;  // null: the ids
     };
-    const Item items[] = {{"id", H5T_STD_U64LE, H5T_NATIVE_UINT64, 1, ids.data()},
-                          {"position", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, xs.data()},
-                          {"velocity", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, vs.data()},
-                          {"acceleration", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, as.data()}};
+    const Item items[] = {{"id", H5T_STD_U64LE, H5T_NATIVE_UINT64, 1, nullptr},
+                          {"position", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &src->x},
+                          {"velocity", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &src->v},
+                          {"acceleration", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &src->a}};
     int written = 0;
     for (const Item& it : items) {
       const std::string what = std::string("write /particles/") + it.name;
@@ -515,7 +531,16 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
                          what.c_str()),
                    H5Dclose);
       });
-      transfer_rows(comm, dset.get(), it.mem_type, it.cols, 8, b, n, it.buf, true, ck, what.c_str());
+      auto pack = [&](std::size_t j0, std::size_t j1, double* buf) {
+        if (!it.field) {
+          for (std::size_t j = j0; j < j1; ++j) std::memcpy(&buf[j - j0], &src->id[where[j]], 8);
+          return;
+        }
+        const auto& f = *it.field;
+        for (std::size_t j = j0; j < j1; ++j)
+          for (int k = 0; k < d; ++k) buf[(j - j0) * d + k] = f[k][where[j]];
+      };
+      transfer_rows(comm, dset.get(), it.mem_type, it.cols, b, n, true, pack, no_unpack, ck, what.c_str());
       if (++written == 2 && inject_failure)
         collectively(comm, [&] {
           ck.fail(
@@ -560,8 +585,7 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
   return final_path;
 }
 
-// ---- read
-// ------------------------------------------------------------------------------------------------------
+// ---- read -------------------------------------------------------------------------------------------------
 namespace {
 
 // Reads a scalar numeric attribute, converted to T by HDF5; checks it exists, is scalar and of the right
@@ -697,59 +721,59 @@ CheckpointMeta read_checkpoint(MPI_Comm comm, const std::string& path, Particles
   const int d = m.dim;
   const std::int64_t b = block_begin(m.particles, rank, size), e = block_begin(m.particles, rank + 1, size);
   const std::size_t n = static_cast<std::size_t>(e - b);
-  std::vector<u64> ids;
-  std::vector<double> xs, vs, as;
+  // Straight into p, reusing its buffers (its content is replaced; on an error it is left unspecified).
   collectively(comm, [&] {  // allocation may fail on one rank only
-    ids.resize(n);
-    xs.resize(n * d);
-    vs.resize(n * d);
-    as.resize(n * d);
+    p.dim = d;
+    p.nlocal = p.nghost = 0;
+    p.reserve_total(n);
+    for (int k = 0; k < d; ++k)  // p may have held a 2D system with room for n
+      for (auto* f : {&p.x[k], &p.v[k], &p.a[k]})
+        if (f->size() < p.id.size()) f->resize(p.id.size());
   });
   struct Item {
     const char* name;
     H5T_class_t cls;
     hid_t mem_type;
     int cols;
-    void* buf;
+    std::array<std::vector<double>, 3>* field;  // null: the ids
   };
-  const Item items[] = {{"id", H5T_INTEGER, H5T_NATIVE_UINT64, 1, ids.data()},
-                        {"position", H5T_FLOAT, H5T_NATIVE_DOUBLE, d, xs.data()},
-                        {"velocity", H5T_FLOAT, H5T_NATIVE_DOUBLE, d, vs.data()},
-                        {"acceleration", H5T_FLOAT, H5T_NATIVE_DOUBLE, d, as.data()}};
+  const Item items[] = {{"id", H5T_INTEGER, H5T_NATIVE_UINT64, 1, nullptr},
+                        {"position", H5T_FLOAT, H5T_NATIVE_DOUBLE, d, &p.x},
+                        {"velocity", H5T_FLOAT, H5T_NATIVE_DOUBLE, d, &p.v},
+                        {"acceleration", H5T_FLOAT, H5T_NATIVE_DOUBLE, d, &p.a}};
   for (const Item& it : items) {
     Hid ds;
     collectively(comm, [&] { ds = open_dataset(file.get(), it.name, it.cls, m.particles, it.cols, ck); });
     const std::string what = std::string("read /particles/") + it.name;
-    transfer_rows(comm, ds.get(), it.mem_type, it.cols, 8, b, n, it.buf, false, ck, what.c_str());
+    auto unpack = [&](std::size_t j0, std::size_t j1, const double* buf) {
+      if (!it.field) {
+        std::memcpy(&p.id[j0], buf, (j1 - j0) * 8);
+        return;
+      }
+      auto& f = *it.field;
+      for (std::size_t j = j0; j < j1; ++j)
+        for (int k = 0; k < d; ++k) f[k][j] = buf[(j - j0) * d + k];
+    };
+    transfer_rows(comm, ds.get(), it.mem_type, it.cols, b, n, false, no_pack, unpack, ck, what.c_str());
   }
   collectively(comm, [&] { ck.ok(file.close(), "H5Fclose"); });
 
-  const u64 computed =
-      global_checksum(comm, particle_hash_sum(d, n, ids.data(), xs.data(), vs.data(), as.data()), m);
+  const u64 computed = global_checksum(comm, particle_hash_sum(p, n, nullptr), m);
   if (computed != stored_checksum)  // the same on every rank
     throw InputError(ck.prefix + "checksum mismatch (stored " + hex(stored_checksum) + ", data give " +
                      hex(computed) + ")");
   collectively(comm, [&] {
     for (std::size_t i = 0; i < n; ++i)
-      if (ids[i] != static_cast<u64>(b) + i)
+      if (p.id[i] != static_cast<u64>(b) + i)
         ck.fail("ids are not 0..N-1 in order (row " + std::to_string(b + static_cast<std::int64_t>(i)) +
-                " holds id " + std::to_string(ids[i]) + ")");
+                " holds id " + std::to_string(p.id[i]) + ")");
   });
-
-  p = Particles{};
-  p.dim = d;
-  p.reserve_total(n);
-  std::copy(ids.begin(), ids.end(), p.id.begin());
-  unpack(d, n, xs, p.x);
-  unpack(d, n, vs, p.v);
-  unpack(d, n, as, p.a);
   p.nlocal = n;
   p.nghost = 0;
   return m;
 }
 
-// ---- snapshot
-// --------------------------------------------------------------------------------------------------
+// ---- snapshot ---------------------------------------------------------------------------------------------
 void write_snapshot(MPI_Comm comm, const std::string& path, const Particles& p, const double* lo,
                     const double* hi, double t) {
   QuietHdf5 quiet;
@@ -757,21 +781,16 @@ void write_snapshot(MPI_Comm comm, const std::string& path, const Particles& p, 
   MPI_Comm_rank(comm, &rank);
   const Checker ck{"write_snapshot " + path + ": ", false};
   const int d = p.dim;
-  std::vector<u64> ids;
-  std::vector<double> xs, vs;
+  std::vector<std::size_t>& sel = scratch().where;  // indices of the particles inside the box
+  sel.clear();
   for (std::size_t i = 0; i < p.nlocal; ++i) {
     bool in = true;
     if (lo && hi)
       for (int k = 0; k < d; ++k) in = in && p.x[k][i] >= lo[k] && p.x[k][i] < hi[k];
-    if (!in) continue;
-    ids.push_back(p.id[i]);
-    for (int k = 0; k < d; ++k) {
-      xs.push_back(p.x[k][i]);
-      vs.push_back(p.v[k][i]);
-    }
+    if (in) sel.push_back(i);
   }
   std::int64_t m = 0;
-  const std::int64_t off = comm::exscan(comm, static_cast<std::int64_t>(ids.size()), &m);
+  const std::int64_t off = comm::exscan(comm, static_cast<std::int64_t>(sel.size()), &m);
 
   Hid file;
   collectively(comm, [&] {
@@ -787,11 +806,11 @@ void write_snapshot(MPI_Comm comm, const std::string& path, const Particles& p, 
     const char* name;
     hid_t file_type, mem_type;
     int cols;
-    void* buf;
+    const std::array<std::vector<double>, 3>* field;  // null: the ids
   };
-  const Item items[] = {{"id", H5T_STD_U64LE, H5T_NATIVE_UINT64, 1, ids.data()},
-                        {"position", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, xs.data()},
-                        {"velocity", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, vs.data()}};
+  const Item items[] = {{"id", H5T_STD_U64LE, H5T_NATIVE_UINT64, 1, nullptr},
+                        {"position", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &p.x},
+                        {"velocity", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &p.v}};
   for (const Item& it : items) {
     const std::string what = std::string("write /") + it.name;
     Hid dset;
@@ -804,7 +823,17 @@ void write_snapshot(MPI_Comm comm, const std::string& path, const Particles& p, 
                 what.c_str()),
           H5Dclose);
     });
-    transfer_rows(comm, dset.get(), it.mem_type, it.cols, 8, off, ids.size(), it.buf, true, ck, what.c_str());
+    auto pack = [&](std::size_t j0, std::size_t j1, double* buf) {
+      if (!it.field) {
+        for (std::size_t j = j0; j < j1; ++j) std::memcpy(&buf[j - j0], &p.id[sel[j]], 8);
+        return;
+      }
+      const auto& f = *it.field;
+      for (std::size_t j = j0; j < j1; ++j)
+        for (int k = 0; k < d; ++k) buf[(j - j0) * d + k] = f[k][sel[j]];
+    };
+    transfer_rows(comm, dset.get(), it.mem_type, it.cols, off, sel.size(), true, pack, no_unpack, ck,
+                  what.c_str());
   }
   collectively(comm, [&] { ck.ok(file.close(), "H5Fclose"); });
 

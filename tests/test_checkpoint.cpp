@@ -161,8 +161,9 @@ TEST(Checkpoint, NameAndNewest) {
 // Write and read back on the same ranks, 3D and 2D, with uneven and some empty ranks.
 TEST(Checkpoint, RoundTripSameRanks) {
   TempDir dir;
+  Particles q;  // reused: read must replace whatever it held (other dimension, other size)
   for (int dim : {3, 2})
-    for (std::int64_t n : {std::int64_t{1001}, std::int64_t{2}}) {
+    for (std::int64_t n : {std::int64_t{1001}, std::int64_t{2}, std::int64_t{1500}}) {
       const double box = 12.345678901234567;
       Particles p = make_particles(MPI_COMM_WORLD, n, dim, box);
       const Particles before = p;
@@ -171,8 +172,6 @@ TEST(Checkpoint, RoundTripSameRanks) {
       EXPECT_EQ(path, dir / checkpoint_name(meta.step));
       EXPECT_EQ(p.id, before.id);  // the input is not touched
       EXPECT_EQ(p.nlocal, before.nlocal);
-      Particles q;
-      q.dim = 5 - dim;  // read must reset whatever q held
       CheckpointMeta got = read_checkpoint(MPI_COMM_WORLD, path, q);
       expect_meta(got, meta);
       expect_block(MPI_COMM_WORLD, q, n, dim, box);
@@ -254,6 +253,14 @@ TEST(Checkpoint, FileIndependentOfRankCount) {
     };
     EXPECT_EQ(checksum(a), checksum(b));
     EXPECT_NE(checksum(a), 0u);
+  }
+  // Restart and checkpoint at once (the ranks then hold their id blocks already): the same bytes again.
+  TempDir dir_r;
+  Particles q;
+  read_checkpoint(MPI_COMM_WORLD, a, q);
+  const std::string c = write_checkpoint(MPI_COMM_WORLD, dir_r.path, q, meta, 0);
+  if (world_rank() == 0) {
+    EXPECT_TRUE(slurp(a) == slurp(c)) << "rewriting a restarted state changed the file";
   }
 }
 

@@ -3,7 +3,7 @@
 //       writes a deterministic checkpoint (particles scattered over the ranks in a shuffled, uneven way) and
 //       prints its path; the h5py layout test and scripts/to_lammps_data.py read it.
 //   write_test_checkpoint --out DIR --particles N --bench R
-//       times R write/read cycles and prints the best write and read throughput (MB/s of particle data).
+//       times R write/read cycles and prints the first and the best of the others (MB/s of particle data).
 // The particle values are a function of the id alone, so the test can recompute them (see particle_value
 // below: the same formula appears in tests/test_checkpoint_layout.py).
 #include <mpi.h>
@@ -101,26 +101,38 @@ int main(int argc, char** argv) {
       if (rank == 0) std::printf("%s\n", path.c_str());
     } else {
       const double mb = static_cast<double>(n) * (8.0 + 3.0 * 8.0 * dim) / 1e6;
-      double best_w = 1e300, best_r = 1e300;
+      // The first cycle pays the first touch of every buffer (the fresh restart's case); the best of the rest
+      // is the steady state of periodic checkpoints, whose buffers are reused.
+      double first_w = 0, first_r = 0, best_w = 1e300, best_r = 1e300;
+      Particles q;
       for (int r = 0; r < bench; ++r) {
         MPI_Barrier(MPI_COMM_WORLD);
         double t0 = MPI_Wtime();
         std::string path = write_checkpoint(MPI_COMM_WORLD, out, p, meta, 1);
         double t1 = MPI_Wtime();
-        Particles q;
         read_checkpoint(MPI_COMM_WORLD, path, q);
         double t2 = MPI_Wtime();
         double w = t1 - t0, rd = t2 - t1, wmax = 0, rmax = 0;
         MPI_Allreduce(&w, &wmax, 1, MPI_DOUBLE, MPI_MAX, MPI_COMM_WORLD);
         MPI_Allreduce(&rd, &rmax, 1, MPI_DOUBLE, MPI_MAX, MPI_COMM_WORLD);
-        best_w = std::min(best_w, wmax);
-        best_r = std::min(best_r, rmax);
+        if (r == 0) {
+          first_w = wmax;
+          first_r = rmax;
+        } else {
+          best_w = std::min(best_w, wmax);
+          best_r = std::min(best_r, rmax);
+        }
         if (rank == 0 && r + 1 == bench) std::filesystem::remove(path);
+      }
+      if (bench == 1) {
+        best_w = first_w;
+        best_r = first_r;
       }
       if (rank == 0)
         std::printf(
-            "ranks=%d particles=%lld data_MB=%.1f write_s=%.3f write_MBps=%.0f read_s=%.3f read_MBps=%.0f\n",
-            size, n, mb, best_w, mb / best_w, best_r, mb / best_r);
+            "ranks=%d particles=%lld data_MB=%.1f first_write_MBps=%.0f write_s=%.3f write_MBps=%.0f "
+            "first_read_MBps=%.0f read_s=%.3f read_MBps=%.0f\n",
+            size, n, mb, mb / first_w, best_w, mb / best_w, mb / first_r, best_r, mb / best_r);
     }
   } catch (const Error& e) {
     if (rank == 0) std::fprintf(stderr, "error: %s\n", e.what());

@@ -2,6 +2,7 @@
 
 #include <hdf5.h>
 
+#include <filesystem>
 #include <fstream>
 #include <optional>
 
@@ -98,6 +99,12 @@ FieldsWriter::FieldsWriter(MPI_Comm comm, std::string path, int dim, int g, doub
   auto slash = path_.rfind('/');
   xdmf_ = (dot != std::string::npos && (slash == std::string::npos || dot > slash) ? path_.substr(0, dot) : path_) +
           ".xdmf";
+  // a restart into a new output folder has nothing to append to: start the file there
+  int exists = 0, rank = 0;
+  comm::check_mpi(MPI_Comm_rank(comm_, &rank), "FieldsWriter");
+  if (rank == 0) exists = std::filesystem::exists(path_) ? 1 : 0;
+  comm::check_mpi(MPI_Bcast(&exists, 1, MPI_INT, 0, comm_), "FieldsWriter");
+  append = append && exists;
   collectively(comm_, [&] {
     Checker ck{path_};
     H5Id file(open_file(comm_, path_, !append), H5Fclose);

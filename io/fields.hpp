@@ -23,7 +23,7 @@ namespace granular::io {
 class FieldsWriter {
  public:
   // Collective. Creates path (replacing an existing file) or, with append (a restart), opens the existing file and
-  // continues after its last frame. All errors are IOError, raised on every rank.
+  // continues after its last frame (creating it if there is none). All errors are IOError, raised on every rank.
   FieldsWriter(MPI_Comm comm, std::string path, int dim, int g, double L, bool append = false);
   FieldsWriter(const FieldsWriter&) = delete;
   FieldsWriter& operator=(const FieldsWriter&) = delete;

@@ -5,6 +5,7 @@
 #include <mpi.h>
 
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <fstream>
 #include <random>
@@ -309,6 +310,25 @@ TEST(Analysis, FieldsFileRoundTrip) {
     again.fields_append = true;
     Analyzer an(MPI_COMM_WORLD, again);
     an.write_frame(an.measure(x, v, mine.size(), 2.5, 30, 0));
+  }
+  {  // appending to a file that does not exist starts it
+    AnalysisConfig fresh = cfg;
+    fresh.fields_append = true;
+    fresh.fields_path = stem + "_fresh.h5";
+    if (rank == 0) std::remove(fresh.fields_path.c_str());
+    MPI_Barrier(MPI_COMM_WORLD);
+    Analyzer an(MPI_COMM_WORLD, fresh);
+    an.write_frame(an.measure(x, v, mine.size(), 0.25, 1, 0));
+    int frames = -1;
+    if (rank == 0) {
+      hid_t file = H5Fopen(fresh.fields_path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+      H5G_info_t info;
+      hid_t g = H5Gopen2(file, "/frames", H5P_DEFAULT);
+      if (g >= 0 && H5Gget_info(g, &info) >= 0) frames = static_cast<int>(info.nlinks);
+      H5Gclose(g);
+      H5Fclose(file);
+      EXPECT_EQ(frames, 1);
+    }
   }
   // the one-rank grid of frame 0
   std::vector<double> ref;

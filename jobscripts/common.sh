@@ -252,8 +252,8 @@ elif run.get("t_end") is not None:
     target = float(run["t_end"])
 else:
     target = None
-steps_target = run.get("steps")
-if target is None and steps_target is not None and r.get("steps") is not None:
+steps_target = int(run.get("steps") or 0)  # run.steps > 0 overrides run.t_end
+if not t_end and steps_target > 0 and r.get("steps") is not None:
     done = int(r["steps"]) >= int(steps_target)
     print(f"steps {r['steps']} of {steps_target}")
     sys.exit(0 if done else 1)
@@ -386,7 +386,8 @@ gr_sweep() {
       dir=$out/${mode}_r${r}_t${t}_$rep
       local -a args=(run)
       [[ -n ${SWEEP_SCENE:-} ]] && args+=("$SWEEP_SCENE")
-      args+=(--set "system.particles=$n" --set "run.steps=${SWEEP_STEPS:-2000}" --set analysis.enabled=false)
+      args+=(--set "system.particles=$n" --set "run.steps=${SWEEP_STEPS:-2000}" --set analysis.enabled=false
+        --set output.checkpoint_at_end=false)
       local kv
       for kv in ${SWEEP_SET:-}; do
         args+=(--set "$kv")
@@ -401,4 +402,80 @@ gr_sweep() {
   py=$(gr_find_python numpy matplotlib) || py=$(gr_find_python json) || gr_die "no python3 found"
   "$py" "$GRANULAR_ROOT/scripts/scaling_report.py" --mode "$mode" --csv "$out/$mode.csv" --png "$out/$mode" \
     "$out/${mode}_r"*/report.json
+}
+
+# gr_bench_regression OUT: the throughput regression check.
+#   1. granular on the benchmark scene (the paper's parameters, BENCH_PARTICLES, BENCH_STEPS, analysis off) on
+#      BENCH_CONFIG = RANKSxTHREADS (default: one rank per core), BENCH_REPS times; median particle-steps/s
+#      -> OUT/bench.json (with the commit, host, runs);
+#   2. against BENCH_BASELINE (a bench.json of an earlier run), fails (status 1) if the median fell by more than
+#      BENCH_TOL (default 0.10);
+#   3. the Google Benchmark kernels, if built (BENCH_KERNELS, default build/bench/bench_* executables): run with
+#      repetitions into OUT/kernels_<name>.json and, given BENCH_KERNELS_BASELINE (a folder of such files),
+#      compared with Google Benchmark's tools/compare.py (Debian: /usr/share/benchmark/compare.py).
+gr_bench_regression() {
+  local out=$1 bin cores cfg r t n steps reps py rep dir rc=0
+  bin=$(gr_find_granular) || gr_die "granular not found: build it or set GRANULAR_BIN"
+  py=$(gr_find_python json) || gr_die "no python3 found"
+  cores=$(gr_cores)
+  cfg=${BENCH_CONFIG:-${cores}x1}
+  r=${cfg%x*}
+  t=${cfg#*x}
+  n=${BENCH_PARTICLES:-262144}
+  steps=${BENCH_STEPS:-2000}
+  reps=${BENCH_REPS:-3}
+  mkdir -p "$out"
+  for rep in $(seq 1 "$reps"); do
+    dir=$out/run_$rep
+    rm -rf "$dir"
+    gr_launch "$r" "$t" "$bin" run --set "system.particles=$n" --set "run.steps=$steps" \
+      --set analysis.enabled=false --set output.checkpoint_at_end=false --out "$dir" > "$dir.log" 2>&1 ||
+      gr_die "benchmark run $rep failed: see $dir.log"
+  done
+  "$py" - "$out" "$reps" "${BENCH_BASELINE:-}" "${BENCH_TOL:-0.10}" "$(git -C "$GRANULAR_ROOT" rev-parse --short HEAD 2>/dev/null || echo unknown)" << 'PY' || rc=$?
+import json, os, socket, statistics, sys
+out, reps, baseline, tol, commit = sys.argv[1], int(sys.argv[2]), sys.argv[3], float(sys.argv[4]), sys.argv[5]
+runs = [json.load(open(os.path.join(out, f"run_{i}", "report.json"))) for i in range(1, reps + 1)]
+pss = [r["particle_steps_per_second"] for r in runs]
+res = {"commit": commit, "host": socket.gethostname(), "particles": runs[0]["particles"], "steps": runs[0]["steps"],
+       "ranks": runs[0]["ranks"], "threads": runs[0]["threads"], "particle_steps_per_second": pss,
+       "particle_steps_per_second_median": statistics.median(pss)}
+json.dump(res, open(os.path.join(out, "bench.json"), "w"), indent=2)
+med = res["particle_steps_per_second_median"]
+print(f"benchmark: {res['particles']} particles x {res['steps']} steps on {res['ranks']} x {res['threads']}: "
+      f"median {med:.4g} particle-steps/s (min {min(pss):.4g}, max {max(pss):.4g})")
+if baseline:
+    b = json.load(open(baseline))
+    ref = b["particle_steps_per_second_median"]
+    change = med / ref - 1
+    print(f"against {baseline} (commit {b.get('commit')}): {change:+.1%} (tolerance -{tol:.0%})")
+    if change < -tol:
+        print("REGRESSION")
+        sys.exit(1)
+PY
+  local k name kpy
+  local -a kernels=()
+  if [[ -n ${BENCH_KERNELS:-} ]]; then
+    read -ra kernels <<< "$BENCH_KERNELS"
+  else
+    for k in "$GRANULAR_ROOT"/build/bench/bench_*; do
+      [[ -x $k && -f $k ]] && kernels+=("$k")
+    done
+  fi
+  for k in "${kernels[@]}"; do
+    name=$(basename "$k")
+    gr_log "kernel benchmark $name"
+    OMP_NUM_THREADS=1 "$k" --benchmark_repetitions="${BENCH_KERNEL_REPS:-3}" \
+      --benchmark_out="$out/kernels_$name.json" --benchmark_out_format=json > "$out/kernels_$name.log" 2>&1 || {
+      gr_log "$name failed: see $out/kernels_$name.log"
+      rc=1
+      continue
+    }
+    if [[ -n ${BENCH_KERNELS_BASELINE:-} && -f $BENCH_KERNELS_BASELINE/kernels_$name.json ]]; then
+      kpy=$(gr_find_python numpy scipy) || { gr_log "compare.py needs numpy and scipy: skipped"; continue; }
+      "$kpy" "${BENCH_COMPARE:-/usr/share/benchmark/compare.py}" benchmarks \
+        "$BENCH_KERNELS_BASELINE/kernels_$name.json" "$out/kernels_$name.json" | tee "$out/compare_$name.txt"
+    fi
+  done
+  return "$rc"
 }

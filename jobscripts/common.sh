@@ -43,14 +43,14 @@ gr_cores() {
     slurm)
       nodes=${SLURM_JOB_NUM_NODES:-1}
       # SLURM_CPUS_ON_NODE counts the CPUs allocated on this node (hardware threads if hyperthreading is on).
-      echo $((${SLURM_CPUS_ON_NODE:-$(nproc)} * nodes))
+      echo $((${SLURM_CPUS_ON_NODE:-$(env -u OMP_NUM_THREADS nproc)} * nodes))
       ;;
     pbs)
       nodes=1
       [[ -n ${PBS_NODEFILE:-} && -r $PBS_NODEFILE ]] && nodes=$(sort -u "$PBS_NODEFILE" | wc -l)
-      echo $((${NCPUS:-$(nproc)} * nodes))
+      echo $((${NCPUS:-$(env -u OMP_NUM_THREADS nproc)} * nodes))
       ;;
-    *) nproc ;;
+    *) env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc ;; # nproc obeys OMP_NUM_THREADS: ignore it here
   esac
 }
 

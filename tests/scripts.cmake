@@ -1,0 +1,96 @@
+# Tests of the scripts around the code: job scripts, benchmarks against LAMMPS, plotting.
+# Included from the top CMakeLists.txt with include(tests/scripts.cmake OPTIONAL), after GRANULAR_PYTHON is set
+# and enable_testing(); paths are relative to the project root. Labels: scripts (all), lammps, slow.
+
+set(_gr_src ${PROJECT_SOURCE_DIR})
+set(_gr_out ${PROJECT_BINARY_DIR}/scripts_test)
+
+# --- shellcheck on every shell script in jobscripts/ and bench/ -----------------------------------------------
+set(GRANULAR_SHELL_SCRIPTS
+    jobscripts/common.sh
+    jobscripts/slurm/chain.sbatch
+    jobscripts/slurm/strong_scaling.sbatch
+    jobscripts/slurm/weak_scaling.sbatch
+    jobscripts/slurm/bench_regression.sbatch
+    jobscripts/pbs/chain.pbs
+    jobscripts/pbs/strong_scaling.pbs
+    jobscripts/pbs/weak_scaling.pbs
+    jobscripts/pbs/bench_regression.pbs
+    bench/vs_lammps
+    bench/lammps/check_restitution.sh)
+find_program(SHELLCHECK_EXECUTABLE shellcheck)
+if(SHELLCHECK_EXECUTABLE)
+  foreach(script ${GRANULAR_SHELL_SCRIPTS})
+    string(REPLACE "/" "." _name ${script})
+    # -x follows the `source` of jobscripts/common.sh (resolved through the SCRIPTDIR directives)
+    add_test(NAME shellcheck.${_name} COMMAND ${SHELLCHECK_EXECUTABLE} -x ${script} WORKING_DIRECTORY ${_gr_src})
+    set_tests_properties(shellcheck.${_name} PROPERTIES LABELS scripts)
+  endforeach()
+else()
+  message(STATUS "shellcheck not found: the shell-script lint tests are skipped")
+endif()
+
+# --- Python: compile, then run the plotting and scaling scripts on synthetic outputs --------------------------
+if(GRANULAR_PYTHON)
+  add_test(NAME scripts.py_compile
+           COMMAND ${GRANULAR_PYTHON} -m py_compile scripts/plot_figures.py scripts/scaling_report.py
+                   tests/make_fake_outdir.py
+           WORKING_DIRECTORY ${_gr_src})
+
+  add_test(NAME scripts.fake_outdir
+           COMMAND ${GRANULAR_PYTHON} ${_gr_src}/tests/make_fake_outdir.py ${_gr_out}/fake_run)
+  add_test(NAME scripts.plot_figures
+           COMMAND ${GRANULAR_PYTHON} ${_gr_src}/scripts/plot_figures.py ${_gr_out}/fake_run)
+  set_tests_properties(scripts.fake_outdir PROPERTIES FIXTURES_SETUP fake_run)
+  # every figure must be drawn from the complete fake folder
+  set_tests_properties(scripts.plot_figures PROPERTIES FIXTURES_REQUIRED fake_run FAIL_REGULAR_EXPRESSION "skipped")
+
+  # a folder with only report.json and series.csv: the HDF5 figures are skipped with a message, not an error
+  add_test(NAME scripts.fake_outdir_partial
+           COMMAND ${GRANULAR_PYTHON} ${_gr_src}/tests/make_fake_outdir.py ${_gr_out}/fake_partial --no-h5)
+  add_test(NAME scripts.plot_figures_partial
+           COMMAND ${GRANULAR_PYTHON} ${_gr_src}/scripts/plot_figures.py ${_gr_out}/fake_partial)
+  set_tests_properties(scripts.fake_outdir_partial PROPERTIES FIXTURES_SETUP fake_partial)
+  set_tests_properties(scripts.plot_figures_partial PROPERTIES FIXTURES_REQUIRED fake_partial
+                       PASS_REGULAR_EXPRESSION "fig1_particles: skipped.*wrote .*fig3_energy.png")
+
+  add_test(NAME scripts.fake_scaling
+           COMMAND ${GRANULAR_PYTHON} ${_gr_src}/tests/make_fake_outdir.py --scaling ${_gr_out}/fake_scaling)
+  add_test(NAME scripts.scaling_report
+           COMMAND ${GRANULAR_PYTHON} ${_gr_src}/scripts/scaling_report.py --csv ${_gr_out}/fake_scaling/strong.csv
+                   "${_gr_out}/fake_scaling/r*")
+  set_tests_properties(scripts.fake_scaling PROPERTIES FIXTURES_SETUP fake_scaling)
+  # the fake sweep loses 10% efficiency per doubling: 4 cores -> speedup 3.24, efficiency 0.81
+  set_tests_properties(scripts.scaling_report PROPERTIES FIXTURES_REQUIRED fake_scaling
+                       PASS_REGULAR_EXPRESSION "    4   1     4 .* 3\\.240  0\\.81")
+
+  set_tests_properties(scripts.py_compile scripts.fake_outdir scripts.plot_figures scripts.fake_outdir_partial
+                       scripts.plot_figures_partial scripts.fake_scaling scripts.scaling_report
+                       PROPERTIES LABELS scripts)
+else()
+  message(STATUS "no GRANULAR_PYTHON: the Python script tests are skipped")
+endif()
+
+# --- LAMMPS: the reference model's two-body restitution (a few seconds) ----------------------------------------
+find_program(LAMMPS_EXECUTABLE NAMES lmp lmp_serial lmp_mpi)
+if(LAMMPS_EXECUTABLE)
+  add_test(NAME bench.lammps_restitution COMMAND ${_gr_src}/bench/lammps/check_restitution.sh)
+  set_tests_properties(bench.lammps_restitution PROPERTIES ENVIRONMENT "LMP=${LAMMPS_EXECUTABLE}"
+                       LABELS "scripts;lammps" TIMEOUT 120)
+endif()
+
+# --- the job scripts end to end, here without a scheduler (needs the granular target) --------------------------
+if(TARGET granular)
+  # A chain of links cut by SIGUSR1 every 4 s, restarting from checkpoints, until t_end (CHAIN_DONE written).
+  add_test(NAME jobscripts.chain_local
+           COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> CHAIN_OUT=${_gr_out}/chain
+                   CHAIN_LOCAL_SECONDS=4 CHAIN_NP=2 CHAIN_THREADS=1 CHAIN_MAX_LINKS=30
+                   "CHAIN_SET=system.particles=4096 run.t_end=30 analysis.enabled=false"
+                   bash -c "rm -rf '${_gr_out}/chain' && ${_gr_src}/jobscripts/slurm/chain.sbatch && test -f '${_gr_out}/chain/CHAIN_DONE' && ls '${_gr_out}/chain/checkpoints'")
+  add_test(NAME jobscripts.strong_scaling_local
+           COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> SWEEP_OUT=${_gr_out}/strong
+                   SWEEP_PARTICLES=4096 SWEEP_STEPS=100 ${_gr_src}/jobscripts/slurm/strong_scaling.sbatch)
+  set_tests_properties(jobscripts.chain_local jobscripts.strong_scaling_local PROPERTIES
+                       LABELS "scripts;slow" TIMEOUT 600 PROCESSORS 2)
+  set_tests_properties(jobscripts.strong_scaling_local PROPERTIES PASS_REGULAR_EXPRESSION "wrote .*strong.csv")
+endif()

@@ -145,6 +145,18 @@ struct SubComm {
   }
 };
 
+// Runs f and turns an exception or a fatal assertion into a failure of this rank's test only, so that a bug
+// seen on some ranks (a sub-communicator, rank 0's file forging) cannot leave the others waiting in the next
+// collective.
+template <class F>
+void guarded(F&& f) {
+  try {
+    f();
+  } catch (const std::exception& e) {
+    ADD_FAILURE() << "unexpected exception: " << e.what();
+  }
+}
+
 std::vector<char> slurp(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
   return std::vector<char>(std::istreambuf_iterator<char>(f), {});
@@ -189,27 +201,31 @@ TEST(Checkpoint, RoundTripAcrossRankCounts) {
   const std::string path = write_checkpoint(MPI_COMM_WORLD, dir.path, p, meta, 0);
   {
     SubComm one(world_rank() == 0);
-    if (one.c != MPI_COMM_NULL) {
-      Particles q;
-      expect_meta(read_checkpoint(one.c, path, q), meta);
-      expect_block(one.c, q, n, dim, box);
-    }
+    if (one.c != MPI_COMM_NULL)
+      guarded([&] {
+        Particles q;
+        expect_meta(read_checkpoint(one.c, path, q), meta);
+        expect_block(one.c, q, n, dim, box);
+      });
   }
   {
     SubComm halves(true, world_rank() % 2);  // sizes ceil(P/2) and floor(P/2): 1 and 2 ranks on 3
-    Particles q;
-    expect_meta(read_checkpoint(halves.c, path, q), meta);
-    expect_block(halves.c, q, n, dim, box);
+    guarded([&] {
+      Particles q;
+      expect_meta(read_checkpoint(halves.c, path, q), meta);
+      expect_block(halves.c, q, n, dim, box);
+    });
   }
   {
     TempDir dir1;
     std::string path1;
     {
       SubComm one(world_rank() == 0);
-      if (one.c != MPI_COMM_NULL) {
-        Particles all = make_particles(one.c, n, dim, box);
-        path1 = write_checkpoint(one.c, dir1.path, all, meta, 0);
-      }
+      if (one.c != MPI_COMM_NULL)
+        guarded([&] {
+          Particles all = make_particles(one.c, n, dim, box);
+          path1 = write_checkpoint(one.c, dir1.path, all, meta, 0);
+        });
     }
     MPI_Barrier(MPI_COMM_WORLD);
     Particles q;
@@ -230,10 +246,11 @@ TEST(Checkpoint, FileIndependentOfRankCount) {
   std::string b;
   {
     SubComm one(world_rank() == 0);
-    if (one.c != MPI_COMM_NULL) {
-      Particles all = make_particles(one.c, n, dim, box);
-      b = write_checkpoint(one.c, dir_1.path, all, meta, 0);
-    }
+    if (one.c != MPI_COMM_NULL)
+      guarded([&] {
+        Particles all = make_particles(one.c, n, dim, box);
+        b = write_checkpoint(one.c, dir_1.path, all, meta, 0);
+      });
   }
   MPI_Barrier(MPI_COMM_WORLD);
   if (world_rank() == 0) {
@@ -395,67 +412,68 @@ TEST(Checkpoint, BadFilesAreInputErrorsOnEveryRank) {
       {dir / "badshape.h5", "/particles/velocity has shape (299 x 3), expected (300 x 3)"},
       {dir.path, "not a regular file"},
   };
-  if (world_rank() == 0) {
-    const std::vector<char> bytes = slurp(good);
-    auto put = [&](const std::string& name, const std::vector<char>& b) {
-      std::ofstream(dir / name, std::ios::binary).write(b.data(), static_cast<std::streamsize>(b.size()));
-    };
-    put("truncated.h5", std::vector<char>(bytes.begin(), bytes.begin() + bytes.size() / 2));
-    std::vector<char> rnd(4096);
-    std::mt19937 g(3);
-    for (auto& c : rnd) c = static_cast<char>(g());
-    put("random.h5", rnd);
-    put("empty.h5", {});
-    {
-      hid_t f = H5Fcreate((dir / "foreign.h5").c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
-      hsize_t dims[1] = {10};
-      hid_t sp = H5Screate_simple(1, dims, nullptr);
-      hid_t ds = H5Dcreate2(f, "data", H5T_NATIVE_DOUBLE, sp, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
-      H5Dclose(ds);
-      H5Sclose(sp);
-      H5Fclose(f);
-    }
-    for (const char* name : {"noaccel.h5", "nocreator.h5", "badshape.h5"}) {
-      put(name, bytes);
-      hid_t f = H5Fopen((dir / name).c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
-      if (std::string(name) == "noaccel.h5") H5Ldelete(f, "/particles/acceleration", H5P_DEFAULT);
-      if (std::string(name) == "nocreator.h5") H5Adelete(f, "creator");
-      if (std::string(name) == "badshape.h5") {
-        H5Ldelete(f, "/particles/velocity", H5P_DEFAULT);
-        hsize_t dims[2] = {static_cast<hsize_t>(n - 1), static_cast<hsize_t>(dim)};
-        hid_t sp = H5Screate_simple(2, dims, nullptr);
-        hid_t ds =
-            H5Dcreate2(f, "/particles/velocity", H5T_IEEE_F64LE, sp, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
+  if (world_rank() == 0)
+    guarded([&] {
+      const std::vector<char> bytes = slurp(good);
+      auto put = [&](const std::string& name, const std::vector<char>& b) {
+        std::ofstream(dir / name, std::ios::binary).write(b.data(), static_cast<std::streamsize>(b.size()));
+      };
+      put("truncated.h5", std::vector<char>(bytes.begin(), bytes.begin() + bytes.size() / 2));
+      std::vector<char> rnd(4096);
+      std::mt19937 g(3);
+      for (auto& c : rnd) c = static_cast<char>(g());
+      put("random.h5", rnd);
+      put("empty.h5", {});
+      {
+        hid_t f = H5Fcreate((dir / "foreign.h5").c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
+        hsize_t dims[1] = {10};
+        hid_t sp = H5Screate_simple(1, dims, nullptr);
+        hid_t ds = H5Dcreate2(f, "data", H5T_NATIVE_DOUBLE, sp, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
         H5Dclose(ds);
         H5Sclose(sp);
+        H5Fclose(f);
       }
-      H5Fclose(f);
-    }
-    {
-      std::vector<char> b = bytes;
-      haddr_t off = dataset_offset(good, "/particles/velocity");
-      ASSERT_NE(off, HADDR_UNDEF);
-      b[off + 8 * 100 + 3] ^= 0x10;  // one bit of one velocity component
-      put("flipped_data.h5", b);
-    }
-    put("flipped_checksum.h5", bytes);
-    put("changed_seed.h5", bytes);
-    put("newer.h5", bytes);
-    std::uint64_t c = 0;
-    {
-      hid_t f = H5Fopen(good.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-      hid_t at = H5Aopen(f, "checksum", H5P_DEFAULT);
-      H5Aread(at, H5T_NATIVE_UINT64, &c);
-      H5Aclose(at);
-      H5Fclose(f);
-    }
-    c ^= 1u << 20;
-    rewrite_int_attr(dir / "flipped_checksum.h5", "checksum", H5T_NATIVE_UINT64, &c);
-    const std::uint64_t seed = 1;
-    rewrite_int_attr(dir / "changed_seed.h5", "seed", H5T_NATIVE_UINT64, &seed);
-    const int v3 = 3;
-    rewrite_int_attr(dir / "newer.h5", "format_version", H5T_NATIVE_INT, &v3);
-  }
+      for (const char* name : {"noaccel.h5", "nocreator.h5", "badshape.h5"}) {
+        put(name, bytes);
+        hid_t f = H5Fopen((dir / name).c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+        if (std::string(name) == "noaccel.h5") H5Ldelete(f, "/particles/acceleration", H5P_DEFAULT);
+        if (std::string(name) == "nocreator.h5") H5Adelete(f, "creator");
+        if (std::string(name) == "badshape.h5") {
+          H5Ldelete(f, "/particles/velocity", H5P_DEFAULT);
+          hsize_t dims[2] = {static_cast<hsize_t>(n - 1), static_cast<hsize_t>(dim)};
+          hid_t sp = H5Screate_simple(2, dims, nullptr);
+          hid_t ds =
+              H5Dcreate2(f, "/particles/velocity", H5T_IEEE_F64LE, sp, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
+          H5Dclose(ds);
+          H5Sclose(sp);
+        }
+        H5Fclose(f);
+      }
+      {
+        std::vector<char> b = bytes;
+        haddr_t off = dataset_offset(good, "/particles/velocity");
+        ASSERT_NE(off, HADDR_UNDEF);
+        b[off + 8 * 100 + 3] ^= 0x10;  // one bit of one velocity component
+        put("flipped_data.h5", b);
+      }
+      put("flipped_checksum.h5", bytes);
+      put("changed_seed.h5", bytes);
+      put("newer.h5", bytes);
+      std::uint64_t c = 0;
+      {
+        hid_t f = H5Fopen(good.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+        hid_t at = H5Aopen(f, "checksum", H5P_DEFAULT);
+        H5Aread(at, H5T_NATIVE_UINT64, &c);
+        H5Aclose(at);
+        H5Fclose(f);
+      }
+      c ^= 1u << 20;
+      rewrite_int_attr(dir / "flipped_checksum.h5", "checksum", H5T_NATIVE_UINT64, &c);
+      const std::uint64_t seed = 1;
+      rewrite_int_attr(dir / "changed_seed.h5", "seed", H5T_NATIVE_UINT64, &seed);
+      const int v3 = 3;
+      rewrite_int_attr(dir / "newer.h5", "format_version", H5T_NATIVE_INT, &v3);
+    });
   MPI_Barrier(MPI_COMM_WORLD);
   for (const Case& c : cases) {
     std::string msg;
@@ -543,4 +561,24 @@ TEST(Checkpoint, SnapshotOfSubBox) {
   EXPECT_NE(xml.find("NumberOfElements=\"" + std::to_string(inside.size()) + "\""), std::string::npos);
   EXPECT_NE(xml.find("snap.h5:/position"), std::string::npos);
   EXPECT_NE(xml.find("snap.h5:/velocity"), std::string::npos);
+}
+
+// A directory that cannot be made is an IOError on every rank, and leaves nothing behind.
+TEST(Checkpoint, UnwritableDirectoryIsIOError) {
+  TempDir dir;
+  if (world_rank() == 0) std::ofstream(dir / "plainfile") << "x";
+  MPI_Barrier(MPI_COMM_WORLD);
+  Particles p = make_particles(MPI_COMM_WORLD, 20, 3, 1.0);
+  try {
+    write_checkpoint(MPI_COMM_WORLD, dir / "plainfile", p, make_meta(1, 20, 3), 1);
+    ADD_FAILURE() << "writing under a regular file succeeded";
+  } catch (const IOError& e) {
+    EXPECT_NE(std::string(e.what()).find("cannot create directory"), std::string::npos) << e.what();
+  }
+  try {
+    write_checkpoint(MPI_COMM_WORLD, dir / "plainfile/sub", p, make_meta(1, 20, 3), 1);
+    ADD_FAILURE() << "writing under a regular file succeeded";
+  } catch (const IOError& e) {
+    EXPECT_EQ(e.code, kExitIO);
+  }
 }

@@ -1,1 +1,21 @@
 find_package(benchmark 1.5 REQUIRED)
+
+# Google Benchmark kernels: they link granular_core, the same code the app runs. MPI is initialised in the
+# benchmark's own main (the checkpoint and spectrum benchmarks are collective, on MPI_COMM_SELF).
+add_executable(granular_bench bench_kernels.cpp)
+target_link_libraries(granular_bench PRIVATE granular_core benchmark::benchmark)
+
+if(GRANULAR_BUILD_TESTS)
+  # tests/ sets GRANULAR_MPI_ENV in its own scope; the same value here when it is not visible.
+  if(NOT DEFINED GRANULAR_MPI_ENV)
+    set(GRANULAR_MPI_ENV "OMPI_ALLOW_RUN_AS_ROOT=1;OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1;OMPI_MCA_rmaps_base_oversubscribe=1;OMPI_MCA_btl_vader_single_copy_mechanism=none")
+  endif()
+  # Smoke test: every benchmark, a few iterations each on small sizes (--granular_size=small: 4096 particles,
+  # small arrays and grids), so the set-up code and the bitwise check of the general contact kernel against the
+  # specialized ones run in CI. 1.7.1 takes --benchmark_min_time as plain seconds.
+  add_test(NAME bench_smoke
+           COMMAND ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} 1 $<TARGET_FILE:granular_bench>
+                   --benchmark_min_time=0.01 --granular_size=small)
+  set_tests_properties(bench_smoke PROPERTIES ENVIRONMENT "${GRANULAR_MPI_ENV};OMP_NUM_THREADS=1" PROCESSORS 1
+                       TIMEOUT 600 LABELS bench)
+endif()

@@ -100,6 +100,7 @@ endif()
 include(cmake/analysis.cmake OPTIONAL)
 include(cmake/checkpoint.cmake OPTIONAL)
 include(cmake/engine_tests.cmake OPTIONAL)
+include(tests/scripts.cmake OPTIONAL)
 
 if(GRANULAR_BUILD_BENCH)
   add_subdirectory(bench)

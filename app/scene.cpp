@@ -263,6 +263,14 @@ void apply_set(const std::string& set, Values& vals, std::set<std::string>& give
   }
   vals[key] = convert("--set", *k, *t.get("v"));
   given.insert(key);
+  // --set overrides the file: a restitution replaces the file's dampings and a damping the file's restitution
+  if (key == "contact.restitution") {
+    given.erase("contact.normal_damping");
+    given.erase("contact.tangential_damping");
+  } else if (key == "contact.normal_damping" || key == "contact.tangential_damping") {
+    vals["contact.restitution"].f = -1.0;
+    given.erase("contact.restitution");
+  }
 }
 
 Scene resolve(const std::string& src, Values& vals, const std::set<std::string>& given) {
@@ -280,10 +288,14 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   const double N = static_cast<double>(sc.particles);
   const double vol1 = sc.dim == 3 ? 4.0 / 3.0 * kPi * sc.R * sc.R * sc.R : kPi * sc.R * sc.R;
   if (F("system.box") > 0) {
-    if (given.count("system.volume_fraction"))
-      fail(src, "system.box", "and system.volume_fraction were both given: give one of them");
     sc.L = F("system.box");
     sc.alpha = N * vol1 / std::pow(sc.L, sc.dim);
+    // both given: only when they agree (a resolved scene carries both; the box is then the exact one)
+    if (given.count("system.volume_fraction") &&
+        std::fabs(F("system.volume_fraction") - sc.alpha) > 1e-12 * sc.alpha)
+      fail(src, "system.box", "= " + fmt_num(sc.L) + " and system.volume_fraction = " +
+                                  fmt_num(F("system.volume_fraction")) + " disagree (the box gives " +
+                                  fmt_num(sc.alpha) + "): give one of them");
     if (!(sc.alpha < (sc.dim == 3 ? 0.74 : 0.9069)))
       fail(src, "system.box", "= " + fmt_num(sc.L) + " is too small for " + std::to_string(sc.particles) +
                                   " particles (volume fraction " + fmt_num(sc.alpha) + ")");

@@ -585,6 +585,12 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
     // Enskog/Haff prediction from the temperature at the window start
     const double Ts = 2.0 * fit.E_s / (sc_.dim * static_cast<double>(sc_.particles));
     fj["t_c_haff"] = haff_t0(sc_, Ts);  // t0 of T = T_s / (1 + t/t0)^2: the t_c a beta = 2 fit should find
+    const CoolingFit f2 = fit_cooling(series_t_, series_E_, t_lo, t_hi, 2.0);
+    if (f2.ok) {
+      fj["t_c_beta2"] = f2.t_c;
+      fj["t_c_beta2_stderr"] = f2.t_c_stderr;
+      fj["t_c_haff_beta2"] = haff_t0(sc_, 2.0 * f2.E_s / (sc_.dim * static_cast<double>(sc_.particles)));
+    }
   }
   r["fit"] = fj;
   // growth laws of the paper's measurements

@@ -10,3 +10,8 @@ if(GRANULAR_BUILD_TESTS)
     granular_mpi_test(test_engine ${np} ${nt})
   endforeach()
 endif()
+
+if(GRANULAR_BUILD_TESTS)
+  granular_gtest(test_haff tests/test_haff.cpp)
+  granular_mpi_test(test_haff 2 1)
+endif()

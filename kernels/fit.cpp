@@ -51,7 +51,9 @@ bool invert3(const double A[3][3], double inv[3][3]) {
 
 }  // namespace
 
-CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& E, double t_lo, double t_hi) {
+CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& E, double t_lo, double t_hi,
+                       double fixed_beta) {
+  const bool fix = std::isfinite(fixed_beta);
   CoolingFit f;
   std::vector<double> ts, ys;
   for (std::size_t i = 0; i < t.size() && i < E.size(); ++i)
@@ -66,9 +68,9 @@ CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& 
   f.t_lo = t_s;
   f.t_hi = ts.back();
   // start: beta = 2, t_c from the half-life of E between the window ends
-  double p[3] = {ys.front(), 2.0, std::log(std::max(1e-12, (ts.back() - t_s) / 4.0))};
+  double p[3] = {ys.front(), fix ? fixed_beta : 2.0, std::log(std::max(1e-12, (ts.back() - t_s) / 4.0))};
   {
-    const double ratio = std::exp((ys.front() - ys.back()) / 2.0);  // (1 + T/t_c) for beta = 2
+    const double ratio = std::exp((ys.front() - ys.back()) / p[1]);  // (1 + T/t_c) for the starting beta
     if (ratio > 1.0 + 1e-9) p[2] = std::log((ts.back() - t_s) / (ratio - 1.0));
   }
   auto residuals = [&](const double q[3], std::vector<double>& r) {
@@ -92,12 +94,14 @@ CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& 
     const double tc = std::exp(p[2]);
     for (int i = 0; i < n; ++i) {
       const double u = (ts[i] - t_s) / tc;
-      const double J[3] = {1.0, -std::log1p(u), p[1] * u / (1.0 + u)};  // d model / d (lnE_s, beta, ln t_c)
+      // d model / d (lnE_s, beta, ln t_c); a fixed beta has no column
+      const double J[3] = {1.0, fix ? 0.0 : -std::log1p(u), p[1] * u / (1.0 + u)};
       for (int a = 0; a < 3; ++a) {
         g[a] += J[a] * r[i];
         for (int b = 0; b < 3; ++b) JTJ[a][b] += J[a] * J[b];
       }
     }
+    if (fix) JTJ[1][1] = 1.0;  // decouples the held parameter: its step is 0, the other covariances unchanged
     bool improved = false;
     for (int tries = 0; tries < 20 && !improved; ++tries) {
       double A[3][3], step[3], gg[3] = {g[0], g[1], g[2]};
@@ -126,12 +130,13 @@ CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& 
   }
   double cov[3][3];
   if (!invert3(JTJ, cov)) return f;
-  const double s2 = n > 3 ? ss / (n - 3) : 0.0;
+  const int free_params = fix ? 2 : 3;
+  const double s2 = n > free_params ? ss / (n - free_params) : 0.0;
   f.ok = true;
   f.E_s = std::exp(p[0]);
   f.beta = p[1];
   f.t_c = std::exp(p[2]);
-  f.beta_stderr = std::sqrt(std::max(0.0, s2 * cov[1][1]));
+  f.beta_stderr = fix ? 0.0 : std::sqrt(std::max(0.0, s2 * cov[1][1]));
   f.t_c_stderr = f.t_c * std::sqrt(std::max(0.0, s2 * cov[2][2]));
   f.rms_log_residual = std::sqrt(ss / n);
   return f;

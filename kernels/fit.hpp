@@ -1,5 +1,6 @@
 // Nonlinear least squares for the cooling law E(t) = E_s / (1 + (t - t_s)/t_c)^beta over a window [t_s, t_e].
 #pragma once
+#include <cmath>
 #include <vector>
 
 namespace granular {
@@ -17,6 +18,8 @@ struct CoolingFit {
 // Fits ln E = ln E_s - beta ln(1 + (t - t_s)/t_c) (Levenberg-Marquardt, t_c kept positive through ln t_c) to the
 // samples with t_lo <= t <= t_hi, t_s = t_lo. Standard errors from the residual variance times (J^T J)^-1.
 // Needs at least 5 points with positive E; returns ok = false otherwise.
-CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& E, double t_lo, double t_hi);
+// With fixed_beta finite, beta is held at that value and only E_s and t_c are fitted (Haff's law: beta = 2).
+CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& E, double t_lo, double t_hi,
+                       double fixed_beta = NAN);
 
 }  // namespace granular

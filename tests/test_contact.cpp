@@ -4,7 +4,10 @@
 #include <algorithm>
 #include <cmath>
 
+#include "kernels/cells.hpp"
 #include "kernels/contact.hpp"
+#include "kernels/fit.hpp"
+#include "kernels/rng.hpp"
 #include "kernels/integrate.hpp"
 #include "kernels/restitution.hpp"
 
@@ -144,4 +147,95 @@ TEST(Stability, LimitOfTheDampedOscillator) {
     if (f < 1) EXPECT_LT(peak, 10.0);
     else EXPECT_GT(peak, 1e5);
   }
+}
+
+// The neighbour lists hold exactly the pairs closer than the list cutoff (minimum image), each list sorted by id:
+// cell sort + one-rank periodic ghost layers (copies of the last and first layer, as Slab makes them) against a
+// brute-force O(N^2) search, in 3D and 2D, on a box with just 3 cells per side (the smallest allowed).
+TEST(Neighbors, ListsMatchBruteForce) {
+  for (int dim : {3, 2}) {
+    for (double L : {7.9, 23.0}) {
+      const double rl = 2.6;
+      CellGrid g = make_grid(dim, L, rl);
+      ASSERT_GE(g.nc[0], 3);
+      Particles p;
+      p.dim = dim;
+      const std::size_t n = dim == 3 ? 400 : 300;
+      p.reserve_total(3 * n);
+      p.nlocal = n;
+      CounterRng rng(5, static_cast<std::uint64_t>(L * 10), dim);
+      for (std::size_t i = 0; i < n; ++i) {
+        p.id[i] = 1000 - i;  // ids not in index order
+        for (int k = 0; k < dim; ++k) {
+          p.x[k][i] = L * rng.uniform(i * 3 + k);
+          p.v[k][i] = p.a[k][i] = 0;
+        }
+      }
+      std::vector<std::size_t> order;
+      std::vector<double> scratch;
+      sort_owned_by_cell(p, g, order, scratch);
+      // ghosts: layer 0 = copies of the last layer, layer nl+1 = copies of the first (what Slab sends to itself)
+      std::vector<std::size_t> left, right;
+      for (std::size_t i = 0; i < n; ++i) {
+        if (g.global_layer(p.x[0][i]) == g.nc[0] - 1) left.push_back(i);
+        if (g.global_layer(p.x[0][i]) == 0) right.push_back(i);
+      }
+      std::size_t at = n;
+      for (auto src : {&left, &right})
+        for (std::size_t i : *src) {
+          p.id[at] = p.id[i];
+          for (int k = 0; k < dim; ++k) p.x[k][at] = p.x[k][i];
+          ++at;
+        }
+      p.nghost = at - n;
+      NeighborLists nl;
+      index_cells(p, g, left.size(), nl);
+      build_neighbor_lists(p, g, rl, nl);
+      std::size_t pairs = 0;
+      for (std::size_t i = 0; i < n; ++i) {
+        std::vector<std::uint64_t> got, want;
+        for (std::uint32_t q = nl.offset[i]; q < nl.offset[i + 1]; ++q) got.push_back(p.id[nl.index[q]]);
+        for (std::size_t j = 0; j < n; ++j) {
+          if (j == i) continue;
+          double r2 = 0;
+          for (int k = 0; k < dim; ++k) {
+            const double d = min_image(p.x[k][i] - p.x[k][j], L, 0.5 * L);
+            r2 += d * d;
+          }
+          if (r2 < rl * rl) want.push_back(p.id[j]);
+        }
+        std::sort(want.begin(), want.end());
+        EXPECT_EQ(got, want) << "dim " << dim << " L " << L << " particle " << i;
+        pairs += want.size();
+      }
+      EXPECT_GT(pairs, n / 4);  // the test means something only with many pairs
+    }
+  }
+}
+
+// The cooling fit recovers known parameters from a synthetic law with 1% multiplicative noise, and its error bars
+// cover the truth (3 stderr); with beta held at 2 it recovers t_c of a beta = 2 law.
+TEST(Fit, CoolingLawRecovered) {
+  CounterRng rng(11, 0, 0);
+  for (double beta : {2.0, 1.4}) {
+    std::vector<double> t, E;
+    for (int i = 0; i <= 120; ++i) {
+      const double ti = 5.0 + i * 2.0;
+      t.push_back(ti);
+      E.push_back(1000.0 / std::pow(1.0 + (ti - 5.0) / 30.0, beta) * (1.0 + 0.01 * rng.normal(i)));
+    }
+    const CoolingFit f = fit_cooling(t, E, 5.0, 250.0);
+    ASSERT_TRUE(f.ok);
+    EXPECT_LT(std::fabs(f.beta - beta), 3 * f.beta_stderr + 1e-9) << f.beta << " +- " << f.beta_stderr;
+    EXPECT_LT(std::fabs(f.t_c - 30.0), 3 * f.t_c_stderr + 1e-9) << f.t_c << " +- " << f.t_c_stderr;
+    EXPECT_LT(f.beta_stderr, 0.05);
+    if (beta == 2.0) {
+      const CoolingFit g = fit_cooling(t, E, 5.0, 250.0, 2.0);
+      ASSERT_TRUE(g.ok);
+      EXPECT_EQ(g.beta, 2.0);
+      EXPECT_LT(std::fabs(g.t_c - 30.0), 3 * g.t_c_stderr + 1e-9);
+    }
+  }
+  // too few points: no fit
+  EXPECT_FALSE(fit_cooling({1, 2, 3}, {3, 2, 1}, 0, 10).ok);
 }

@@ -296,7 +296,8 @@ void transfer_rows(MPI_Comm comm, hid_t dset, hid_t mem_type, int cols, std::int
   collectively(comm, [&] { stage.resize(std::min(n, per_round) * cols + 1); });
   Hid dxpl(ck.id(H5Pcreate(H5P_DATASET_XFER), "H5Pcreate(transfer)"), H5Pclose);
   ck.ok(H5Pset_dxpl_mpio(dxpl.get(), H5FD_MPIO_COLLECTIVE), "H5Pset_dxpl_mpio");
-  for (long long r = 0; r < std::max(rounds, 1LL); ++r) {
+  // No rows anywhere: an empty contiguous dataset has no storage, and HDF5 refuses even an empty transfer to it.
+  for (long long r = 0; r < rounds; ++r) {
     collectively(comm, [&] {
       const std::size_t b = std::min(n, static_cast<std::size_t>(r) * per_round);
       const std::size_t e = std::min(n, b + per_round);
@@ -474,7 +475,7 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
   const bool inject_failure = test_write_failure_requested();
   try {
     collectively(comm, [&] {
-      if (rank == 0) {
+      if (rank == 0 && !dir.empty()) {  // "" is the working directory
         std::error_code ec;
         fs::create_directories(dir, ec);
         if (ec) ck.fail("cannot create directory " + dir + ": " + ec.message());

@@ -175,7 +175,7 @@ TEST(Checkpoint, RoundTripSameRanks) {
   TempDir dir;
   Particles q;  // reused: read must replace whatever it held (other dimension, other size)
   for (int dim : {3, 2})
-    for (std::int64_t n : {std::int64_t{1001}, std::int64_t{2}, std::int64_t{1500}}) {
+    for (std::int64_t n : {std::int64_t{1001}, std::int64_t{2}, std::int64_t{1500}, std::int64_t{0}}) {
       const double box = 12.345678901234567;
       Particles p = make_particles(MPI_COMM_WORLD, n, dim, box);
       const Particles before = p;
@@ -513,6 +513,7 @@ TEST(Checkpoint, SnapshotOfSubBox) {
   const std::string path = dir / "snap.h5";
   write_snapshot(MPI_COMM_WORLD, path, p, lo, hi, 1.5);
   write_snapshot(MPI_COMM_WORLD, dir / "all.h5", p, nullptr, nullptr, 1.5);
+  write_snapshot(MPI_COMM_WORLD, dir / "none.h5", p, lo, lo, 1.5);  // an empty box
   MPI_Barrier(MPI_COMM_WORLD);
   if (world_rank() != 0) return;
   std::vector<std::uint64_t> inside;
@@ -555,6 +556,7 @@ TEST(Checkpoint, SnapshotOfSubBox) {
   };
   check(path, inside.size());
   check(dir / "all.h5", static_cast<std::size_t>(n));
+  check(dir / "none.h5", 0);
   std::ifstream x(path + ".xdmf");
   std::string xml((std::istreambuf_iterator<char>(x)), {});
   EXPECT_NE(xml.find("Polyvertex"), std::string::npos);

@@ -39,11 +39,12 @@ struct CheckpointMeta {
   double box = 0;
   std::int64_t particles = 0;
   std::string scene_toml;  // the resolved scene text
-  std::uint64_t seed =
-      0;  // RNG state: the RNG is counter-based on (seed, particle id), so the seed is the whole state
+  // RNG state: the RNG is counter-based on (seed, particle id), so the seed is the whole state
+  std::uint64_t seed = 0;
   std::int64_t rebuilds = 0;  // neighbour rebuild count so far (diagnostic)
-  int format_version =
-      kCheckpointFormatVersion;  // written; on read a newer version than the code's is refused
+  // Written as this build's kCheckpointFormatVersion, whatever is passed; on read, the file's (a version
+  // newer than the build's is refused).
+  int format_version = kCheckpointFormatVersion;
 };
 
 // Collective. Writes <dir>/checkpoint_<step, 10 digits>.h5 atomically: the data go to <final>.tmp in the same
@@ -62,7 +63,8 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
 // id order (nlocal set, nghost 0, p.dim = meta.dim) with id, x, v and a filled for k < dim, and returns the
 // meta. Any problem throws InputError with the same one-line message on every rank, "checkpoint <path>:
 // <problem>", e.g. "no such file", "not an HDF5 file", "truncated (...)", "not a granular checkpoint (no
-// /particles/id)", "checksum mismatch (...)", "format version 3 is newer than this build's 1".
+// /particles/id)", "checksum mismatch (...)", "format version 3 is newer than this build's 1". p's buffers
+// are reused when large enough; after an error its content is unspecified.
 CheckpointMeta read_checkpoint(MPI_Comm comm, const std::string& path, Particles& p);
 
 // The newest checkpoint_<step>.h5 in dir by the step in its name ("" if none or no such dir); temporaries and

@@ -1,6 +1,7 @@
 #include "app/scene.hpp"
 
 #include <cmath>
+#include <cstdlib>
 #include <fstream>
 #include <map>
 #include <sstream>
@@ -116,11 +117,16 @@ const char* type_name(T t) {
   return "?";
 }
 
+// Shortest of 15-17 significant digits that reads back as the same double (exact in the resolved scene, short
+// in messages).
 std::string fmt_num(double x) {
-  std::ostringstream o;
-  o.precision(17);
-  o << x;
-  return o.str();
+  for (int prec = 15; prec <= 17; ++prec) {
+    std::ostringstream o;
+    o.precision(prec);
+    o << x;
+    if (prec == 17 || std::strtod(o.str().c_str(), nullptr) == x) return o.str();
+  }
+  return "";
 }
 
 [[noreturn]] void fail(const std::string& src, const std::string& key, const std::string& rule) {

@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# A run stopped by SIGUSR1 (what Slurm's --signal sends) checkpoints and exits 0; continued from that checkpoint on
+# another decomposition it ends bitwise where an unbroken run ends. A run stopped by its wall-time budget does
+# the same. Usage: tests/signal_restart.sh path/to/granular
+set -uo pipefail
+bin=$1
+here=$(cd "$(dirname "$0")" && pwd)
+mpirun=("$here/../scripts/mpirun")
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+scene=(--set system.particles=4000 --set system.volume_fraction=0.1 --set run.steps=30000 --set analysis.samples=12)
+hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json"; }
+field() { sed -n "s/.*\"$2\": \"\{0,1\}\([^\",]*\)\"\{0,1\},\{0,1\}$/\1/p" "$1/report.json" | head -n 1; }
+fail=0
+check() {
+  if eval "$2"; then echo "ok: $1"; else echo "FAIL: $1"; fail=1; fi
+}
+
+OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --quiet --out "$tmp/full" || fail=1
+full=$(hash_of "$tmp/full")
+
+# stopped by a signal after a few seconds, on 2 ranks x 1 thread
+OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --quiet --out "$tmp/sig" &
+pid=$!
+sleep 3
+kill -USR1 "$pid"
+wait "$pid"
+rc=$?
+check "signal stop exits 0 (got $rc)" "[[ $rc -eq 0 ]]"
+check "signal stop says so in the report" "[[ \$(field '$tmp/sig' stop_reason) == signal ]]"
+ck=$(ls "$tmp"/sig/checkpoints/checkpoint_*.h5 2>/dev/null | tail -n 1)
+check "a checkpoint was written" "[[ -n '$ck' ]]"
+steps_at_stop=$(field "$tmp/sig" steps_this_run)
+check "stopped before the end (step $steps_at_stop)" "[[ ${steps_at_stop:-30000} -lt 30000 ]]"
+# continue on 3 ranks x 2 threads
+OMP_NUM_THREADS=2 "${mpirun[@]}" -np 3 "$bin" run --restart "$tmp/sig/checkpoints" --quiet --out "$tmp/sig" || fail=1
+check "restart on 3x2 ends bitwise where the unbroken 2x1 run ends" "[[ '$(hash_of "$tmp/sig")' == '$full' && -n '$full' ]]"
+
+# stopped by its wall-time budget, continued on 1 rank
+OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --set output.walltime=3 --quiet --out "$tmp/wall"
+rc=$?
+check "wall-time stop exits 0 (got $rc)" "[[ $rc -eq 0 && \$(field '$tmp/wall' stop_reason) == walltime ]]"
+OMP_NUM_THREADS=1 "$bin" run --restart "$tmp/wall/checkpoints" --quiet --out "$tmp/wall" || fail=1
+check "restart on 1x1 ends bitwise where the unbroken run ends" "[[ '$(hash_of "$tmp/wall")' == '$full' ]]"
+rows=$(($(wc -l <"$tmp/wall/series.csv") - 1))
+full_rows=$(($(wc -l <"$tmp/full/series.csv") - 1))
+check "the continued series.csv has the unbroken run's rows ($rows vs $full_rows)" "[[ $rows -eq $full_rows ]]"
+[[ $fail -eq 0 ]] && echo "signal_restart: 8 passed, 0 failed" || echo "signal_restart: failed"
+exit $fail

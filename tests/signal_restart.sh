@@ -37,7 +37,7 @@ OMP_NUM_THREADS=2 "${mpirun[@]}" -np 3 "$bin" run --restart "$tmp/sig/checkpoint
 check "restart on 3x2 ends bitwise where the unbroken 2x1 run ends" "[[ '$(hash_of "$tmp/sig")' == '$full' && -n '$full' ]]"
 
 # stopped by its wall-time budget, continued on 1 rank
-OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --set output.walltime=3 --quiet --out "$tmp/wall"
+OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --set output.walltime=1 --quiet --out "$tmp/wall"
 rc=$?
 check "wall-time stop exits 0 (got $rc)" "[[ $rc -eq 0 && \$(field '$tmp/wall' stop_reason) == walltime ]]"
 OMP_NUM_THREADS=1 "$bin" run --restart "$tmp/wall/checkpoints" --quiet --out "$tmp/wall" || fail=1

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fmt/core.h>
 #include <memory>
@@ -156,6 +157,11 @@ class Engine {
   std::string out_;
   bool restarted_ = false;
   std::string restart_note_;
+  // GRANULAR_TEST_SIGNAL_AT_STEP: rank 0 behaves as if SIGUSR1 arrived at that step (deterministic signal tests)
+  std::int64_t test_signal_step_ = [] {
+    const char* e = std::getenv("GRANULAR_TEST_SIGNAL_AT_STEP");
+    return e ? std::atoll(e) : -1LL;
+  }();
 };
 
 void Engine::init_lattice() {
@@ -421,6 +427,7 @@ int Engine::loop() {
   while (step < sc_.steps) {
     const DriftStats ds = integrate_first<D>();
     ++step;
+    if (step == test_signal_step_ && rank_ == 0) g_signal = SIGUSR1;  // test hook: a signal at a known step
     // One Allreduce (MAX) per step decides everything collective: rebuild, blow-up, signals, wall clock.
     double loc[7] = {ds.since2, ds.step2, ds.finite ? 0.0 : 1.0, g_signal ? 1.0 : 0.0, 0.0, 0.0, fstats_.max_overlap};
     if (rank_ == 0) {

@@ -15,7 +15,8 @@ printf 'this is not HDF5\n' >"$tmp/not.h5"
 # a real checkpoint for the restart cases
 OMP_NUM_THREADS=1 "$bin" run "$tmp/ok.toml" --quiet --set analysis.enabled=false >/dev/null 2>&1 ||
   { echo "could not make the reference checkpoint"; exit 1; }
-ckpt=$(ls "$tmp"/ok/checkpoints/checkpoint_*.h5 | head -n 1)
+cks=("$tmp"/ok/checkpoints/checkpoint_*.h5)
+ckpt=${cks[0]}
 head -c 2000 "$ckpt" >"$tmp/truncated.h5"
 
 # ranks | expected exit | message pattern (grep -E) | arguments...

@@ -10,6 +10,7 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 scene=(--set system.particles=4000 --set system.volume_fraction=0.1 --set run.steps=30000 --set analysis.samples=12)
 hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json"; }
+# shellcheck disable=SC2317  # called through eval in check
 field() { sed -n "s/.*\"$2\": \"\{0,1\}\([^\",]*\)\"\{0,1\},\{0,1\}$/\1/p" "$1/report.json" | head -n 1; }
 fail=0
 check() {
@@ -19,19 +20,24 @@ check() {
 OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --quiet --out "$tmp/full" || fail=1
 full=$(hash_of "$tmp/full")
 
-# stopped by a signal after a few seconds, on 2 ranks x 1 thread
-OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --quiet --out "$tmp/sig" &
+# a real SIGUSR1 from outside, once the run is under way: checkpoint, exit 0, say so
+OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --set run.steps=10000000 --quiet --out "$tmp/kill" &
 pid=$!
-sleep 3
+for _ in $(seq 600); do
+  [[ -f $tmp/kill/series.csv && $(wc -l <"$tmp/kill/series.csv") -ge 4 ]] && break
+  sleep 0.1
+done
 kill -USR1 "$pid"
 wait "$pid"
 rc=$?
-check "signal stop exits 0 (got $rc)" "[[ $rc -eq 0 ]]"
-check "signal stop says so in the report" "[[ \$(field '$tmp/sig' stop_reason) == signal ]]"
-ck=$(ls "$tmp"/sig/checkpoints/checkpoint_*.h5 2>/dev/null | tail -n 1)
-check "a checkpoint was written" "[[ -n '$ck' ]]"
-steps_at_stop=$(field "$tmp/sig" steps_this_run)
-check "stopped before the end (step $steps_at_stop)" "[[ ${steps_at_stop:-30000} -lt 30000 ]]"
+check "SIGUSR1 stop exits 0 (got $rc)" "[[ $rc -eq 0 && \$(field '$tmp/kill' stop_reason) == signal ]]"
+check "a checkpoint was written on the signal" "ls '$tmp'/kill/checkpoints/checkpoint_*.h5 >/dev/null 2>&1"
+
+# the same stop at a known step (test hook: rank 0 sees the signal at step 12345), on 2 ranks x 1 thread
+GRANULAR_TEST_SIGNAL_AT_STEP=12345 OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --quiet --out "$tmp/sig"
+rc=$?
+check "signal stop exits 0 (got $rc)" "[[ $rc -eq 0 && \$(field '$tmp/sig' stop_reason) == signal ]]"
+check "stopped at the signal's step" "[[ \$(field '$tmp/sig' steps_this_run) -eq 12345 && -f '$tmp'/sig/checkpoints/checkpoint_0000012345.h5 ]]"
 # continue on 3 ranks x 2 threads
 OMP_NUM_THREADS=2 "${mpirun[@]}" -np 3 "$bin" run --restart "$tmp/sig/checkpoints" --quiet --out "$tmp/sig" || fail=1
 check "restart on 3x2 ends bitwise where the unbroken 2x1 run ends" "[[ '$(hash_of "$tmp/sig")' == '$full' && -n '$full' ]]"
@@ -40,10 +46,11 @@ check "restart on 3x2 ends bitwise where the unbroken 2x1 run ends" "[[ '$(hash_
 OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --set output.walltime=1 --quiet --out "$tmp/wall"
 rc=$?
 check "wall-time stop exits 0 (got $rc)" "[[ $rc -eq 0 && \$(field '$tmp/wall' stop_reason) == walltime ]]"
-OMP_NUM_THREADS=1 "$bin" run --restart "$tmp/wall/checkpoints" --quiet --out "$tmp/wall" || fail=1
+# the budget is an output setting carried by the checkpoint's scene: lift it for the last link
+OMP_NUM_THREADS=1 "$bin" run --restart "$tmp/wall/checkpoints" --set output.walltime=0 --quiet --out "$tmp/wall" || fail=1
 check "restart on 1x1 ends bitwise where the unbroken run ends" "[[ '$(hash_of "$tmp/wall")' == '$full' ]]"
 rows=$(($(wc -l <"$tmp/wall/series.csv") - 1))
 full_rows=$(($(wc -l <"$tmp/full/series.csv") - 1))
 check "the continued series.csv has the unbroken run's rows ($rows vs $full_rows)" "[[ $rows -eq $full_rows ]]"
-[[ $fail -eq 0 ]] && echo "signal_restart: 8 passed, 0 failed" || echo "signal_restart: failed"
+[[ $fail -eq 0 ]] && echo "signal_restart: 9 passed, 0 failed" || echo "signal_restart: failed"
 exit $fail

@@ -10,9 +10,6 @@ function(granular_gtest name)
 endfunction()
 
 # Runs a test binary (or any command) under mpiexec with RANKS ranks and THREADS OpenMP threads each.
-# Oversubscribed test runs (more ranks x threads than the 2 cores): yield instead of busy-waiting, or a 3x2 run
-# is a hundred times slower (measured: 159 s against 1.9 s for the same test).
-set(GRANULAR_MPI_ENV "OMPI_ALLOW_RUN_AS_ROOT=1;OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1;OMPI_MCA_rmaps_base_oversubscribe=1;OMPI_MCA_btl_vader_single_copy_mechanism=none;OMPI_MCA_mpi_yield_when_idle=1;OMP_WAIT_POLICY=PASSIVE")
 function(granular_mpi_test target ranks threads)
   add_test(NAME ${target}.np${ranks}.t${threads}
            COMMAND ${MPIEXEC_EXECUTABLE} --oversubscribe ${MPIEXEC_NUMPROC_FLAG} ${ranks} $<TARGET_FILE:${target}>)

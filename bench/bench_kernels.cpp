@@ -192,8 +192,7 @@ void set_rates(benchmark::State& st, double particles_per_iter, double bytes_per
   const double it = static_cast<double>(st.iterations());
   st.counters["particles/s"] = benchmark::Counter(particles_per_iter * it, benchmark::Counter::kIsRate);
   if (bytes_per_iter > 0)
-    st.counters["bytes/s"] =
-        benchmark::Counter(bytes_per_iter * it, benchmark::Counter::kIsRate, benchmark::Counter::kIs1024);
+    st.counters["bytes/s"] = benchmark::Counter(bytes_per_iter * it, benchmark::Counter::kIsRate);  // 1e9 = G
   st.counters["threads"] = omp_get_max_threads();
 }
 
@@ -230,13 +229,20 @@ struct StreamArrays {
 };
 std::size_t stream_elements() { return g_small ? (std::size_t{1} << 20) : (std::size_t{1} << 25); }
 
+// Best triad bandwidth seen in this process (B/s): BM_StreamTriad's passes and triad_bandwidth()'s own.
+double g_best_triad = 0;
+
 void BM_StreamTriad(benchmark::State& st) {
   StreamArrays s(static_cast<std::size_t>(st.range(0)));
+  const double bytes = 24.0 * static_cast<double>(s.n);
   for (auto _ : st) {
+    const auto t0 = Clock::now();
     s.triad(3.0);
     benchmark::ClobberMemory();
+    g_best_triad = std::max(g_best_triad, bytes / seconds_since(t0));
   }
-  set_rates(st, 0, 24.0 * static_cast<double>(s.n));
+  set_rates(st, 0, bytes);
+  st.counters["best_GBps"] = g_best_triad * 1e-9;
 }
 void BM_StreamCopy(benchmark::State& st) {
   StreamArrays s(static_cast<std::size_t>(st.range(0)));
@@ -247,23 +253,23 @@ void BM_StreamCopy(benchmark::State& st) {
   set_rates(st, 0, 16.0 * static_cast<double>(s.n));
 }
 
-// The bandwidth the floor divides by: best of 10 triads on the BM_StreamTriad arrays, measured in this process
-// (once, the first time a step benchmark asks), so the floor and the step come from the same run and machine
-// state. Best-of, as STREAM reports, because noise only ever makes a pass slower.
+// The bandwidth the floor divides by: the best triad pass of this process, BM_StreamTriad's or (the first time a
+// step benchmark asks, so that a filter without BM_StreamTriad still has one) 10 passes on arrays of the same
+// size. Best-of, as STREAM reports, because noise only ever makes a pass slower; a higher bandwidth gives a
+// shorter floor, so the step is never flattered by a slow bandwidth pass.
 double triad_bandwidth() {
-  static double bw = 0;
-  if (bw == 0) {
+  static bool measured = false;
+  if (!measured) {
     StreamArrays s(stream_elements());
-    double best = 1e300;
     for (int r = 0; r < 10; ++r) {
       const auto t0 = Clock::now();
       s.triad(3.0);
       benchmark::ClobberMemory();
-      best = std::min(best, seconds_since(t0));
+      g_best_triad = std::max(g_best_triad, 24.0 * static_cast<double>(s.n) / seconds_since(t0));
     }
-    bw = 24.0 * static_cast<double>(s.n) / best;
+    measured = true;
   }
-  return bw;
+  return g_best_triad;
 }
 
 // ------------------------------------------------------------------------------------------------------------
@@ -646,9 +652,10 @@ void BM_Step(benchmark::State& st) {
   std::int64_t rebuilds = 0;
   DriftStats ds;
   for (auto _ : st) {
-    auto t0 = Clock::now();
+    const auto t0 = Clock::now();
     kick_drift_all<3>(*s, ds);
     auto t1 = Clock::now();
+    t_kd += std::chrono::duration<double>(t1 - t0).count();
     if (ds.since2 > half_skin2) {
       st.PauseTiming();
       s->rebuild();
@@ -664,7 +671,6 @@ void BM_Step(benchmark::State& st) {
     const auto t3 = Clock::now();
     kick_all<3>(*s);
     const auto t4 = Clock::now();
-    t_kd += std::chrono::duration<double>(t1 - t0).count();
     t_halo += std::chrono::duration<double>(t2 - t1).count();
     t_f += std::chrono::duration<double>(t3 - t2).count();
     t_k += std::chrono::duration<double>(t4 - t3).count();

@@ -139,7 +139,8 @@ mpiexec_cmd=()
 if [[ -n ${MPIEXEC-mpiexec} ]]; then
   mpiexec_cmd=("${MPIEXEC:-mpiexec}" -n 1)
 fi
-bench_args=(--benchmark_format=json "--benchmark_repetitions=$reps" "--benchmark_min_time=$min_time")
+bench_args=(--benchmark_format=json "--benchmark_repetitions=$reps" "--benchmark_min_time=$min_time"
+  --benchmark_report_aggregates_only=true)
 if [[ -n $filter ]]; then
   bench_args+=("--benchmark_filter=$filter")
 fi
@@ -173,6 +174,9 @@ for cand in /usr/share/benchmark/compare.py "$(command -v compare.py 2>/dev/null
     break
   fi
 done
+# One value per benchmark and round (the median over its repetitions, or the single run when REPS = 1), as
+# plain runs named after the benchmark: compare.py then treats the rounds as repetitions for its U test, and the
+# table below reads the same files.
 "$py" - "$work/json" "$rounds" <<'EOF'
 import json, os, sys
 d, rounds = sys.argv[1], int(sys.argv[2])
@@ -180,17 +184,24 @@ for side in ("base", "head"):
     merged = None
     for r in range(1, rounds + 1):
         j = json.load(open(os.path.join(d, f"{side}_{r}.json")))
+        runs = [b for b in j["benchmarks"] if not b.get("error_occurred")]
+        medians = [b for b in runs if b.get("run_type") == "aggregate" and b.get("aggregate_name") == "median"]
+        picked = medians or [b for b in runs if b.get("run_type", "iteration") == "iteration"]
+        for b in picked:
+            b["name"] = b.get("run_name", b["name"])
+            b["run_type"] = "iteration"
+            b.pop("aggregate_name", None)
+            b["round"] = r
         if merged is None:
             merged = j
-        else:
-            merged["benchmarks"] += j["benchmarks"]
-    merged["benchmarks"] = [b for b in merged["benchmarks"] if b.get("run_type", "iteration") == "iteration"]
-    json.dump(merged, open(os.path.join(d, f"{side}_all.json"), "w"))
+            merged["benchmarks"] = []
+        merged["benchmarks"] += picked
+    json.dump(merged, open(os.path.join(d, f"{side}_all.json"), "w"), indent=1)
 EOF
 if [[ -n $compare_py ]]; then
   echo
-  echo "compare.py (all rounds and repetitions pooled):"
-  "$py" "$compare_py" benchmarks "$work/json/base_all.json" "$work/json/head_all.json" \
+  echo "compare.py (one median per round; its U test treats the rounds as repetitions):"
+  "$py" "$compare_py" --no-color benchmarks "$work/json/base_all.json" "$work/json/head_all.json" \
     || echo "compare_builds: compare.py failed (needs numpy and scipy); the table below does not" >&2
 fi
 
@@ -203,17 +214,13 @@ import json, os, statistics, sys
 d, rounds, thr = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
 scale = {"ns": 1.0, "us": 1e3, "ms": 1e6, "s": 1e9}
 
-def load(side, r):
-    out = {}
-    for b in json.load(open(os.path.join(d, f"{side}_{r}.json")))["benchmarks"]:
-        if b.get("run_type", "iteration") != "iteration" or b.get("error_occurred"):
-            continue
-        name = b.get("run_name", b["name"])
-        out.setdefault(name, []).append(b["real_time"] * scale[b.get("time_unit", "ns")])
-    return {k: statistics.median(v) for k, v in out.items()}
+def load(side):
+    per_round = [dict() for _ in range(rounds)]
+    for b in json.load(open(os.path.join(d, f"{side}_all.json")))["benchmarks"]:
+        per_round[b["round"] - 1][b["name"]] = b["real_time"] * scale[b.get("time_unit", "ns")]
+    return per_round
 
-base = [load("base", r) for r in range(1, rounds + 1)]
-head = [load("head", r) for r in range(1, rounds + 1)]
+base, head = load("base"), load("head")
 names = [n for n in head[0] if all(n in b for b in base) and all(n in h for h in head)]
 missing = sorted(set().union(*base, *head) - set(names))
 rows, failed = [], []

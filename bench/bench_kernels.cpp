@@ -1,12 +1,13 @@
 // Google Benchmark kernels of one rank: cell sort, neighbour build, contact force (each compile-time
 // specialization against a run-time "general" kernel), integration, ghost refresh, density binning, spectrum,
-// checkpoint write, a STREAM-like bandwidth kernel, and a whole step compared with its memory-bandwidth floor.
+// checkpoint write, a STREAM-like bandwidth kernel, and a whole step compared with its memory-bandwidth
+// floor.
 //
 // Every state is built the way app/simulation.cpp builds it: the embedded default scene (load_scene, so the
 // volume fraction is the default alpha = 0.074) with --set style overrides, velocities from the counter-based
-// RNG (positions: see init_gas), then migrate, cell sort, ghosts, cell index and id-sorted neighbour lists through the same
-// granular_core functions. One rank (MPI_COMM_SELF): the slab's neighbours are the rank itself, which is the
-// engine's own 1-rank path, so the ghost refresh moves real bytes through MPI.
+// RNG (positions: see init_gas), then migrate, cell sort, ghosts, cell index and id-sorted neighbour lists
+// through the same granular_core functions. One rank (MPI_COMM_SELF): the slab's neighbours are the rank
+// itself, which is the engine's own 1-rank path, so the ghost refresh moves real bytes through MPI.
 //
 // Timing is wall clock (UseRealTime): the kernels run OpenMP threads (OMP_NUM_THREADS), whose work the main
 // thread's CPU time would not show. Rates are Counter::kIsRate, so they divide by that wall time.
@@ -46,7 +47,9 @@ namespace granular::bench {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
 
 bool g_small = false;  // --granular_size=small
 
@@ -79,13 +82,14 @@ struct State {
   std::size_t pairs() const { return nl.offset[p.nlocal]; }  // neighbour-list entries (each pair twice)
 };
 
-// The initial state. Velocities as Engine::init_lattice draws them (same RNG streams, momentum removed); positions
-// not on its lattice: at the default alpha = 0.074 the lattice spacing (3.84 R) exceeds the list cutoff
-// 2R + skin = 2.6 R, so a t = 0 state has empty neighbour lists and every pair kernel would time empty loops. The
-// gas the run produces after a few collision times is disordered, with about 1% of the particles in contact;
-// random sequential addition gives that state without running thousands of steps: uniform positions from the
-// counter-based RNG, rejected while closer than 2R (1 - 0.005) to an accepted one, so the few contacts there are
-// have overlaps below 0.01 R (a run's typical overlap: impact speed / omega0 ~ 0.01 R) and the step stays stable.
+// The initial state. Velocities as Engine::init_lattice draws them (same RNG streams, momentum removed);
+// positions not on its lattice: at the default alpha = 0.074 the lattice spacing (3.84 R) exceeds the list
+// cutoff 2R + skin = 2.6 R, so a t = 0 state has empty neighbour lists and every pair kernel would time empty
+// loops. The gas the run produces after a few collision times is disordered, with about 1% of the particles
+// in contact; random sequential addition gives that state without running thousands of steps: uniform
+// positions from the counter-based RNG, rejected while closer than 2R (1 - 0.005) to an accepted one, so the
+// few contacts there are have overlaps below 0.01 R (a run's typical overlap: impact speed / omega0 ~ 0.01 R)
+// and the step stays stable.
 void init_gas(State& s) {
   const Scene& sc = s.sc;
   const int d = sc.dim;
@@ -117,7 +121,8 @@ void init_gas(State& s) {
       for (int dx = -1; dx <= 1 && free; ++dx)
         for (int dy = -1; dy <= 1 && free; ++dy)
           for (int dz = -zr; dz <= zr && free; ++dz) {
-            const int cx = (c[0] + dx + m) % m, cy = (c[1] + dy + m) % m, cz = d == 3 ? (c[2] + dz + m) % m : 0;
+            const int cx = (c[0] + dx + m) % m, cy = (c[1] + dy + m) % m,
+                      cz = d == 3 ? (c[2] + dz + m) % m : 0;
             const std::size_t cell = (static_cast<std::size_t>(cx) * m + cy) * (d == 3 ? m : 1) + cz;
             for (std::int64_t j = head[cell]; j >= 0 && free; j = next[static_cast<std::size_t>(j)]) {
               double r2 = 0;
@@ -197,10 +202,11 @@ void set_rates(benchmark::State& st, double particles_per_iter, double bytes_per
 }
 
 // ------------------------------------------------------------------------------------------------------------
-// STREAM-like bandwidth. Byte convention of STREAM: copy moves 16 B per element, triad 24 B (each array element
-// read or written counts once; write-allocate traffic is not counted). The floor of the step uses the same
-// convention, so floor = bytes / bandwidth compares like with like. Arrays are first-touched by the same static
-// OpenMP split that uses them. The default size (3 x 2^25 doubles = 768 MiB) is far beyond this machine's L3.
+// STREAM-like bandwidth. Byte convention of STREAM: copy moves 16 B per element, triad 24 B (each array
+// element read or written counts once; write-allocate traffic is not counted). The floor of the step uses the
+// same convention, so floor = bytes / bandwidth compares like with like. Arrays are first-touched by the same
+// static OpenMP split that uses them. The default size (3 x 2^25 doubles = 768 MiB) is beyond the 512 MiB L3
+// this VM reports.
 struct StreamArrays {
   std::size_t n;
   std::unique_ptr<double[]> a, b, c;
@@ -253,10 +259,10 @@ void BM_StreamCopy(benchmark::State& st) {
   set_rates(st, 0, 16.0 * static_cast<double>(s.n));
 }
 
-// The bandwidth the floor divides by: the best triad pass of this process, BM_StreamTriad's or (the first time a
-// step benchmark asks, so that a filter without BM_StreamTriad still has one) 10 passes on arrays of the same
-// size. Best-of, as STREAM reports, because noise only ever makes a pass slower; a higher bandwidth gives a
-// shorter floor, so the step is never flattered by a slow bandwidth pass.
+// The bandwidth the floor divides by: the best triad pass of this process, BM_StreamTriad's or (the first
+// time a step benchmark asks, so that a filter without BM_StreamTriad still has one) 10 passes on arrays of
+// the same size. Best-of, as STREAM reports, because noise only ever makes a pass slower; a higher bandwidth
+// gives a shorter floor, so the step is never flattered by a slow bandwidth pass.
 double triad_bandwidth() {
   static bool measured = false;
   if (!measured) {
@@ -285,11 +291,12 @@ void all_blocks(const State& s, std::vector<ForceStats>& stats, Kernel&& kernel)
   for (std::size_t c = 0; c < nb; ++c) kernel(c * kBlock, std::min(n, (c + 1) * kBlock), stats[c]);
 }
 
-// ---- BASELINE ONLY, not part of the engine -----------------------------------------------------------------
-// The "general" contact kernel: the same law as kernels/contact.hpp, with the dimension and every scene switch
-// (normal damping, tangential damping, clamp) decided at run time, per pair. It is what one kernel for all
-// scenes would look like; the benchmark compares each compile-time specialization compute_accel<D, F> against
-// it on the same state. The arithmetic is in the same order, so the results are bitwise equal (checked).
+// ---- BASELINE ONLY, not part of the engine
+// ----------------------------------------------------------------- The "general" contact kernel: the same
+// law as kernels/contact.hpp, with the dimension and every scene switch (normal damping, tangential damping,
+// clamp) decided at run time, per pair. It is what one kernel for all scenes would look like; the benchmark
+// compares each compile-time specialization compute_accel<D, F> against it on the same state. The arithmetic
+// is in the same order, so the results are bitwise equal (checked).
 inline double contact_accel_general(const ContactLaw& c, int dim, unsigned flags, const double* dx,
                                     const double* dv, double* acc) {
   double r2 = 0.0;
@@ -314,8 +321,8 @@ inline double contact_accel_general(const ContactLaw& c, int dim, unsigned flags
   return xi;
 }
 
-inline void compute_accel_general(const Particles& p, const NeighborLists& nl, const ContactLaw& law, double L,
-                                  std::size_t b, std::size_t e, double* const* a, ForceStats& st) {
+inline void compute_accel_general(const Particles& p, const NeighborLists& nl, const ContactLaw& law,
+                                  double L, std::size_t b, std::size_t e, double* const* a, ForceStats& st) {
   const int dim = p.dim;
   const double hL = 0.5 * L;
   const std::uint32_t* off = nl.offset.data();
@@ -349,24 +356,24 @@ inline void compute_accel_general(const Particles& p, const NeighborLists& nl, c
 // specialized benchmark registered after it (absent when a filter skips the general one).
 std::map<int, double> g_general_seconds;
 
-// Bytes a force evaluation must touch per owned particle (same convention as STREAM): its list offset (4 B) and
-// list entries (4 B each), its own x (and v when damped) once, its a written once; neighbours' x, v are assumed
-// to come from cache (cell-sorted order makes neighbours near in memory).
+// Bytes a force evaluation must touch per owned particle (same convention as STREAM): its list offset (4 B)
+// and list entries (4 B each), its own x (and v when damped) once, its a written once; neighbours' x, v are
+// assumed to come from cache (cell-sorted order makes neighbours near in memory).
 double force_bytes_per_particle(const State& s, bool reads_v) {
   const double d = s.sc.dim, nn = static_cast<double>(s.pairs()) / static_cast<double>(s.p.nlocal);
   return 4.0 + 4.0 * nn + 8.0 * d * (reads_v ? 3.0 : 2.0);
 }
 
-void force_counters(benchmark::State& st, const State& s, const std::vector<ForceStats>& stats, bool reads_v) {
+void force_counters(benchmark::State& st, const State& s, const std::vector<ForceStats>& stats,
+                    bool reads_v) {
   const double n = static_cast<double>(s.p.nlocal);
   set_rates(st, n, n * force_bytes_per_particle(s, reads_v));
   std::uint64_t contacts = 0;
   for (const auto& c : stats) contacts += c.contacts;
   st.counters["list_per_particle"] = static_cast<double>(s.pairs()) / n;
   st.counters["contacts_per_particle"] = static_cast<double>(contacts) / n;
-  st.counters["pairs/s"] =
-      benchmark::Counter(static_cast<double>(s.pairs()) * static_cast<double>(st.iterations()),
-                         benchmark::Counter::kIsRate);
+  st.counters["pairs/s"] = benchmark::Counter(
+      static_cast<double>(s.pairs()) * static_cast<double>(st.iterations()), benchmark::Counter::kIsRate);
 }
 
 void BM_ContactForceGeneral(benchmark::State& st, int variant) {
@@ -425,8 +432,8 @@ void BM_ContactForce(benchmark::State& st, int variant) {
 
 // ------------------------------------------------------------------------------------------------------------
 void BM_CellSort(benchmark::State& st) {
-  // The input a real rebuild sees: the sorted state after every particle has flown until the fastest one moved
-  // half the skin (the rebuild trigger), so the order is nearly, not exactly, the cell order.
+  // The input a real rebuild sees: the sorted state after every particle has flown until the fastest one
+  // moved half the skin (the rebuild trigger), so the order is nearly, not exactly, the cell order.
   auto s = make_state(variants()[0], st.range(0));
   Particles& p = s->p;
   const std::size_t n = p.nlocal;
@@ -453,7 +460,8 @@ void BM_CellSort(benchmark::State& st) {
     sort_owned_by_cell(p, s->slab->grid(), s->order, s->scratch);
     benchmark::ClobberMemory();
   }
-  // sort keys and permutation of id, x, v, a: read and written once each (STREAM convention, keys not counted)
+  // sort keys and permutation of id, x, v, a: read and written once each (STREAM convention, keys not
+  // counted)
   set_rates(st, static_cast<double>(n), static_cast<double>(n) * 2.0 * (8.0 + 9.0 * 8.0));
 }
 
@@ -519,8 +527,9 @@ void BM_Integrate(benchmark::State& st) {
   set_rates(st, n, n * (kKickDriftBytes3 + kKickBytes3));
 }
 
-// Ghost refresh through comm::Slab on MPI_COMM_SELF: pack the two boundary layers (contiguous ranges after the
-// cell sort), Isend/Irecv to this rank, unpack into the ghost slots: what every step between rebuilds does.
+// Ghost refresh through comm::Slab on MPI_COMM_SELF: pack the two boundary layers (contiguous ranges after
+// the cell sort), Isend/Irecv to this rank, unpack into the ghost slots: what every step between rebuilds
+// does.
 void BM_HaloPack(benchmark::State& st) {
   State& s = shared_state(0, st.range(0));
   const std::uint64_t b0 = s.slab->counters().ghost_bytes;
@@ -553,7 +562,8 @@ void BM_DensityBinning(benchmark::State& st) {
   for (auto _ : st) {
     density::touched_planes(grid, cic, x[0], n, planes);
     slot.assign(static_cast<std::size_t>(grid.g), -1);
-    for (std::size_t q = 0; q < planes.size(); ++q) slot[static_cast<std::size_t>(planes[q])] = static_cast<int>(q);
+    for (std::size_t q = 0; q < planes.size(); ++q)
+      slot[static_cast<std::size_t>(planes[q])] = static_cast<int>(q);
     partial.assign(planes.size() * grid.plane() * fields, 0.0);
     density::deposit(grid, cic, x, v, n, slot.data(), fields, partial.data());
     benchmark::DoNotOptimize(partial.data());
@@ -614,8 +624,8 @@ void BM_CheckpointWrite(benchmark::State& st) {
 }
 
 // ------------------------------------------------------------------------------------------------------------
-// The whole step between rebuilds, as Engine::loop() runs it: kick_drift (+ the skin check), ghost refresh and
-// force, kick. When the skin check asks for a rebuild it is done with the timer paused (BM_CellSort and
+// The whole step between rebuilds, as Engine::loop() runs it: kick_drift (+ the skin check), ghost refresh
+// and force, kick. When the skin check asks for a rebuild it is done with the timer paused (BM_CellSort and
 // BM_NeighborBuild measure it), so the time is that of the steps between rebuilds.
 //
 // Floor model: the bytes a step must touch per owned particle, STREAM convention (each array element read or
@@ -699,13 +709,16 @@ void BM_Step(benchmark::State& st) {
 // ------------------------------------------------------------------------------------------------------------
 void register_all() {
   const std::int64_t n_kernel = g_small ? 4096 : 131072;
-  const auto rt = [](benchmark::internal::Benchmark* b) { return b->UseRealTime()->Unit(benchmark::kMicrosecond); };
+  const auto rt = [](benchmark::internal::Benchmark* b) {
+    return b->UseRealTime()->Unit(benchmark::kMicrosecond);
+  };
   const auto stream_n = static_cast<std::int64_t>(stream_elements());
   rt(benchmark::RegisterBenchmark("BM_StreamTriad", BM_StreamTriad))->Arg(stream_n);
   rt(benchmark::RegisterBenchmark("BM_StreamCopy", BM_StreamCopy))->Arg(stream_n);
   rt(benchmark::RegisterBenchmark("BM_CellSort", BM_CellSort))->Arg(n_kernel);
   rt(benchmark::RegisterBenchmark("BM_NeighborBuild", BM_NeighborBuild))->Arg(n_kernel);
-  // Each specialization right after the general kernel on the same state (speedup_vs_general needs that order).
+  // Each specialization right after the general kernel on the same state (speedup_vs_general needs that
+  // order).
   struct Spec {
     int variant;
     const char* label;
@@ -720,9 +733,11 @@ void register_all() {
   };
   for (const Spec& sp : specs) {
     const std::string vname = variants()[static_cast<std::size_t>(sp.variant)].name;
-    rt(benchmark::RegisterBenchmark(("BM_ContactForceGeneral/" + vname).c_str(), BM_ContactForceGeneral, sp.variant))
+    rt(benchmark::RegisterBenchmark(("BM_ContactForceGeneral/" + vname).c_str(), BM_ContactForceGeneral,
+                                    sp.variant))
         ->Arg(n_kernel);
-    rt(benchmark::RegisterBenchmark((std::string(sp.label) + "/" + vname).c_str(), sp.fn, sp.variant))->Arg(n_kernel);
+    rt(benchmark::RegisterBenchmark((std::string(sp.label) + "/" + vname).c_str(), sp.fn, sp.variant))
+        ->Arg(n_kernel);
   }
   rt(benchmark::RegisterBenchmark("BM_Integrate", BM_Integrate))->Arg(n_kernel);
   rt(benchmark::RegisterBenchmark("BM_HaloPack", BM_HaloPack))->Arg(n_kernel);
@@ -731,14 +746,21 @@ void register_all() {
       ->Args({n_kernel, 1})
       ->ArgNames({"N", "cic"});
   auto* spec = rt(benchmark::RegisterBenchmark("BM_Spectrum", BM_Spectrum));
-  if (g_small) spec->Arg(16);
-  else spec->Arg(32)->Arg(64)->Arg(128);
-  auto* ck = rt(benchmark::RegisterBenchmark("BM_CheckpointWrite", BM_CheckpointWrite))->Unit(benchmark::kMillisecond);
-  if (g_small) ck->Arg(10000);
-  else ck->Arg(100000)->Arg(1000000);
+  if (g_small)
+    spec->Arg(16);
+  else
+    spec->Arg(32)->Arg(64)->Arg(128);
+  auto* ck = rt(benchmark::RegisterBenchmark("BM_CheckpointWrite", BM_CheckpointWrite))
+                 ->Unit(benchmark::kMillisecond);
+  if (g_small)
+    ck->Arg(10000);
+  else
+    ck->Arg(100000)->Arg(1000000);
   auto* step = rt(benchmark::RegisterBenchmark("BM_Step", BM_Step));
-  if (g_small) step->Arg(4096);
-  else step->Arg(32768)->Arg(262144);
+  if (g_small)
+    step->Arg(4096);
+  else
+    step->Arg(32768)->Arg(262144);
 }
 
 }  // namespace
@@ -750,9 +772,12 @@ int main(int argc, char** argv) {
   // Our own flag, removed before Google Benchmark sees the arguments.
   int out = 1;
   for (int i = 1; i < argc; ++i) {
-    if (std::strcmp(argv[i], "--granular_size=small") == 0) granular::bench::g_small = true;
-    else if (std::strcmp(argv[i], "--granular_size=full") == 0) granular::bench::g_small = false;
-    else argv[out++] = argv[i];
+    if (std::strcmp(argv[i], "--granular_size=small") == 0)
+      granular::bench::g_small = true;
+    else if (std::strcmp(argv[i], "--granular_size=full") == 0)
+      granular::bench::g_small = false;
+    else
+      argv[out++] = argv[i];
   }
   argc = out;
   granular::bench::register_all();

@@ -16,11 +16,17 @@ set(GRANULAR_SHELL_SCRIPTS
     jobscripts/pbs/strong_scaling.pbs
     jobscripts/pbs/weak_scaling.pbs
     jobscripts/pbs/bench_regression.pbs
+    jobscripts/paper/submit_paper.sh
     bench/vs_lammps
-    bench/lammps/check_restitution.sh)
+    bench/lammps/check_restitution.sh
+    bench/compare_builds.sh
+    tests/chain_local.sh)
 find_program(SHELLCHECK_EXECUTABLE shellcheck)
 if(SHELLCHECK_EXECUTABLE)
   foreach(script ${GRANULAR_SHELL_SCRIPTS})
+    if(NOT EXISTS ${_gr_src}/${script})
+      continue()  # a script another change has not added yet
+    endif()
     string(REPLACE "/" "." _name ${script})
     # -x follows the `source` of jobscripts/common.sh (resolved through the SCRIPTDIR directives)
     add_test(NAME shellcheck.${_name} COMMAND ${SHELLCHECK_EXECUTABLE} -x ${script} WORKING_DIRECTORY ${_gr_src})
@@ -34,7 +40,7 @@ endif()
 if(GRANULAR_PYTHON)
   add_test(NAME scripts.py_compile
            COMMAND ${GRANULAR_PYTHON} -m py_compile scripts/plot_figures.py scripts/scaling_report.py
-                   tests/make_fake_outdir.py
+                   scripts/scaling_model.py tests/make_fake_outdir.py
            WORKING_DIRECTORY ${_gr_src})
 
   add_test(NAME scripts.fake_outdir
@@ -81,16 +87,36 @@ endif()
 
 # --- the job scripts end to end, here without a scheduler (needs the granular target) --------------------------
 if(TARGET granular)
-  # A chain of links cut by SIGUSR1 every 4 s, restarting from checkpoints, until t_end (CHAIN_DONE written).
-  add_test(NAME jobscripts.chain_local
-           COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> CHAIN_OUT=${_gr_out}/chain
-                   CHAIN_LOCAL_SECONDS=4 CHAIN_NP=2 CHAIN_THREADS=1 CHAIN_MAX_LINKS=30
-                   "CHAIN_SET=system.particles=4096 run.t_end=30 analysis.enabled=false"
-                   bash -c "rm -rf '${_gr_out}/chain' && ${_gr_src}/jobscripts/slurm/chain.sbatch && test -f '${_gr_out}/chain/CHAIN_DONE' && ls '${_gr_out}/chain/checkpoints'")
-  add_test(NAME jobscripts.strong_scaling_local
+  # Two-link chain: link 1 stopped at step 1234 (the engine's test hook stands in for the signal), link 2 restarts
+  # from that checkpoint; the chain ends bitwise (state_hash) where an unbroken 2-rank run ends.
+  add_test(NAME jobscripts.chain_two_links
+           COMMAND ${_gr_src}/tests/chain_local.sh hook ${_gr_src}/jobscripts/slurm/chain.sbatch
+                   $<TARGET_FILE:granular> ${_gr_out}/chain_two_links)
+  # The same with a real SIGUSR1: the PBS script's timer signals mpirun every 3 s, mpirun forwards it to the ranks
+  # (what Slurm's --signal=B:USR1@T does); as many links as it takes, bitwise equal to the unbroken run.
+  add_test(NAME jobscripts.chain_signal
+           COMMAND ${_gr_src}/tests/chain_local.sh signal ${_gr_src}/jobscripts/pbs/chain.pbs
+                   $<TARGET_FILE:granular> ${_gr_out}/chain_signal)
+  # Tiny sweeps (1x1, 2x1, 1x2 on two cores) through the job scripts, tabulated by scripts/scaling_report.py.
+  add_test(NAME jobscripts.strong_sweep_local
            COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> SWEEP_OUT=${_gr_out}/strong
                    SWEEP_PARTICLES=4096 SWEEP_STEPS=100 ${_gr_src}/jobscripts/slurm/strong_scaling.sbatch)
-  set_tests_properties(jobscripts.chain_local jobscripts.strong_scaling_local PROPERTIES
-                       LABELS "scripts;slow" TIMEOUT 600 PROCESSORS 2)
-  set_tests_properties(jobscripts.strong_scaling_local PROPERTIES PASS_REGULAR_EXPRESSION "wrote .*strong.csv")
+  add_test(NAME jobscripts.weak_sweep_local
+           COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> SWEEP_OUT=${_gr_out}/weak
+                   SWEEP_PER_CORE=2048 SWEEP_STEPS=100 ${_gr_src}/jobscripts/pbs/weak_scaling.pbs)
+  set_tests_properties(jobscripts.strong_sweep_local PROPERTIES PASS_REGULAR_EXPRESSION
+                       "strong scaling, base 1 x 1.*    2   1     2 .*wrote .*strong.csv")
+  set_tests_properties(jobscripts.weak_sweep_local PROPERTIES PASS_REGULAR_EXPRESSION
+                       "weak scaling, base 1 x 1.*    2   1     2      4096 .*wrote .*weak.csv")
+  set_tests_properties(jobscripts.chain_two_links jobscripts.chain_signal jobscripts.strong_sweep_local
+                       jobscripts.weak_sweep_local PROPERTIES LABELS scripts TIMEOUT 120 PROCESSORS 2)
+  if(GRANULAR_PYTHON)
+    # the scaling model calibrated from the strong sweep's reports
+    add_test(NAME scripts.scaling_model_sweep
+             COMMAND ${GRANULAR_PYTHON} ${_gr_src}/scripts/scaling_model.py --calibrate
+                     "${_gr_out}/strong/strong_r*/report.json" --particles 1e6 --ranks 1 2 4 64 1024 4096)
+    set_tests_properties(jobscripts.strong_sweep_local PROPERTIES FIXTURES_SETUP strong_sweep)
+    set_tests_properties(scripts.scaling_model_sweep PROPERTIES LABELS scripts FIXTURES_REQUIRED strong_sweep
+                         PASS_REGULAR_EXPRESSION "slab limit 147 ranks")
+  endif()
 endif()

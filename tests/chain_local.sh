@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# A chain of allocations run locally by the job script itself (no scheduler): each link is stopped by SIGUSR1,
+# checkpoints, and the next link restarts from the newest checkpoint; the chain must end bitwise where an
+# unbroken run of the same scene ends (report.json state_hash).
+#
+# Usage: tests/chain_local.sh MODE SCRIPT GRANULAR [WORKDIR]
+#   MODE hook:   exactly two links. Link 1 is stopped at a known step by the engine's test hook
+#                (GRANULAR_TEST_SIGNAL_AT_STEP, an absolute step, so link 2 runs through to the end).
+#   MODE signal: a real SIGUSR1 sent by the job script's timer (CHAIN_LOCAL_SECONDS) to mpirun, which forwards it
+#                to the ranks, as Slurm's --signal=B:USR1@T does; at least two links, as many as the timer makes.
+#   SCRIPT: jobscripts/slurm/chain.sbatch or jobscripts/pbs/chain.pbs.
+set -uo pipefail
+mode=${1:?usage: chain_local.sh hook|signal SCRIPT GRANULAR [WORKDIR]}
+script=${2:?chain script}
+bin=${3:?granular binary}
+work=${4:-$(mktemp -d)}
+here=$(cd "$(dirname "$0")" && pwd)
+rm -rf "$work"
+mkdir -p "$work"
+
+np=2
+case $mode in
+  hook) steps=3000 ;;
+  signal) steps=${CHAIN_TEST_STEPS:-12000} ;;
+  *)
+    echo "unknown mode $mode" >&2
+    exit 2
+    ;;
+esac
+# a small scene that still migrates particles between the two slabs; analysis on at a few times so that the
+# series and the analysis state cross the restart too
+kv="system.particles=4096 run.steps=$steps analysis.samples=6 output.checkpoint_at_end=true"
+hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json" 2>/dev/null; }
+fail=0
+check() {
+  if eval "$2"; then echo "ok: $1"; else
+    echo "FAIL: $1"
+    fail=1
+  fi
+}
+
+# the unbroken run, same ranks and threads
+sets=()
+for s in $kv; do sets+=(--set "$s"); done
+OMP_NUM_THREADS=1 "$here/../scripts/mpirun" -np "$np" "$bin" run "${sets[@]}" --quiet --out "$work/full" \
+  > "$work/full.log" 2>&1 || {
+  echo "FAIL: the unbroken run (see $work/full.log)"
+  cat "$work/full.log"
+  exit 1
+}
+full=$(hash_of "$work/full")
+
+env_extra=()
+if [[ $mode == hook ]]; then
+  # link 1 stops at step 1234 (the hook), link 2 starts there and is not stopped again
+  env_extra=(GRANULAR_TEST_SIGNAL_AT_STEP=1234 CHAIN_LOCAL_SECONDS=0)
+else
+  env_extra=(CHAIN_LOCAL_SECONDS="${CHAIN_TEST_SECONDS:-3}")
+fi
+rc=0
+env GRANULAR_BIN="$bin" CHAIN_OUT="$work/chain" CHAIN_NP=$np CHAIN_THREADS=1 CHAIN_MAX_LINKS=20 CHAIN_SET="$kv" \
+  "${env_extra[@]}" "$script" > "$work/chain.log" 2>&1 || rc=$?
+cat "$work/chain.log"
+links=$(grep -c 'local link [0-9]* ' "$work/chain.log")
+check "the chain script exits 0 (got $rc)" "[[ $rc -eq 0 ]]"
+check "the chain wrote CHAIN_DONE" "[[ -f '$work/chain/CHAIN_DONE' ]]"
+if [[ $mode == hook ]]; then
+  check "exactly two links ($links)" "[[ $links -eq 2 ]]"
+  check "link 2 restarted from the signal's checkpoint" "grep -q 'restarting from .*checkpoint_0000001234.h5' '$work/chain.log'"
+else
+  check "at least two links ($links)" "[[ $links -ge 2 ]]"
+  check "a link was stopped by the forwarded SIGUSR1" "grep -q 'restarting from .*checkpoint_' '$work/chain.log'"
+fi
+check "the last link ended at t_end" "grep -q '\"stop_reason\": \"t_end\"' '$work/chain/report.json'"
+check "the chain ends bitwise where the unbroken run ends ($(hash_of "$work/chain") vs $full)" \
+  "[[ -n '$full' && '$(hash_of "$work/chain")' == '$full' ]]"
+if [[ $fail -eq 0 ]]; then
+  echo "chain_local $mode: passed ($links links)"
+  [[ -z ${4:-} ]] && rm -rf "$work"
+else
+  echo "chain_local $mode: failed (outputs in $work)"
+fi
+exit $fail

@@ -109,8 +109,15 @@ class Engine {
   int loop();
   template <int D, unsigned F>
   ForceStats forces(bool refresh);
-  template <int D>
+  template <int D, bool Pending>
   DriftStats integrate_first();
+  // The second half kick is deferred into the next step's first pass unless the full-step velocity is needed
+  // (analysis, checkpoint, stop): this applies it now.
+  template <int D>
+  void complete_step() {
+    if (pending_kick_) integrate_second<D>();
+    pending_kick_ = false;
+  }
   template <int D>
   void integrate_second();
   double kinetic_energy();
@@ -129,7 +136,7 @@ class Engine {
   ContactLaw law_;
   comm::Slab slab_;
   int rank_ = 0, size_ = 1, threads_ = 1;
-  bool with_v_ = true, dissipative_ = true;
+  bool with_v_ = true, dissipative_ = true, pending_kick_ = false;
   Particles p_;
   NeighborLists nl_;
   std::array<std::vector<double>, 3> x0_;
@@ -268,7 +275,7 @@ ForceStats Engine::forces(bool refresh) {
   return st;
 }
 
-template <int D>
+template <int D, bool Pending>
 DriftStats Engine::integrate_first() {
   Scoped s(tm_, kIntegrate);
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
@@ -281,7 +288,7 @@ DriftStats Engine::integrate_first() {
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     const std::size_t b = n * t / nt, e = n * (t + 1) / nt;
-    const DriftStats mine = kick_drift<D>(x, v, a, x0, b, e, sc_.dt, sc_.L);
+    const DriftStats mine = kick_drift<D, Pending>(x, v, a, x0, b, e, sc_.dt, sc_.L);
 #pragma omp critical
     {
       all.step2 = std::max(all.step2, mine.step2);
@@ -425,7 +432,8 @@ int Engine::loop() {
     return sc_.checkpoint_every > 0 ? static_cast<std::int64_t>(std::floor(static_cast<double>(s) * sc_.dt / sc_.checkpoint_every + 1e-9)) : 0;
   };
   while (step < sc_.steps) {
-    const DriftStats ds = integrate_first<D>();
+    const DriftStats ds = pending_kick_ ? integrate_first<D, true>() : integrate_first<D, false>();
+    pending_kick_ = false;
     ++step;
     if (step == test_signal_step_ && rank_ == 0) g_signal = SIGUSR1;  // test hook: a signal at a known step
     // One Allreduce (MAX) per step decides everything collective: rebuild, blow-up, signals, wall clock.
@@ -472,21 +480,22 @@ int Engine::loop() {
     if (rb) rebuild();
     fstats_ = forces<D, F>(!rb);
     max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
-    integrate_second<D>();
-    if (next_sample_ < samples_.size() && samples_[next_sample_] == step) {
+    pending_kick_ = true;
+    const bool by_signal = glob[3] > 0, by_budget = glob[5] > 0;
+    const bool sample_now = next_sample_ < samples_.size() && samples_[next_sample_] == step;
+    const bool ckpt_now = step < sc_.steps && ((sc_.checkpoint_steps > 0 && step % sc_.checkpoint_steps == 0) ||
+                                               ckpt_index(step) > ckpt_index(step - 1) || glob[4] > 0);
+    if (sample_now || ckpt_now || by_signal || by_budget || step == sc_.steps) complete_step<D>();
+    if (sample_now) {
       sample(step);
       ++next_sample_;
     }
-    const bool by_signal = glob[3] > 0, by_budget = glob[5] > 0;
     if (by_signal || by_budget) {
       write_checkpoint_now(step, by_signal ? "signal" : "wall-time budget");
       finish(step, by_signal ? "signal" : "walltime");
       return kExitOk;
     }
-    if (step < sc_.steps &&
-        ((sc_.checkpoint_steps > 0 && step % sc_.checkpoint_steps == 0) || ckpt_index(step) > ckpt_index(step - 1) ||
-         glob[4] > 0))
-      write_checkpoint_now(step, "cadence");
+    if (ckpt_now) write_checkpoint_now(step, "cadence");
     progress(step, false);
   }
   if (sc_.checkpoint_at_end) write_checkpoint_now(step, "end of run");

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <numeric>
+#include <omp.h>
 
 #include "kernels/contact.hpp"
 
@@ -52,14 +53,31 @@ inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
 
 void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t>& order,
                         std::vector<double>& scratch) {
+  // Counting sort by cell, then by id inside each cell (cells hold a handful of particles: insertion sort).
   const std::size_t n = p.nlocal;
-  order.resize(n);
-  std::iota(order.begin(), order.end(), std::size_t{0});
+  const int nc = g.ncells();
   std::vector<int> cell(n);
-  for (std::size_t i = 0; i < n; ++i) cell[i] = owned_cell(p, g, i);
-  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
-    return cell[a] != cell[b] ? cell[a] < cell[b] : p.id[a] < p.id[b];
-  });
+  std::vector<std::size_t> start(static_cast<std::size_t>(nc) + 1, 0);
+  for (std::size_t i = 0; i < n; ++i) {
+    cell[i] = owned_cell(p, g, i);
+    ++start[cell[i] + 1];
+  }
+  for (int c = 0; c < nc; ++c) start[c + 1] += start[c];
+  order.resize(n);
+  {
+    std::vector<std::size_t> fill(start.begin(), start.end() - 1);
+    for (std::size_t i = 0; i < n; ++i) order[fill[cell[i]]++] = i;
+  }
+  for (int c = 0; c < nc; ++c)
+    for (std::size_t a = start[c] + 1; a < start[c + 1]; ++a) {
+      const std::size_t v = order[a];
+      std::size_t b = a;
+      while (b > start[c] && p.id[order[b - 1]] > p.id[v]) {
+        order[b] = order[b - 1];
+        --b;
+      }
+      order[b] = v;
+    }
   scratch.resize(n);
   auto permute = [&](double* arr) {
     for (std::size_t i = 0; i < n; ++i) scratch[i] = arr[order[i]];
@@ -103,59 +121,116 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, Neig
 }
 
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl) {
-  const int cpl = g.cells_per_layer();
+  // Cell-centric: the (up to) 27 neighbour cells are found once per owned cell, with wrap-around by a compare
+  // instead of an integer modulo, then every particle of the cell scans them. Two passes (count, fill) so the lists
+  // land in one array without per-thread buffers.
+  const int cpl = g.cells_per_layer(), ny = g.nc[1], nz = g.nc[2];
   const std::size_t n = p.nlocal;
   const double rl2 = rlist * rlist;
   const int D = g.dim;
   const double L = g.L, hL = g.half_L;
+  const int zr = D == 3 ? 1 : 0;
+  const int owned_cells = g.nl * cpl;
   nl.offset.assign(n + 1, 0);
   std::vector<std::uint32_t> counts(n, 0);
-  // Two passes (count, fill) so the lists land in one array without per-thread buffers.
-  auto visit = [&](std::size_t i, auto&& emit) {
-    const int lx = g.global_layer(p.x[0][i]) - g.cx0 + 1;
-    int cy = static_cast<int>(p.x[1][i] / g.w[1]);
-    cy = cy < 0 ? 0 : (cy >= g.nc[1] ? g.nc[1] - 1 : cy);
-    int cz = 0;
-    if (D == 3) {
-      cz = static_cast<int>(p.x[2][i] / g.w[2]);
-      cz = cz < 0 ? 0 : (cz >= g.nc[2] ? g.nc[2] - 1 : cz);
-    }
-    const int zr = D == 3 ? 1 : 0;
-    for (int dx = -1; dx <= 1; ++dx) {
-      const int ax = lx + dx;
+  // The stencil as index ranges: inside a layer the cells (cy, cz - 1..cz + 1) are consecutive in storage, so a
+  // stencil row is one range (two at the z wrap): 9 ranges instead of 27 cells, and far fewer mispredicted
+  // branches on the empty cells of a dilute gas.
+  auto stencil = [&](int c, std::size_t* rb, std::size_t* re) {
+    const int lx = c / cpl, cy = (c % cpl) / nz, cz = c % nz;
+    int m = 0;
+    for (int dx = -1; dx <= 1; ++dx)
       for (int dy = -1; dy <= 1; ++dy) {
-        const int ay = (cy + dy + g.nc[1]) % g.nc[1];
-        for (int dz = -zr; dz <= zr; ++dz) {
-          const int az = (cz + dz + g.nc[2]) % g.nc[2];
-          const int c = ax * cpl + ay * g.nc[2] + az;
-          const std::size_t b = nl.cell_start[c], e = b + nl.cell_count[c];
-          for (std::size_t j = b; j < e; ++j) {
-            if (j == i) continue;
-            double r2 = 0;
-            for (int k = 0; k < D; ++k) {
-              const double d = min_image(p.x[k][i] - p.x[k][j], L, hL);
-              r2 += d * d;
-            }
-            if (r2 < rl2) emit(j);
+        int ay = cy + dy;
+        ay = ay < 0 ? ay + ny : (ay >= ny ? ay - ny : ay);
+        const int row = (lx + dx) * cpl + ay * nz;
+        auto range = [&](int z0, int z1) {  // cells row + z0 .. row + z1, consecutive
+          rb[m] = nl.cell_start[row + z0];
+          re[m] = nl.cell_start[row + z1] + nl.cell_count[row + z1];
+          ++m;
+        };
+        if (zr == 0) range(0, 0);
+        else if (nz < 3) range(0, nz - 1);
+        else if (cz == 0) {
+          range(0, 1);
+          range(nz - 1, nz - 1);
+        } else if (cz == nz - 1) {
+          range(nz - 2, nz - 1);
+          range(0, 0);
+        } else {
+          range(cz - 1, cz + 1);
+        }
+      }
+    return m;
+  };
+  auto scan_cell = [&](int c, auto&& emit) {
+    if (nl.cell_count[c] == 0) return;  // a dilute gas leaves most cells empty
+    std::size_t rb[18], re[18];
+    const int m = stencil(c, rb, re);
+    const std::size_t b0 = nl.cell_start[c], e0 = b0 + nl.cell_count[c];
+    for (std::size_t i = b0; i < e0; ++i) {
+      const double xi0 = p.x[0][i], xi1 = p.x[1][i], xi2 = D == 3 ? p.x[2][i] : 0.0;
+      for (int q = 0; q < m; ++q) {
+        for (std::size_t j = rb[q]; j < re[q]; ++j) {
+          if (j == i) continue;
+          const double d0 = min_image(xi0 - p.x[0][j], L, hL), d1 = min_image(xi1 - p.x[1][j], L, hL);
+          double r2 = d0 * d0 + d1 * d1;
+          if (D == 3) {
+            const double d2 = min_image(xi2 - p.x[2][j], L, hL);
+            r2 += d2 * d2;
           }
+          if (r2 < rl2) emit(i, j);
         }
       }
     }
   };
-#pragma omp parallel for schedule(dynamic, 256)
-  for (std::size_t i = 0; i < n; ++i) {
-    std::uint32_t c = 0;
-    visit(i, [&](std::size_t) { ++c; });
-    counts[i] = c;
+  // One pass: each thread scans a contiguous run of owned cells (split by particle count), so its particles are
+  // a contiguous index range and its lists, appended to a thread-local buffer, land in order. Owned cells are
+  // local cells [cpl, (nl + 1) cpl): the layers after ghost layer 0.
+  const int c_begin = cpl, c_end = cpl + owned_cells;
+  std::vector<std::vector<std::uint32_t>>& bufs = nl.thread_buffers;
+#pragma omp parallel
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+#pragma omp single
+    bufs.resize(nt);
+    // this thread's cells: those whose first particle index falls in its share of [0, n)
+    const std::size_t lo = n * t / nt, hi = n * (t + 1) / nt;
+    auto first_cell_at = [&](std::size_t idx) {
+      int l = c_begin, h = c_end;  // first cell c with cell_start[c] >= idx (owned starts are monotone)
+      while (l < h) {
+        const int mid = (l + h) / 2;
+        if (nl.cell_start[mid] < idx) l = mid + 1;
+        else h = mid;
+      }
+      return l;
+    };
+    const int cb = t == 0 ? c_begin : first_cell_at(lo), ce = t == nt - 1 ? c_end : first_cell_at(hi);
+    std::vector<std::uint32_t>& out = bufs[t];
+    out.clear();
+    for (int c = cb; c < ce; ++c) {
+      const std::size_t b0 = nl.cell_start[c], e0 = b0 + nl.cell_count[c];
+      scan_cell(c, [&](std::size_t i, std::size_t j) {
+        out.push_back(static_cast<std::uint32_t>(j));
+        ++counts[i];
+      });
+      // sort each particle's list (its entries are the last counts[i] of the buffer, in particle order)
+      std::size_t end = out.size();
+      for (std::size_t i = e0; i-- > b0;) {
+        const std::size_t beg = end - counts[i];
+        if (counts[i] > 1)
+          std::sort(out.begin() + static_cast<std::ptrdiff_t>(beg), out.begin() + static_cast<std::ptrdiff_t>(end),
+                    [&](std::uint32_t x, std::uint32_t y) { return p.id[x] < p.id[y]; });
+        end = beg;
+      }
+    }
   }
   for (std::size_t i = 0; i < n; ++i) nl.offset[i + 1] = nl.offset[i] + counts[i];
   nl.index.resize(nl.offset[n]);
-#pragma omp parallel for schedule(dynamic, 256)
-  for (std::size_t i = 0; i < n; ++i) {
-    std::uint32_t* out = nl.index.data() + nl.offset[i];
-    std::uint32_t m = 0;
-    visit(i, [&](std::size_t j) { out[m++] = static_cast<std::uint32_t>(j); });
-    std::sort(out, out + m, [&](std::uint32_t a, std::uint32_t b) { return p.id[a] < p.id[b]; });
+  std::size_t at = 0;
+  for (const auto& bfr : bufs) {
+    std::copy(bfr.begin(), bfr.end(), nl.index.begin() + static_cast<std::ptrdiff_t>(at));
+    at += bfr.size();
   }
 }
 

@@ -36,6 +36,7 @@ struct NeighborLists {
   std::vector<std::size_t> cell_count;  // particles per local cell
   std::vector<std::uint32_t> offset;    // per owned particle i: neighbours in index[offset[i], offset[i+1])
   std::vector<std::uint32_t> index;     // local particle indices (owned or ghost), sorted by global id
+  std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
 };
 
 // Sorts the owned particles [0, nlocal) by (cell, id), permuting id, x, v, a. scratch is reused.

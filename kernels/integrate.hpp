@@ -24,8 +24,10 @@ struct DriftStats {
 };
 
 // First half of the step for particles [b, e): half kick and drift. With x0 given, also the largest displacement
-// since x0 (minimum image), for the skin check.
-template <int D>
+// since x0 (minimum image), for the skin check. With Pending, the previous step's second half kick is applied first
+// in the same pass: v = (v + h a) + h a is exactly what kick() followed by kick_drift() computes, so deferring the
+// second kick to the next step saves a pass over v and a without changing a bit.
+template <int D, bool Pending = false>
 inline DriftStats kick_drift(double* const* x, double* const* v, const double* const* a, const double* const* x0,
                              std::size_t b, std::size_t e, double dt, double L) {
   const double h = 0.5 * dt, hL = 0.5 * L;
@@ -33,7 +35,9 @@ inline DriftStats kick_drift(double* const* x, double* const* v, const double* c
   for (std::size_t i = b; i < e; ++i) {
     double s2 = 0.0, d2 = 0.0;
     for (int k = 0; k < D; ++k) {
-      const double vk = v[k][i] + h * a[k][i];
+      double vk = v[k][i];
+      if constexpr (Pending) vk += h * a[k][i];
+      vk += h * a[k][i];
       v[k][i] = vk;
       const double step = vk * dt;
       s2 += step * step;

@@ -93,6 +93,36 @@ def valid(x, y):
     return x[m], y[m]
 
 
+def free_corner(ax, x, y, w, h, avoid=()):
+    """[x0, y0, w, h] of the inset corner of ax that covers the fewest of the points (x, y), so an inset never
+    hides the data (a growth curve usually runs into the lower right corner); corners named in avoid (a legend's
+    'upper left', ...) are not used."""
+    ax.autoscale_view()
+    pts = ax.transAxes.inverted().transform(ax.transData.transform(np.column_stack([x, y])))
+    best = None
+    for name, (x0, y0) in (("lower left", (0.14, 0.1)), ("lower right", (0.97 - w, 0.1)),
+                           ("upper left", (0.14, 0.97 - h)), ("upper right", (0.97 - w, 0.97 - h))):
+        if name in avoid:
+            continue
+        inside = int(np.sum((pts[:, 0] >= x0 - 0.05) & (pts[:, 0] <= x0 + w + 0.02) &
+                            (pts[:, 1] >= y0 - 0.05) & (pts[:, 1] <= y0 + h + 0.02)))
+        if best is None or inside < best[0]:
+            best = (inside, [x0, y0, w, h])
+    return best[1]
+
+
+def log_ticks_readable(ax, v, axis="y"):
+    """On a log axis spanning less than a decade matplotlib labels every minor tick and the labels overlap:
+    keep no minor labels and, when no major tick falls inside, label the two ends only."""
+    a = ax.yaxis if axis == "y" else ax.xaxis
+    a.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    lo, hi = float(np.min(v)), float(np.max(v))
+    if math.floor(math.log10(hi)) == math.floor(math.log10(lo)) and lo > 0:
+        ticks = [lo, hi]
+        (ax.set_yticks if axis == "y" else ax.set_xticks)(ticks)
+        (ax.set_yticklabels if axis == "y" else ax.set_xticklabels)([f"{q:.3g}" for q in ticks])
+
+
 def fig3_energy(outdir, dest, rep, **_):
     s = read_series(outdir)
     if "t" not in s or "E" not in s:
@@ -151,6 +181,7 @@ def fig4_pdf(outdir, dest, **_):
     if len(t) >= 2:
         ins = ax.inset_axes([0.14, 0.1, 0.36, 0.36])
         ins.loglog(t, d, "k.-", ms=3, lw=0.8)
+        log_ticks_readable(ins, d, "y")
         ins.set_xlabel("t", fontsize=7)
         ins.set_ylabel(r"$\delta\rho^2$", fontsize=7)
         ins.tick_params(labelsize=6)
@@ -170,6 +201,7 @@ def fig5_lambda(outdir, dest, **_):
         raise Skip("fewer than two positive lambda values")
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
     ax.loglog(t, lam, "o-", ms=3, label=r"$\lambda(t)$")
+    log_ticks_readable(ax, lam, "y")
     ax.set_xlabel("t")
     ax.set_ylabel(r"$\lambda = \sum E / \sum K E$")
     ax.set_title("Mean cluster size (Fig. 5)")
@@ -181,7 +213,7 @@ def fig5_lambda(outdir, dest, **_):
         frames = []
     frames = [(tt, g) for tt, g in frames if np.any(np.asarray(g["spectrum"]) > 0)]
     if frames:
-        ins = ax.inset_axes([0.58, 0.12, 0.38, 0.38])
+        ins = ax.inset_axes(free_corner(ax, t, lam, 0.38, 0.38, avoid=("upper left",)))
         for tt, g in pick(frames, 5):
             k, e = valid(np.asarray(g["spectrum_k"], dtype=float), np.asarray(g["spectrum"], dtype=float))
             ins.loglog(k, e, "-", lw=0.8, label=f"{tt:.3g}")

@@ -9,6 +9,10 @@
 # on a laptop or in CI.
 
 GRANULAR_ROOT=${GRANULAR_ROOT:-$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)}
+# a relative GRANULAR_BIN is taken from where the script was started (the scripts may cd to the submit folder)
+if [[ -n ${GRANULAR_BIN:-} && $GRANULAR_BIN != /* && -x $GRANULAR_BIN ]]; then
+  GRANULAR_BIN=$PWD/$GRANULAR_BIN
+fi
 
 gr_log() { printf '[%s] %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 gr_die() {
@@ -172,6 +176,11 @@ gr_launch_prefix() {
   local np=$1 nt=$2
   export OMP_NUM_THREADS=$nt OMP_PLACES=${OMP_PLACES:-cores} OMP_PROC_BIND=${OMP_PROC_BIND:-close}
   gr_mpi_env
+  if ((np * nt > $(gr_cores))); then
+    # more ranks x threads than cores (a local test): busy-waiting ranks and threads would steal the cores the
+    # others need, so yield in MPI and sleep in OpenMP barriers (as scripts/mpirun does)
+    export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE} OMPI_MCA_mpi_yield_when_idle=${OMPI_MCA_mpi_yield_when_idle:-1}
+  fi
   if [[ ${GR_LAUNCHER:-mpirun} == srun ]]; then
     GR_LAUNCH=(srun -n "$np" -c "$nt" --cpu-bind=cores)
   else
@@ -207,7 +216,14 @@ gr_run_signalled() {
   # shellcheck disable=SC2064
   trap "gr_log 'SIGTERM: passing it on to $child'; kill -TERM $child 2>/dev/null" TERM
   if ((limit > 0)); then
-    (sleep "$limit" && kill -USR1 "$child" 2> /dev/null) &
+    # the timer's sleep must die with the timer: an orphaned sleep would keep the chain's lock file open
+    # (inherited descriptor) and block the next link
+    (
+      trap 'kill "$s" 2> /dev/null; exit 0' TERM
+      sleep "$limit" &
+      s=$!
+      wait "$s" && kill -USR1 "$child" 2> /dev/null
+    ) &
     timer=$!
   fi
   # wait returns early (>128) when a trapped signal arrives; keep waiting until the child has really exited

@@ -22,12 +22,15 @@
 # without a scheduler; a chain that is done does nothing (raise CHAIN_T_END to extend it); a link that ends
 # without a new checkpoint stops the chain instead of resubmitting forever; CHAIN_MAX_LINKS bounds it.
 #
-# Usage:   sbatch --export=ALL,CHAIN_OUT=$PWD/out/cool,CHAIN_SCENE=$PWD/scenes/paper.toml jobscripts/slurm/chain.sbatch
+# Usage:   sbatch --export=ALL,CHAIN_OUT=$PWD/out/cool,CHAIN_SCENE=$PWD/scenes/fig145_paper.toml jobscripts/slurm/chain.sbatch
 # Without Slurm (no SLURM_JOB_ID) it runs the links in a loop right here, emulating the time limit by sending
 # SIGUSR1 after CHAIN_LOCAL_SECONDS (default 30) seconds:
 #          CHAIN_OUT=out/chain CHAIN_SET="system.particles=4096 run.t_end=2" jobscripts/slurm/chain.sbatch
 # Environment: CHAIN_OUT (output folder), CHAIN_SCENE, CHAIN_SET, CHAIN_T_END, CHAIN_THREADS (per rank; default 4
-# on a node, 1 locally), CHAIN_NP (default cores / threads), CHAIN_MAX_LINKS (50), GR_LAUNCHER=srun, GRANULAR_BIN.
+# on a node, 1 locally), CHAIN_NP (default cores / threads), CHAIN_MAX_LINKS (50), CHAIN_SBATCH_ARGS (extra
+# sbatch options for the next links; nodes, tasks per node, time, partition, account and job name are passed on
+# from this job), GR_LAUNCHER=srun, GRANULAR_BIN.
+# Several chains at once: give each its own job name (-J) and CHAIN_OUT; singleton serialises links per name.
 set -uo pipefail
 
 # Slurm runs a copy of this script from its spool folder, so find the repository from the submit folder.
@@ -62,8 +65,19 @@ if [[ $(gr_scheduler) == slurm ]]; then
       exit 0
     fi
     script=${CHAIN_SCRIPT:-$GRANULAR_ROOT/jobscripts/slurm/chain.sbatch}
+    # The next link gets this link's allocation: options given on the first sbatch command line (-N, --time,
+    # -p, -A, -J) are not in the script's #SBATCH header, so they are passed on explicitly. The job name matters
+    # twice: singleton serialises the links of one chain only, so chains with different names run side by side.
+    # CHAIN_SBATCH_ARGS adds anything else (e.g. "--qos=long --constraint=cpu").
+    resub=(--job-name="${SLURM_JOB_NAME:-granular-chain}" --nodes="${SLURM_JOB_NUM_NODES:-1}")
+    [[ -n ${SLURM_NTASKS_PER_NODE:-} ]] && resub+=(--ntasks-per-node="${SLURM_NTASKS_PER_NODE%%(*}")
+    [[ -n ${SLURM_JOB_PARTITION:-} ]] && resub+=(--partition="$SLURM_JOB_PARTITION")
+    [[ -n ${SLURM_JOB_ACCOUNT:-} ]] && resub+=(--account="$SLURM_JOB_ACCOUNT")
+    tl=$(squeue -h -j "$SLURM_JOB_ID" -o %l 2>/dev/null || true)
+    [[ $tl =~ ^[0-9:-]+$ ]] && resub+=(--time="$tl")
+    read -ra extra <<< "${CHAIN_SBATCH_ARGS:-}"
     # afterok: the next link waits for this job to end with status 0; singleton: and for any other link.
-    next=$(sbatch --parsable --dependency="afterok:$SLURM_JOB_ID,singleton" \
+    next=$(sbatch --parsable --dependency="afterok:$SLURM_JOB_ID,singleton" "${resub[@]}" "${extra[@]}" \
       --export="ALL,CHAIN_LINK=$((link + 1)),CHAIN_OUT=$out,GRANULAR_ROOT=$GRANULAR_ROOT" "$script") ||
       gr_die "sbatch of the next link failed; resubmit by hand: sbatch $script"
     gr_log "submitted link $((link + 1)) as job $next"

@@ -139,7 +139,10 @@ class Engine {
   bool with_v_ = true, dissipative_ = true, pending_kick_ = false;
   Particles p_;
   NeighborLists nl_;
-  std::array<std::vector<double>, 3> x0_;
+  // Bound on how far any particle moved since the last rebuild: the sum over steps of the largest step length
+  // (an exact global max each step). It replaces per-particle positions at the rebuild: no x0 array to store or
+  // stream, and in a dilute gas the fastest particle, moving straight, sets the rebuild interval either way.
+  double moved_bound_ = 0;
   std::vector<std::size_t> sort_order_;
   std::vector<double> sort_scratch_;
   std::vector<Chunk> chunks_;
@@ -219,10 +222,7 @@ void Engine::rebuild() {
   Scoped s(tm_, kNeighbor);
   index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
   build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
-  for (int k = 0; k < sc_.dim; ++k) {
-    if (x0_[k].size() < p_.nlocal) x0_[k].resize(p_.id.size());
-    std::copy(p_.x[k].begin(), p_.x[k].begin() + static_cast<std::ptrdiff_t>(p_.nlocal), x0_[k].begin());
-  }
+  moved_bound_ = 0;
   // task blocks: runs of consecutive (sorted) cells, interior ones first
   const std::size_t n = p_.nlocal, e1 = std::min(slab_.send_left_end(), n);
   const std::size_t bl = std::max(e1, slab_.send_right_begin());
@@ -281,18 +281,16 @@ DriftStats Engine::integrate_first() {
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  const double* x0[3] = {x0_[0].data(), x0_[1].data(), x0_[2].data()};
   DriftStats all;
   const std::size_t n = p_.nlocal;
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     const std::size_t b = n * t / nt, e = n * (t + 1) / nt;
-    const DriftStats mine = kick_drift<D, Pending>(x, v, a, x0, b, e, sc_.dt, sc_.L);
+    const DriftStats mine = kick_drift<D, Pending>(x, v, a, b, e, sc_.dt, sc_.L);
 #pragma omp critical
     {
       all.step2 = std::max(all.step2, mine.step2);
-      all.since2 = std::max(all.since2, mine.since2);
       all.finite = all.finite && mine.finite;
     }
   }
@@ -421,7 +419,7 @@ void Engine::progress(std::int64_t step, bool force_line) {
 template <int D, unsigned F>
 int Engine::loop() {
   std::int64_t step = step0_;
-  const double half_skin2 = 0.25 * sc_.skin * sc_.skin, skin2 = sc_.skin * sc_.skin;
+  const double skin2 = sc_.skin * sc_.skin;
   if (!restarted_) fstats_ = forces<D, F>(false);  // a(0); a restart takes a from the checkpoint
   max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
   if (next_sample_ < samples_.size() && samples_[next_sample_] == step) {
@@ -437,7 +435,7 @@ int Engine::loop() {
     ++step;
     if (step == test_signal_step_ && rank_ == 0) g_signal = SIGUSR1;  // test hook: a signal at a known step
     // One Allreduce (MAX) per step decides everything collective: rebuild, blow-up, signals, wall clock.
-    double loc[7] = {ds.since2, ds.step2, ds.finite ? 0.0 : 1.0, g_signal ? 1.0 : 0.0, 0.0, 0.0, fstats_.max_overlap};
+    double loc[7] = {0.0, ds.step2, ds.finite ? 0.0 : 1.0, g_signal ? 1.0 : 0.0, 0.0, 0.0, fstats_.max_overlap};
     if (rank_ == 0) {
       const double now = MPI_Wtime();
       if (sc_.checkpoint_wall > 0 && now - last_ckpt_wall_ >= sc_.checkpoint_wall) loc[4] = 1.0;
@@ -476,7 +474,9 @@ int Engine::loop() {
           "step {} (t = {:.6g}): a particle moved {:.3g} in one step, more than the neighbour skin {:g}: contacts "
           "would be missed; reduce run.dt (now {:g}) or raise neighbor.skin",
           step, t, std::sqrt(glob[1]), sc_.skin, sc_.dt));
-    const bool rb = glob[0] > half_skin2;
+    // lists stay complete while no particle can have moved more than half the skin since they were built
+    moved_bound_ += std::sqrt(glob[1]);
+    const bool rb = moved_bound_ > 0.5 * sc_.skin;
     if (rb) rebuild();
     fstats_ = forces<D, F>(!rb);
     max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);

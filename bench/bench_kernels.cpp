@@ -61,22 +61,17 @@ struct State {
   std::unique_ptr<comm::Slab> slab;
   Particles p;
   NeighborLists nl;
-  std::array<std::vector<double>, 3> x0;
   std::vector<std::size_t> order;
   std::vector<double> scratch;
   bool with_v = true;
 
-  // migrate, cell sort, ghosts, cell index, neighbour lists, x0: Engine::rebuild() without its timers
+  // migrate, cell sort, ghosts, cell index, neighbour lists: Engine::rebuild() without its timers
   void rebuild() {
     slab->migrate(p);
     sort_owned_by_cell(p, slab->grid(), order, scratch);
     slab->build_ghosts(p, with_v);
     index_cells(p, slab->grid(), slab->n_left_ghosts(), nl);
     build_neighbor_lists(p, slab->grid(), rlist(), nl);
-    for (int k = 0; k < sc.dim; ++k) {
-      if (x0[k].size() < p.nlocal) x0[k].resize(p.id.size());
-      std::copy(p.x[k].begin(), p.x[k].begin() + static_cast<std::ptrdiff_t>(p.nlocal), x0[k].begin());
-    }
   }
   double rlist() const { return 2.0 * sc.R + sc.skin; }
   std::size_t pairs() const { return nl.offset[p.nlocal]; }  // neighbour-list entries (each pair twice)
@@ -477,26 +472,24 @@ void BM_NeighborBuild(benchmark::State& st) {
   st.counters["list_per_particle"] = static_cast<double>(s.pairs()) / n;
 }
 
-// Bytes per particle of the integrator (3D, STREAM convention): kick_drift reads x, v, a, x0 and writes x, v
-// (6 x 3 doubles = 144 B); kick reads v, a and writes v (3 x 3 doubles = 72 B).
-constexpr double kKickDriftBytes3 = 144.0, kKickBytes3 = 72.0;
+// Bytes per particle of the integrator (3D, STREAM convention): kick_drift reads x, v, a and writes x, v
+// (5 x 3 doubles = 120 B); kick reads v, a and writes v (3 x 3 doubles = 72 B).
+constexpr double kKickDriftBytes3 = 120.0, kKickBytes3 = 72.0;
 
 template <int D>
 void kick_drift_all(State& s, DriftStats& all) {
   double* x[3] = {s.p.x[0].data(), s.p.x[1].data(), s.p.x[2].data()};
   double* v[3] = {s.p.v[0].data(), s.p.v[1].data(), s.p.v[2].data()};
   const double* a[3] = {s.p.a[0].data(), s.p.a[1].data(), s.p.a[2].data()};
-  const double* x0[3] = {s.x0[0].data(), s.x0[1].data(), s.x0[2].data()};
   const std::size_t n = s.p.nlocal;
   DriftStats out;
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const DriftStats mine = kick_drift<D>(x, v, a, x0, n * t / nt, n * (t + 1) / nt, s.sc.dt, s.sc.L);
+    const DriftStats mine = kick_drift<D>(x, v, a, n * t / nt, n * (t + 1) / nt, s.sc.dt, s.sc.L);
 #pragma omp critical
     {
       out.step2 = std::max(out.step2, mine.step2);
-      out.since2 = std::max(out.since2, mine.since2);
       out.finite = out.finite && mine.finite;
     }
   }
@@ -630,7 +623,7 @@ void BM_CheckpointWrite(benchmark::State& st) {
 //
 // Floor model: the bytes a step must touch per owned particle, STREAM convention (each array element read or
 // written once per phase; neighbours' x, v come from cache; write-allocate not counted), 3D:
-//   kick_drift   read x, v, a, x0, write x, v                         6 x 3 x 8 = 144 B
+//   kick_drift   read x, v, a, write x, v                             5 x 3 x 8 = 120 B
 //   force        read offset (4 B), list (4 B per entry), x, v;
 //                write a                                             4 + 4 nn + 3 x 3 x 8 = 76 + 4 nn B
 //   ghosts       per ghost: pack (read x, v; write buffer), unpack
@@ -657,7 +650,7 @@ void BM_Step(benchmark::State& st) {
     });
   };
   force();  // a(0)
-  const double half_skin2 = 0.25 * s->sc.skin * s->sc.skin;
+  double moved = 0;  // the engine's displacement bound: sum of the largest step lengths since the rebuild
   double t_kd = 0, t_halo = 0, t_f = 0, t_k = 0;
   std::int64_t rebuilds = 0;
   DriftStats ds;
@@ -666,7 +659,9 @@ void BM_Step(benchmark::State& st) {
     kick_drift_all<3>(*s, ds);
     auto t1 = Clock::now();
     t_kd += std::chrono::duration<double>(t1 - t0).count();
-    if (ds.since2 > half_skin2) {
+    moved += std::sqrt(ds.step2);
+    if (moved > 0.5 * s->sc.skin) {
+      moved = 0;
       st.PauseTiming();
       s->rebuild();
       ++rebuilds;

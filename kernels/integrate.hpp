@@ -18,22 +18,21 @@ inline double wrap(double x, double L) {
 }
 
 struct DriftStats {
-  double step2 = 0;   // largest squared displacement in this step
-  double since2 = 0;  // largest squared displacement since the positions x0 (the last neighbour rebuild)
+  double step2 = 0;  // largest squared displacement in this step
   bool finite = true;
 };
 
-// First half of the step for particles [b, e): half kick and drift. With x0 given, also the largest displacement
-// since x0 (minimum image), for the skin check. With Pending, the previous step's second half kick is applied first
+// First half of the step for particles [b, e): half kick and drift, and the largest step length (the skin check
+// sums its global maximum over the steps since the last rebuild). With Pending, the previous step's second half kick is applied first
 // in the same pass: v = (v + h a) + h a is exactly what kick() followed by kick_drift() computes, so deferring the
 // second kick to the next step saves a pass over v and a without changing a bit.
 template <int D, bool Pending = false>
-inline DriftStats kick_drift(double* const* x, double* const* v, const double* const* a, const double* const* x0,
-                             std::size_t b, std::size_t e, double dt, double L) {
-  const double h = 0.5 * dt, hL = 0.5 * L;
+inline DriftStats kick_drift(double* const* x, double* const* v, const double* const* a, std::size_t b, std::size_t e,
+                             double dt, double L) {
+  const double h = 0.5 * dt;
   DriftStats st;
   for (std::size_t i = b; i < e; ++i) {
-    double s2 = 0.0, d2 = 0.0;
+    double s2 = 0.0;
     for (int k = 0; k < D; ++k) {
       double vk = v[k][i];
       if constexpr (Pending) vk += h * a[k][i];
@@ -41,17 +40,10 @@ inline DriftStats kick_drift(double* const* x, double* const* v, const double* c
       v[k][i] = vk;
       const double step = vk * dt;
       s2 += step * step;
-      const double xn = wrap(x[k][i] + step, L);
-      x[k][i] = xn;
-      if (x0) {
-        double d = xn - x0[k][i];
-        d = d > hL ? d - L : (d < -hL ? d + L : d);
-        d2 += d * d;
-      }
+      x[k][i] = wrap(x[k][i] + step, L);
     }
     if (!(s2 <= 1e300)) st.finite = false;  // catches NaN and inf
     st.step2 = s2 > st.step2 ? s2 : st.step2;
-    st.since2 = d2 > st.since2 ? d2 : st.since2;
   }
   return st;
 }

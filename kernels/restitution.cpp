@@ -103,7 +103,7 @@ MeasuredRestitution measure_impl(const ContactLaw& law, double dt, int phases, i
           for (int k = 0; k < D; ++k) xp[k] = &xs[p][k];
           double* vp[3] = {&vs[p][0], &vs[p][1], &vs[p][2]};
           const double* ap[3] = {&as[p][0], &as[p][1], &as[p][2]};
-          kick_drift<D>(xp, vp, ap, nullptr, 0, 1, dt, L);
+          kick_drift<D>(xp, vp, ap, 0, 1, dt, L);
         }
         double dx[D], dv[D];
         for (int k = 0; k < D; ++k) {

@@ -20,7 +20,8 @@ set(GRANULAR_SHELL_SCRIPTS
     bench/vs_lammps
     bench/lammps/check_restitution.sh
     bench/compare_builds.sh
-    tests/chain_local.sh)
+    tests/chain_local.sh
+    tests/chain_scheduler.sh)
 find_program(SHELLCHECK_EXECUTABLE shellcheck)
 if(SHELLCHECK_EXECUTABLE)
   foreach(script ${GRANULAR_SHELL_SCRIPTS})
@@ -97,6 +98,18 @@ if(TARGET granular)
   add_test(NAME jobscripts.chain_signal
            COMMAND ${_gr_src}/tests/chain_local.sh signal ${_gr_src}/jobscripts/pbs/chain.pbs
                    $<TARGET_FILE:granular> ${_gr_out}/chain_signal)
+  # The scheduler branches, with stand-ins for sbatch/squeue and qsub/qstat: link 1 inside a fake job is stopped by
+  # the signal and submits link 2 with afterok and the same allocation; link 2 ends the run bitwise.
+  foreach(_sched slurm pbs)
+    add_test(NAME jobscripts.chain_${_sched}_resubmit
+             COMMAND ${_gr_src}/tests/chain_scheduler.sh ${_sched} $<TARGET_FILE:granular>
+                     ${_gr_out}/chain_${_sched}_resubmit)
+    set_tests_properties(jobscripts.chain_${_sched}_resubmit PROPERTIES LABELS scripts TIMEOUT 120 PROCESSORS 2)
+  endforeach()
+  # The paper's submissions, printed (not submitted): one chain per run, each scene present
+  add_test(NAME jobscripts.paper_submit_dry COMMAND ${_gr_src}/jobscripts/paper/submit_paper.sh -n -s slurm all)
+  set_tests_properties(jobscripts.paper_submit_dry PROPERTIES LABELS scripts
+                       PASS_REGULAR_EXPRESSION "granular-fig145.*fig145_paper.toml.*beta_alpha_0.09.*beta_r_0.95")
   # Tiny sweeps (1x1, 2x1, 1x2 on two cores) through the job scripts, tabulated by scripts/scaling_report.py.
   add_test(NAME jobscripts.strong_sweep_local
            COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> SWEEP_OUT=${_gr_out}/strong

@@ -139,7 +139,7 @@ TEST(Stability, LimitOfTheDampedOscillator) {
     const double* ap[1] = {&acc};
     double peak = 0;
     for (int i = 0; i < 4000 && peak < 1e5; ++i) {
-      kick_drift<1>(xp, vp, ap, nullptr, 0, 1, dt, 1e300);
+      kick_drift<1>(xp, vp, ap, 0, 1, dt, 1e300);
       acc = -w * w * (x - x_c) - 2.0 * b * v;
       kick<1>(vp, ap, 0, 1, dt);
       peak = std::max(peak, std::fabs(x - x_c));

@@ -37,5 +37,7 @@ TEST(Haff, DiluteGasCoolsAsHaffsLaw) {
     EXPECT_NEAR(tc / t0, 1.0, 0.05) << "seed " << seed << ": t_c " << tc << " against Haff/Enskog " << t0;
     EXPECT_GT(fit["points"].get<int>(), 80);
   }
-  if (rank == 0) EXPECT_NEAR(beta_sum / 2, 2.0, 0.1);
+  if (rank == 0) {
+    EXPECT_NEAR(beta_sum / 2, 2.0, 0.1);
+  }
 }

@@ -426,7 +426,7 @@ gr_sweep() {
 #      -> OUT/bench.json (with the commit, host, runs);
 #   2. against BENCH_BASELINE (a bench.json of an earlier run), fails (status 1) if the median fell by more than
 #      BENCH_TOL (default 0.10);
-#   3. the Google Benchmark kernels, if built (BENCH_KERNELS, default build/bench/bench_* executables): run with
+#   3. the Google Benchmark kernels, if built (BENCH_KERNELS, default build/bench/bench_* executables; none: skip): run with
 #      repetitions into OUT/kernels_<name>.json and, given BENCH_KERNELS_BASELINE (a folder of such files),
 #      compared with Google Benchmark's tools/compare.py (Debian: /usr/share/benchmark/compare.py).
 gr_bench_regression() {
@@ -471,7 +471,9 @@ if baseline:
 PY
   local k name kpy
   local -a kernels=()
-  if [[ -n ${BENCH_KERNELS:-} ]]; then
+  if [[ ${BENCH_KERNELS:-} == none ]]; then
+    kernels=()
+  elif [[ -n ${BENCH_KERNELS:-} ]]; then
     read -ra kernels <<< "$BENCH_KERNELS"
   else
     for k in "$GRANULAR_ROOT"/build/bench/bench_*; do

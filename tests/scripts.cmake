@@ -110,6 +110,14 @@ if(TARGET granular)
   add_test(NAME jobscripts.paper_submit_dry COMMAND ${_gr_src}/jobscripts/paper/submit_paper.sh -n -s slurm all)
   set_tests_properties(jobscripts.paper_submit_dry PROPERTIES LABELS scripts
                        PASS_REGULAR_EXPRESSION "granular-fig145.*fig145_paper.toml.*beta_alpha_0.09.*beta_r_0.95")
+  # The throughput regression job, locally: twice, the second against the first's bench.json (a loose tolerance:
+  # this only checks the plumbing; a real check needs an exclusive node)
+  add_test(NAME jobscripts.bench_regression_local
+           COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> BENCH_PARTICLES=4096 BENCH_STEPS=100
+                   BENCH_REPS=1 BENCH_KERNELS=none
+                   bash -c "BENCH_OUT='${_gr_out}/bench_a' '${_gr_src}/jobscripts/slurm/bench_regression.sbatch' && BENCH_OUT='${_gr_out}/bench_b' BENCH_BASELINE='${_gr_out}/bench_a/bench.json' BENCH_TOL=0.95 '${_gr_src}/jobscripts/pbs/bench_regression.pbs'")
+  set_tests_properties(jobscripts.bench_regression_local PROPERTIES LABELS scripts TIMEOUT 120 PROCESSORS 2
+                       PASS_REGULAR_EXPRESSION "against .*bench_a/bench.json")
   # Tiny sweeps (1x1, 2x1, 1x2 on two cores) through the job scripts, tabulated by scripts/scaling_report.py.
   add_test(NAME jobscripts.strong_sweep_local
            COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> SWEEP_OUT=${_gr_out}/strong

@@ -48,9 +48,15 @@ def reports(paths):
     for a in paths:
         for m in sorted(glob.glob(a)) or [a]:
             p = os.path.join(m, "report.json") if os.path.isdir(m) else m
+            if not p.endswith(".json"):
+                continue  # a log beside the run folders, matched by the same glob
             if os.path.isfile(p):
-                with open(p) as f:
-                    r = json.load(f)
+                try:
+                    with open(p) as f:
+                        r = json.load(f)
+                except (OSError, ValueError) as e:
+                    print(f"scaling_model: {p}: {e}, skipped", file=sys.stderr)
+                    continue
                 r["_path"] = p
                 out.append(r)
             else:
@@ -112,7 +118,7 @@ def calibrate(reps):
             scatter = 0.0 if r.get("restart") else N * (P - 1) / P  # the first rebuild scatters the id blocks
             moved = max(float(cm["migrated"]) - scatter, 0.0)
             nL2 = N / L ** 3 * L ** (dim - 1)
-            lam.append(moved / (2 * P * max(rb - 1, 1)) / nL2)
+            lam.append((moved / (2 * P * max(rb - 1, 1)) / nL2, P))
             ppr = r.get("particles_per_rank") or {}
             if ppr.get("avg"):
                 q = math.ceil(n_layers / P) / (n_layers / P)
@@ -122,10 +128,21 @@ def calibrate(reps):
         w = [g["ranks"] for g in per_rank]
         c["bytes_per_ghost"] = sum(b * x for b, x in zip(bpg, w)) / sum(w)
         c["ghost_messages_per_rank_step"] = statistics.median(msg)
-    if lam:
-        c["migrate_length"] = statistics.median(lam)
+    if lam:  # weighted by ranks, like the ghost bytes
+        c["migrate_length"] = sum(v * w for v, w in lam) / sum(w for _, w in lam)
     if resid:
         c["imbalance_residual"] = max(resid)
+    # thread efficiency from 1 x T runs of the base run's N: (throughput(1 x T) / throughput(1 x 1)) / T
+    one = [float(r["particle_steps_per_second"]) for r in reps if int(r["ranks"]) == 1 and int(r["threads"]) == 1]
+    eff = []
+    for r in reps:
+        if int(r["ranks"]) == 1 and int(r["threads"]) > 1 and one:
+            same = [float(q["particle_steps_per_second"]) for q in reps if int(q["ranks"]) == 1
+                    and int(q["threads"]) == 1 and q["particles"] == r["particles"]]
+            if same:
+                eff.append(float(r["particle_steps_per_second"]) / statistics.median(same) / int(r["threads"]))
+    if eff:
+        c["thread_efficiency"] = min(statistics.median(eff), 1.0)
     c["ghost_bytes_check"] = per_rank
     return c
 
@@ -153,7 +170,7 @@ def alltoall(P, m):
 def step_time(c, m, N, cores, threads):
     """Seconds per step (max over ranks) and its parts, for N particles on `cores` cores of `threads` threads."""
     nL, L = n_layers(c, N)
-    T = max(threads, 1)
+    T = max(min(threads, cores), 1)
     P = max(cores // T, 1)
     if P > nL:  # the slab limit: no more ranks than cell layers; the remaining cores become threads
         P = nL
@@ -292,7 +309,8 @@ def main():
     print(f"calibration: c_step {c['c_step'] * 1e9:.1f} ns/particle-step, c_nbr {c['c_nbr'] * 1e9:.0f} ns/particle "
           f"per rebuild, every {c['steps_per_rebuild']:.0f} steps; ghost {c['bytes_per_ghost']:.1f} B "
           f"(nominal {BYTES_REFRESH:.0f}), {c['ghost_messages_per_rank_step']:.2f} messages/rank/step; "
-          f"migration length {c['migrate_length']:.3g}; imbalance residual {c['imbalance_residual']:.3f}")
+          f"migration length {c['migrate_length']:.3g}; imbalance residual {c['imbalance_residual']:.3f}; "
+          f"thread efficiency {c['thread_efficiency']:.2f}")
     for g in c.get("ghost_bytes_check", []):
         print(f"  measured {g['ranks']:>3} ranks x {g['particles']}: {g['ghost_bytes_per_rank_step']:.0f} ghost B per "
               f"rank and step, slab-surface law 2 x L^2 x w x n x 48 B = {g['predicted']:.0f} "

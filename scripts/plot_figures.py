@@ -9,7 +9,7 @@ into DIR (default OUTDIR):
   fig2_isosurface.png iso-surface rho = 3.5 rho_m of the last density grid (skimage marching cubes if importable,
                       else a 3D scatter of the cells at or above the threshold)
   fig3_energy.png     E(t) on log axes with the fit E_s / (1 + (t - t_s)/t_c)^beta over report.json's window
-  fig4_pdf.png        density PDFs at several times (log y), inset delta rho^2(t) on log-log axes
+  fig4_pdf.png        density PDFs at several times (log y), beside them delta rho^2(t) on log-log axes
   fig5_lambda.png     mean cluster size lambda(t) on log-log axes, inset spectra E(K) at several times
 A figure whose inputs are missing is skipped with a message; the script fails only if it can draw none.
 Needs numpy and matplotlib; h5py for figures 1, 2, 4 and 5's inset (run it with /usr/bin/python3 on Debian).
@@ -94,7 +94,7 @@ def valid(x, y):
 
 
 def free_corner(ax, x, y, w, h, avoid=()):
-    """[x0, y0, w, h] of the inset corner of ax that covers the fewest of the points (x, y), so an inset never
+    """([x0, y0, w, h], corner name) of the inset corner of ax that covers the fewest of the points (x, y), so an inset never
     hides the data (a growth curve usually runs into the lower right corner); corners named in avoid (a legend's
     'upper left', ...) are not used."""
     ax.autoscale_view()
@@ -107,8 +107,8 @@ def free_corner(ax, x, y, w, h, avoid=()):
         inside = int(np.sum((pts[:, 0] >= x0 - 0.05) & (pts[:, 0] <= x0 + w + 0.02) &
                             (pts[:, 1] >= y0 - 0.05) & (pts[:, 1] <= y0 + h + 0.02)))
         if best is None or inside < best[0]:
-            best = (inside, [x0, y0, w, h])
-    return best[1]
+            best = (inside, [x0, y0, w, h], name)
+    return best[1], best[2]
 
 
 def log_ticks_readable(ax, v, axis="y"):
@@ -162,29 +162,34 @@ def fig4_pdf(outdir, dest, **_):
     frames = [(t, g) for t, g in read_frames(outdir) if "pdf" in g and "pdf_edges" in g]
     if not frames:
         raise Skip("no frame has pdf and pdf_edges")
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    for t, g in pick(frames, 6):
-        edges = np.asarray(g["pdf_edges"])
-        pdf = np.asarray(g["pdf"])
-        mid = 0.5 * (edges[1:] + edges[:-1])
-        m = pdf > 0
-        ax.semilogy(mid[m], pdf[m], "-", marker=".", ms=3, label=f"t = {t:.3g}")
-    ax.set_xlabel(r"$\rho / \rho_m$")
-    ax.set_ylabel("PDF")
-    ax.set_title("Density PDF (Fig. 4)")
-    ax.legend(fontsize=7, loc="upper right")
     try:
         s = read_series(outdir)
         t, d = valid(s.get("t", np.array([])), s.get("drho2", np.array([])))
     except Skip:
         t = d = np.array([])
+    # delta rho^2(t) in a panel beside the PDFs: as an inset it hides the PDFs' low-density wings, which fill every
+    # corner once the PDF widens
     if len(t) >= 2:
-        ins = ax.inset_axes([0.14, 0.1, 0.36, 0.36])
+        fig, (ax, ins) = plt.subplots(1, 2, figsize=(9, 4.2), gridspec_kw={"width_ratios": [3, 2]})
+    else:
+        fig, ax = plt.subplots(figsize=(5.5, 4.2))
+        ins = None
+    for tt, g in pick(frames, 6):
+        edges = np.asarray(g["pdf_edges"])
+        pdf = np.asarray(g["pdf"])
+        mid = 0.5 * (edges[1:] + edges[:-1])
+        m = pdf > 0
+        ax.semilogy(mid[m], pdf[m], "-", marker=".", ms=3, label=f"t = {tt:.3g}")
+    ax.set_xlabel(r"$\rho / \rho_m$")
+    ax.set_ylabel("PDF")
+    ax.set_title("Density PDF (Fig. 4)")
+    ax.legend(fontsize=7, loc="upper right")
+    if ins is not None:
         ins.loglog(t, d, "k.-", ms=3, lw=0.8)
         log_ticks_readable(ins, d, "y")
-        ins.set_xlabel("t", fontsize=7)
-        ins.set_ylabel(r"$\delta\rho^2$", fontsize=7)
-        ins.tick_params(labelsize=6)
+        ins.set_xlabel("t")
+        ins.set_ylabel(r"$\delta\rho^2 = \langle(\rho-\rho_m)^2\rangle$")
+        ins.set_title(r"$\delta\rho^2(t)$ (Fig. 4 inset)")
     else:
         print("fig4_pdf: no positive drho2 in series.csv, no inset")
     fig.tight_layout()
@@ -205,7 +210,6 @@ def fig5_lambda(outdir, dest, **_):
     ax.set_xlabel("t")
     ax.set_ylabel(r"$\lambda = \sum E / \sum K E$")
     ax.set_title("Mean cluster size (Fig. 5)")
-    ax.legend(fontsize=8, loc="upper left")
     try:
         frames = [(tt, g) for tt, g in read_frames(outdir) if "spectrum" in g and "spectrum_k" in g]
     except Skip as e:
@@ -213,7 +217,8 @@ def fig5_lambda(outdir, dest, **_):
         frames = []
     frames = [(tt, g) for tt, g in frames if np.any(np.asarray(g["spectrum"]) > 0)]
     if frames:
-        ins = ax.inset_axes(free_corner(ax, t, lam, 0.38, 0.38, avoid=("upper left",)))
+        box, corner = free_corner(ax, t, lam, 0.38, 0.38)
+        ins = ax.inset_axes(box)
         for tt, g in pick(frames, 5):
             k, e = valid(np.asarray(g["spectrum_k"], dtype=float), np.asarray(g["spectrum"], dtype=float))
             ins.loglog(k, e, "-", lw=0.8, label=f"{tt:.3g}")
@@ -222,6 +227,10 @@ def fig5_lambda(outdir, dest, **_):
         ins.set_ylabel(r"$E_\rho(K)$", fontsize=7)
         ins.tick_params(labelsize=6)
         ins.legend(fontsize=5, title="t", title_fontsize=5)
+    else:
+        corner = None
+    # the curve's legend in the free corner the inset did not take
+    ax.legend(fontsize=8, loc=free_corner(ax, t, lam, 0.2, 0.1, avoid=(corner,))[1])
     fig.tight_layout()
     fig.savefig(os.path.join(dest, "fig5_lambda.png"), dpi=120)
     plt.close(fig)

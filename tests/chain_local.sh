@@ -6,8 +6,9 @@
 # Usage: tests/chain_local.sh MODE SCRIPT GRANULAR [WORKDIR]
 #   MODE hook:   exactly two links. Link 1 is stopped at a known step by the engine's test hook
 #                (GRANULAR_TEST_SIGNAL_AT_STEP, an absolute step, so link 2 runs through to the end).
-#   MODE signal: a real SIGUSR1 sent by the job script's timer (CHAIN_LOCAL_SECONDS) to mpirun, which forwards it
-#                to the ranks, as Slurm's --signal=B:USR1@T does; at least two links, as many as the timer makes.
+#   MODE signal: a real SIGUSR1 sent by the job script's timer (CHAIN_LOCAL_SECONDS, sized from the unbroken run:
+#                start-up plus half its step loop) to mpirun, which forwards it to the ranks, as Slurm's --signal=B:USR1@T does; at least two
+#                links, as many as the timer makes.
 #   SCRIPT: jobscripts/slurm/chain.sbatch or jobscripts/pbs/chain.pbs.
 set -uo pipefail
 mode=${1:?usage: chain_local.sh hook|signal SCRIPT GRANULAR [WORKDIR]}
@@ -21,7 +22,7 @@ mkdir -p "$work"
 np=2
 case $mode in
   hook) steps=3000 ;;
-  signal) steps=${CHAIN_TEST_STEPS:-12000} ;;
+  signal) steps=${CHAIN_TEST_STEPS:-8000} ;;
   *)
     echo "unknown mode $mode" >&2
     exit 2
@@ -39,23 +40,35 @@ check() {
   fi
 }
 
-# the unbroken run, same ranks and threads
-sets=()
-for s in $kv; do sets+=(--set "$s"); done
-OMP_NUM_THREADS=1 "$here/../scripts/mpirun" -np "$np" "$bin" run "${sets[@]}" --quiet --out "$work/full" \
-  > "$work/full.log" 2>&1 || {
-  echo "FAIL: the unbroken run (see $work/full.log)"
-  cat "$work/full.log"
-  exit 1
-}
+# the unbroken run, same ranks and threads. In signal mode it also sizes the timer: its step loop must last at
+# least 2 s (more steps on a fast machine), and the timer fires after the start-up time plus half the loop, so the
+# first link is cut near the middle and there are two or three links.
+while :; do
+  sets=()
+  for s in $kv; do sets+=(--set "$s"); done
+  t0=$(date +%s%N)
+  OMP_NUM_THREADS=1 "$here/../scripts/mpirun" -np "$np" "$bin" run "${sets[@]}" --quiet --out "$work/full" \
+    > "$work/full.log" 2>&1 || {
+    echo "FAIL: the unbroken run (see $work/full.log)"
+    cat "$work/full.log"
+    exit 1
+  }
+  elapsed=$(awk -v a="$t0" -v b="$(date +%s%N)" 'BEGIN { print (b - a) / 1e9 }')
+  loop=$(sed -n 's/.*"wall_seconds": \([0-9.e+-]*\).*/\1/p' "$work/full/report.json")
+  [[ $mode == signal && $(awk -v l="$loop" 'BEGIN { print (l < 2) }') == 1 && $steps -lt 200000 ]] || break
+  steps=$((steps * 3))
+  kv="system.particles=4096 run.steps=$steps analysis.samples=6 output.checkpoint_at_end=true"
+done
 full=$(hash_of "$work/full")
+limit=$(awk -v e="$elapsed" -v l="$loop" 'BEGIN { t = (e - l) + l / 2; t = int(t + 0.999); print (t < 2 ? 2 : t) }')
+echo "unbroken run: $steps steps, ${elapsed} s (step loop ${loop} s); timer ${limit} s"
 
 env_extra=()
 if [[ $mode == hook ]]; then
   # link 1 stops at step 1234 (the hook), link 2 starts there and is not stopped again
   env_extra=(GRANULAR_TEST_SIGNAL_AT_STEP=1234 CHAIN_LOCAL_SECONDS=0)
 else
-  env_extra=(CHAIN_LOCAL_SECONDS="${CHAIN_TEST_SECONDS:-3}")
+  env_extra=(CHAIN_LOCAL_SECONDS="${CHAIN_TEST_SECONDS:-$limit}")
 fi
 rc=0
 env GRANULAR_BIN="$bin" CHAIN_OUT="$work/chain" CHAIN_NP=$np CHAIN_THREADS=1 CHAIN_MAX_LINKS=20 CHAIN_SET="$kv" \

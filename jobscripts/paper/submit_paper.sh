@@ -15,6 +15,8 @@
 #   limit L / (2R + skin) = 138..278 for these scenes), -w walltime per link (04:00:00), -o output root (out/paper)
 # ALPHAS and RS (environment) override the swept values. The chains restart from their newest checkpoint, so
 # re-running this script after a failure resubmits only what is not done (a finished chain does nothing).
+# Afterwards: scripts/plot_figures.py OUTDIR/fig145; scripts/sweep_beta.sh -R -o OUTDIR/fig3a alpha VALUES...
+# (and -o OUTDIR/fig3b r VALUES...) for the beta tables.
 set -euo pipefail
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 root=$(cd "$here/../.." && pwd)
@@ -28,7 +30,7 @@ walltime=04:00:00
 outroot=$root/out/paper
 account=""
 partition=""
-usage() { sed -n '2,20p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,19p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 while getopts "s:nN:c:t:w:o:A:q:h" opt; do
   case $opt in
     s) sched=$OPTARG ;;
@@ -68,9 +70,10 @@ if [[ -z $sched ]]; then
 fi
 np=$((nodes * cpn / threads))
 
-# submit NAME SCENE [KEY=VALUE]: one chain
+# submit NAME DIR SCENE [KEY=VALUE]: one chain, output in OUTDIR/DIR (the beta runs in the layout
+# scripts/sweep_beta.sh -R reads: fig3a/alpha_<VALUE>, fig3b/r_<VALUE>)
 submit() {
-  local name=$1 scene=$2 set=${3:-} out=$outroot/$1
+  local name=$1 out=$outroot/$2 scene=$3 set=${4:-}
   local -a cmd
   [[ -f $scene ]] || {
     echo "error: $scene is missing" >&2
@@ -101,15 +104,15 @@ submit() {
 
 for what in "$@"; do
   case $what in
-    fig145 | all) submit fig145 "$root/scenes/fig145_paper.toml" ;;&
+    fig145 | all) submit fig145 fig145 "$root/scenes/fig145_paper.toml" ;;&
     beta_alpha | all)
       for a in ${ALPHAS:-0.011 0.02 0.04 0.06 0.074 0.09}; do
-        submit "beta_alpha_$a" "$root/scenes/beta_alpha_paper.toml" "system.volume_fraction=$a"
+        submit "beta_alpha_$a" "fig3a/alpha_$a" "$root/scenes/beta_alpha_paper.toml" "system.volume_fraction=$a"
       done
       ;;&
     beta_r | all)
       for r in ${RS:-0.2 0.3 0.43 0.6 0.8 0.9 0.95}; do
-        submit "beta_r_$r" "$root/scenes/beta_r_paper.toml" "contact.restitution=$r"
+        submit "beta_r_$r" "fig3b/r_$r" "$root/scenes/beta_r_paper.toml" "contact.restitution=$r"
       done
       ;;&
     fig145 | beta_alpha | beta_r | all) ;;

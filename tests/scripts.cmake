@@ -5,7 +5,7 @@
 set(_gr_src ${PROJECT_SOURCE_DIR})
 set(_gr_out ${PROJECT_BINARY_DIR}/scripts_test)
 
-# --- shellcheck on every shell script in jobscripts/ and bench/ -----------------------------------------------
+# --- shellcheck on every shell script in jobscripts/, bench/, scripts/ and tests/ -----------------------------------------------
 set(GRANULAR_SHELL_SCRIPTS
     jobscripts/common.sh
     jobscripts/slurm/chain.sbatch
@@ -21,7 +21,15 @@ set(GRANULAR_SHELL_SCRIPTS
     bench/lammps/check_restitution.sh
     bench/compare_builds.sh
     tests/chain_local.sh
-    tests/chain_scheduler.sh)
+    tests/chain_scheduler.sh
+    tests/bad_inputs.sh
+    tests/signal_restart.sh
+    scripts/mpirun
+    scripts/quickstart.sh
+    scripts/test.sh
+    scripts/install_deps.sh
+    scripts/sweep_beta.sh)
+# scripts/bench_checkpoint.sh is left out until its SC2154 warnings (variables assigned through eval) are fixed
 find_program(SHELLCHECK_EXECUTABLE shellcheck)
 if(SHELLCHECK_EXECUTABLE)
   foreach(script ${GRANULAR_SHELL_SCRIPTS})

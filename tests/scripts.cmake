@@ -5,7 +5,7 @@
 set(_gr_src ${PROJECT_SOURCE_DIR})
 set(_gr_out ${PROJECT_BINARY_DIR}/scripts_test)
 
-# --- shellcheck on every shell script in jobscripts/, bench/, scripts/ and tests/ -----------------------------------------------
+# --- shellcheck on every shell script in jobscripts/, bench/, scripts/ and tests/ ------------------------------
 set(GRANULAR_SHELL_SCRIPTS
     jobscripts/common.sh
     jobscripts/slurm/chain.sbatch

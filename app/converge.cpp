@@ -25,15 +25,19 @@ nlohmann::json read_json(const std::string& path) {
   return nlohmann::json::parse(in);
 }
 
-// E(t) rows of a run's series.csv
-std::vector<double> energies(const std::string& dir) {
+// a column of a run's series.csv, by name
+std::vector<double> series_col(const std::string& dir, const std::string& name) {
   std::vector<std::string> cols;
   std::vector<std::vector<double>> rows;
   if (!read_series(dir + "/series.csv", cols, rows)) throw IOError(dir + "/series.csv: cannot read");
-  std::vector<double> E;
-  for (const auto& r : rows) E.push_back(r[1]);
-  return E;
+  std::vector<double> out;
+  for (std::size_t c = 0; c < cols.size(); ++c)
+    if (cols[c] == name)
+      for (const auto& r : rows) out.push_back(r[c]);
+  if (out.empty()) throw IOError(dir + "/series.csv: no column " + name);
+  return out;
 }
+std::vector<double> energies(const std::string& dir) { return series_col(dir, "E"); }
 
 double max_rel_diff(const std::vector<double>& a, const std::vector<double>& b) {
   double m = 0;
@@ -99,7 +103,7 @@ int run_converge(MPI_Comm comm, const ConvergeOptions& opt) {
   };
   // a restitution given in the scene would clash with the explicit dampings of the elastic variant
   struct Row {
-    double dt, spc, rest_err, energy_err, obs_err, overlap, wall_per_time;
+    double dt, spc, rest_err, energy_err, obs_err, overlap, wall_per_time, rest_half, rest_trap;
   };
   std::vector<Row> rows;
   std::vector<std::vector<double>> Es;
@@ -114,38 +118,53 @@ int run_converge(MPI_Comm comm, const ConvergeOptions& opt) {
     if (!base.restitution_given) {
       run_one(d + "_elastic", dt, true, 0);
       const auto el = read_json(d + "_elastic/report.json");
-      energy_err = (el["energy"]["final"].get<double>() - el["energy"]["initial"].get<double>()) /
-                   el["energy"]["initial"].get<double>();
+      // total (kinetic + elastic contact) energy: what an elastic gas conserves
+      const auto Ek = series_col(d + "_elastic", "E"), Eel = series_col(d + "_elastic", "E_el");
+      energy_err = (Ek.back() + Eel.back() - Ek.front() - Eel.front()) / Ek.front();
     }
-    const MeasuredRestitution m = measure_restitution(base.law(), base.dim, dt, base.restitution_phases, 4);
+    // the scene's own scheme, and both schemes side by side (binary collisions: cheap)
+    Scene at = base;
+    at.dt = dt;
+    const double phases = std::max(base.restitution_phases, 64);
+    const MeasuredRestitution m = measure_restitution(at.law(), base.dim, dt, static_cast<int>(phases), 1);
+    at.trapezoidal = false;
+    const double half = measure_restitution(at.law(), base.dim, dt, static_cast<int>(phases), 1).normal - ex.normal;
+    at.trapezoidal = true;
+    const double trap = measure_restitution(at.law(), base.dim, dt, static_cast<int>(phases), 1).normal - ex.normal;
     rows.push_back({dt, ex.t_coll / dt, m.normal - ex.normal, energy_err, NAN,
-                    rep["error_estimate"]["max_overlap_over_R"].get<double>(),
-                    rep["wall_seconds"].get<double>() / window});
+                    rep["error_estimate"]["max_overlap_over_R"].get<double>(), rep["wall_seconds"].get<double>() / window,
+                    half, trap});
   }
   // statistical noise of E(t): the finest run against the finest run with another seed
   run_one(out + "/noise", dts.back(), false, 1);
   const double noise = max_rel_diff(energies(out + "/noise"), Es.back());
   for (std::size_t k = 0; k < rows.size(); ++k) rows[k].obs_err = max_rel_diff(Es[k], Es.back());
-  std::vector<double> vdt, vr, ve, vo;
+  std::vector<double> vdt, vr, ve, vo, vh, vt;
   for (const auto& r : rows) {
     vdt.push_back(r.dt);
     vr.push_back(r.rest_err);
     ve.push_back(r.energy_err);
     vo.push_back(r.obs_err);
+    vh.push_back(r.rest_half);
+    vt.push_back(r.rest_trap);
   }
   const double o_rest = order(vdt, vr, 0), o_en = order(vdt, ve, 0), o_obs = order(vdt, vo, 1);
+  const double o_half = order(vdt, vh, 0), o_trap = order(vdt, vt, 0);
   if (rank == 0) {
     std::FILE* f = std::fopen((out + "/converge.csv").c_str(), "w");
     if (!f) throw IOError(out + "/converge.csv: cannot write");
     std::fprintf(f, "dt,steps_per_collision,restitution_error,energy_error,observable_error,observable_noise,max_overlap,"
-                    "wall_seconds_per_time\n");
+                    "wall_seconds_per_time,restitution_error_half_step,restitution_error_trapezoidal\n");
     for (const auto& r : rows)
-      std::fprintf(f, "%.10g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g\n", r.dt, r.spc, r.rest_err, r.energy_err, r.obs_err,
-                   noise, r.overlap, r.wall_per_time);
+      std::fprintf(f, "%.10g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g\n", r.dt, r.spc, r.rest_err, r.energy_err,
+                   r.obs_err, noise, r.overlap, r.wall_per_time, r.rest_half, r.rest_trap);
     std::fclose(f);
     nlohmann::json j = {{"orders",
                          {{"restitution_error", o_rest}, {"energy_error", std::isfinite(o_en) ? nlohmann::json(o_en) : nullptr},
-                          {"observable_error", std::isfinite(o_obs) ? nlohmann::json(o_obs) : nullptr}}},
+                          {"observable_error", std::isfinite(o_obs) ? nlohmann::json(o_obs) : nullptr},
+                          {"restitution_error_half_step", o_half},
+                          {"restitution_error_trapezoidal", o_trap}}},
+                        {"scheme", base.trapezoidal ? "trapezoidal" : "half_step"},
                         {"observable_noise", noise},
                         {"window", window},
                         {"exact_normal_restitution", ex.normal}};
@@ -155,8 +174,10 @@ int run_converge(MPI_Comm comm, const ConvergeOptions& opt) {
     for (const auto& r : rows)
       std::fprintf(stderr, "%12.4g %8.1f %14.4g %14.4g %14.4g %10.4g %12.4g\n", r.dt, r.spc, r.rest_err, r.energy_err,
                    r.obs_err, r.overlap, r.wall_per_time);
-    std::fprintf(stderr, "observed orders: restitution %.2f, energy %.2f, observable %.2f (noise level %.2g)\n", o_rest,
-                 o_en, o_obs, noise);
+    std::fprintf(stderr,
+                 "observed orders: restitution %.2f (half-step %.2f, trapezoidal %.2f), energy %.2f, observable %.2f "
+                 "(noise level %.2g)\n",
+                 o_rest, o_half, o_trap, o_en, o_obs, noise);
     std::fprintf(stderr, "wrote %s/converge.csv and converge.json\n", out.c_str());
 #ifdef GRANULAR_PLOT_CONVERGE
     const std::string cmd = fmt::format("{} {} {}/converge.csv > /dev/null 2>&1", GRANULAR_PYTHON_EXE,

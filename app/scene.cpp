@@ -48,6 +48,9 @@ const std::vector<Key>& schema() {
        "gamma_s / gamma when contact.restitution is given", true},
       {"contact.convention", T::String, "'paper'", 0, 0, false, false, "paper|literal",
        "how Y and gamma enter the pair force (PHYSICS.md)", true},
+      {"contact.damping", T::String, "'trapezoidal'", 0, 0, false, false, "half_step|trapezoidal",
+       "dashpot trapezoidal (second order in dt; default: 10x smaller restitution error at the same cost) or at the "
+       "half-step velocity (first order, as LAMMPS)", true},
       {"contact.clamp", T::Bool, "false", 0, 0, false, false, "", "clamp the normal force at zero (not the paper's model)",
        true},
       {"initial.perturbation", T::Float, "0.1", 0, 1, false, true, "", "lattice jitter, fraction of the spacing", true},
@@ -316,6 +319,7 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   sc.convention = S("contact.convention");
   sc.s = sc.convention == "paper" ? 0.5 : 1.0;
   sc.clamp = B("contact.clamp");
+  sc.trapezoidal = S("contact.damping") == "trapezoidal";
   const double r = F("contact.restitution");
   if (r != -1.0) {
     if (!(r > 0.0 && r <= 1.0)) fail(src, "contact.restitution", "must be in (0, 1] (or -1 for unset), got " + fmt_num(r));

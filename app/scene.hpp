@@ -55,7 +55,12 @@ struct Scene {
   std::string resolved_json;
   std::set<std::string> given;  // keys set by the file or --set
 
-  ContactLaw law() const { return make_contact_law(R, Y, gamma, gamma_s, s, clamp); }
+  bool trapezoidal = false;  // contact.damping = "trapezoidal"
+  ContactLaw law() const {
+    ContactLaw c = make_contact_law(R, Y, gamma, gamma_s, s, clamp);
+    if (trapezoidal) c.set_trapezoidal(dt);
+    return c;
+  }
   ExactRestitution exact() const { return exact_restitution(Y, gamma, gamma_s, s); }
 };
 

@@ -121,6 +121,7 @@ class Engine {
   template <int D>
   void integrate_second();
   double kinetic_energy();
+  double elastic_energy();
   std::string state_hash();
   void sample(std::int64_t step);
   void write_checkpoint_now(std::int64_t step, const char* why);
@@ -310,6 +311,27 @@ void Engine::integrate_second() {
   }
 }
 
+// Elastic energy stored in the contacts, (1/2) m k xi^2 per touching pair (k = s Y), each pair seen from both
+// sides: an exact sum, so kinetic + elastic energy is conserved by an elastic gas up to the integrator's error.
+double Engine::elastic_energy() {
+  comm::ExactAccumulator acc;
+  const double hL = 0.5 * sc_.L;
+  for (std::size_t i = 0; i < p_.nlocal; ++i)
+    for (std::uint32_t q = nl_.offset[i]; q < nl_.offset[i + 1]; ++q) {
+      const std::uint32_t j = nl_.index[q];
+      double r2 = 0;
+      for (int k = 0; k < sc_.dim; ++k) {
+        const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
+        r2 += d * d;
+      }
+      if (r2 < law_.two_r_sq) {
+        const double xi = law_.two_r - std::sqrt(r2);
+        acc.add(0.25 * law_.k * xi * xi);
+      }
+    }
+  return sc_.mass * acc.global(comm_);
+}
+
 double Engine::kinetic_energy() {
   comm::ExactAccumulator acc;
   for (std::size_t i = 0; i < p_.nlocal; ++i) {
@@ -339,6 +361,7 @@ void Engine::sample(std::int64_t step) {
   Scoped s(tm_, kAnalysis);
   const double t = static_cast<double>(step) * sc_.dt;
   const double E = kinetic_energy();
+  const double E_el = elastic_energy();
   std::uint64_t c = fstats_.contacts, call = 0;
   double mo = fstats_.max_overlap, moall = 0;
   comm::check_mpi(MPI_Allreduce(&c, &call, 1, MPI_UINT64_T, MPI_SUM, comm_), "sample");
@@ -372,6 +395,7 @@ void Engine::sample(std::int64_t step) {
     for (; q < analysis_columns_.size() && q < 2; ++q) row.push_back(arow[q]);
     row.push_back(static_cast<double>(call / 2));
     row.push_back(moall / sc_.R);
+    row.push_back(E_el);
     for (; q < analysis_columns_.size(); ++q) row.push_back(arow[q]);
     row.push_back(static_cast<double>(step));
     series_.row(row);
@@ -732,6 +756,7 @@ int Engine::run() {
   for (; q < analysis_columns_.size() && q < 2; ++q) columns_.push_back(analysis_columns_[q]);
   columns_.push_back("contacts");
   columns_.push_back("max_overlap");
+  columns_.push_back("E_el");
   for (; q < analysis_columns_.size(); ++q) columns_.push_back(analysis_columns_[q]);
   columns_.push_back("step");
   if (restarted_ && rank_ == 0) {
@@ -755,21 +780,14 @@ int Engine::run() {
   wall0_ = MPI_Wtime();
   last_ckpt_wall_ = wall0_;
   last_progress_ = wall0_;
-  const unsigned f = law_.flags();
-  auto go = [&](auto dimc) -> int {
+  int rc = 0;
+  auto go = [&](auto dimc) {
     constexpr int D = decltype(dimc)::value;
-    switch (f) {
-      case 0: return loop<D, 0>();
-      case kNormalDamping: return loop<D, kNormalDamping>();
-      case kTangentialDamping: return loop<D, kTangentialDamping>();
-      case kNormalDamping | kTangentialDamping: return loop<D, kNormalDamping | kTangentialDamping>();
-      case kClamp: return loop<D, kClamp>();
-      case kClamp | kNormalDamping: return loop<D, kClamp | kNormalDamping>();
-      case kClamp | kTangentialDamping: return loop<D, kClamp | kTangentialDamping>();
-      default: return loop<D, kClamp | kNormalDamping | kTangentialDamping>();
-    }
+    with_contact_flags(law_.flags(), [&](auto fc) { rc = loop<D, decltype(fc)::value>(); });
   };
-  return sc_.dim == 2 ? go(std::integral_constant<int, 2>{}) : go(std::integral_constant<int, 3>{});
+  sc_.dim == 2 ? go(std::integral_constant<int, 2>{}) : go(std::integral_constant<int, 3>{});
+  return rc;
+
 }
 
 // Physics fields compared on restart.
@@ -788,6 +806,7 @@ std::vector<std::pair<std::string, std::string>> physics_diff(const Scene& a, co
   cmp("contact.tangential_damping", a.gamma_s, b.gamma_s);
   cmp("contact.clamp", a.clamp, b.clamp);
   cmp("run.dt", a.dt, b.dt);
+  cmp("contact.damping (trapezoidal)", a.trapezoidal, b.trapezoidal);
   if (a.convention != b.convention) d.emplace_back("contact.convention", a.convention + " -> " + b.convention);
   return d;
 }

@@ -22,3 +22,8 @@ if(GRANULAR_BUILD_TESTS)
   add_test(NAME signal_restart COMMAND ${CMAKE_SOURCE_DIR}/tests/signal_restart.sh $<TARGET_FILE:granular>)
   set_tests_properties(signal_restart PROPERTIES TIMEOUT 600)
 endif()
+
+if(GRANULAR_BUILD_TESTS)
+  granular_gtest(test_converge tests/test_converge.cpp)
+  granular_mpi_test(test_converge 1 1)
+endif()

@@ -10,11 +10,12 @@
 // so a_j = -a_i bit for bit.
 #pragma once
 #include <cmath>
+#include <type_traits>
 
 namespace granular {
 
 // What a scene switches on, as compile-time flags of the kernel (no per-pair branch on scene flags).
-enum ContactFlags : unsigned { kNormalDamping = 1u, kTangentialDamping = 2u, kClamp = 4u };
+enum ContactFlags : unsigned { kNormalDamping = 1u, kTangentialDamping = 2u, kClamp = 4u, kTrapezoidal = 8u };
 
 struct ContactLaw {
   double two_r = 2.0;     // contact distance 2R
@@ -23,9 +24,26 @@ struct ContactLaw {
   double g_n = 51.0;      // s * gamma
   double g_t = 25.5;      // s * gamma_s
   unsigned flags() const {
-    return (g_n != 0.0 ? kNormalDamping : 0u) | (g_t != 0.0 ? kTangentialDamping : 0u) | (clamp ? kClamp : 0u);
+    const bool damped = g_n != 0.0 || g_t != 0.0;
+    return (g_n != 0.0 ? kNormalDamping : 0u) | (g_t != 0.0 ? kTangentialDamping : 0u) | (clamp ? kClamp : 0u) |
+           (trapezoidal && damped ? kTrapezoidal : 0u);
   }
   bool clamp = false;
+  // Trapezoidal damping: each half kick's dashpot acts on the velocity at its own end of the step (the first half
+  // kick of the next step reuses this acceleration, so the step n -> n+1 sees the dashpot at v_n and at v_n+1: the
+  // trapezoidal rule). With u the half-step relative velocity, the end-of-step one w = u + dt a_i (a_rel = 2 a_i
+  // for the pair, half kick dt/2) is solved in closed form for the pair alone:
+  //   normal:     w_n = (u_n + dt k xi) / (1 + dt g_n)
+  //   tangential: w_t = u_t / (1 + dt g_t)
+  // a pure function of the pair, antisymmetric under i <-> j, so owner-computes and bitwise determinism are kept.
+  bool trapezoidal = false;
+  double dt_k = 0, inv_an = 1, inv_at = 1;  // dt k, 1 / (1 + dt g_n), 1 / (1 + dt g_t)
+  void set_trapezoidal(double dt) {
+    trapezoidal = true;
+    dt_k = dt * k;
+    inv_an = 1.0 / (1.0 + dt * g_n);
+    inv_at = 1.0 / (1.0 + dt * g_t);
+  }
 };
 
 // Adds the acceleration of i due to j to acc[0..D) and returns the overlap xi (> 0), or returns 0 and adds
@@ -45,14 +63,35 @@ inline double contact_accel(const ContactLaw& c, const double* dx, const double*
   if constexpr ((F & (kNormalDamping | kTangentialDamping)) != 0) {
     for (int k = 0; k < D; ++k) vn += dv[k] * n[k];
   }
-  if constexpr ((F & kNormalDamping) != 0) fn -= c.g_n * vn;
+  if constexpr ((F & kNormalDamping) != 0) {
+    if constexpr ((F & kTrapezoidal) != 0) fn -= c.g_n * ((vn + c.dt_k * xi) * c.inv_an);
+    else fn -= c.g_n * vn;
+  }
   if constexpr ((F & kClamp) != 0) fn = fn > 0.0 ? fn : 0.0;
   for (int k = 0; k < D; ++k) {
     double ak = fn * n[k];
-    if constexpr ((F & kTangentialDamping) != 0) ak -= c.g_t * (dv[k] - vn * n[k]);
+    if constexpr ((F & kTangentialDamping) != 0) {
+      if constexpr ((F & kTrapezoidal) != 0) ak -= c.g_t * ((dv[k] - vn * n[k]) * c.inv_at);
+      else ak -= c.g_t * (dv[k] - vn * n[k]);
+    }
     acc[k] += ak;
   }
   return xi;
+}
+
+// Calls f(std::integral_constant<unsigned, F>{}) for the run-time flags: the one place that turns a scene's
+// switches into a compile-time kernel specialisation.
+template <class Fn>
+inline void with_contact_flags(unsigned flags, Fn&& f) {
+  switch (flags) {
+#define GRANULAR_FLAG_CASE(v) \
+  case v: f(std::integral_constant<unsigned, v>{}); return;
+    GRANULAR_FLAG_CASE(0) GRANULAR_FLAG_CASE(1) GRANULAR_FLAG_CASE(2) GRANULAR_FLAG_CASE(3) GRANULAR_FLAG_CASE(4)
+    GRANULAR_FLAG_CASE(5) GRANULAR_FLAG_CASE(6) GRANULAR_FLAG_CASE(7) GRANULAR_FLAG_CASE(9) GRANULAR_FLAG_CASE(10)
+    GRANULAR_FLAG_CASE(11) GRANULAR_FLAG_CASE(13) GRANULAR_FLAG_CASE(14) GRANULAR_FLAG_CASE(15)
+#undef GRANULAR_FLAG_CASE
+    default: f(std::integral_constant<unsigned, 15>{}); return;  // unreachable: trapezoidal implies damping
+  }
 }
 
 // Minimum image of a coordinate difference in a periodic box of side L (|d| < L on input, since both

@@ -183,17 +183,9 @@ MeasuredRestitution measure_impl(const ContactLaw& law, double dt, int phases, i
 
 template <int D>
 MeasuredRestitution dispatch_flags(const ContactLaw& law, double dt, int phases, int angles) {
-  switch (law.flags()) {
-    case 0: return measure_impl<D, 0>(law, dt, phases, angles);
-    case kNormalDamping: return measure_impl<D, kNormalDamping>(law, dt, phases, angles);
-    case kTangentialDamping: return measure_impl<D, kTangentialDamping>(law, dt, phases, angles);
-    case kNormalDamping | kTangentialDamping:
-      return measure_impl<D, kNormalDamping | kTangentialDamping>(law, dt, phases, angles);
-    case kClamp: return measure_impl<D, kClamp>(law, dt, phases, angles);
-    case kClamp | kNormalDamping: return measure_impl<D, kClamp | kNormalDamping>(law, dt, phases, angles);
-    case kClamp | kTangentialDamping: return measure_impl<D, kClamp | kTangentialDamping>(law, dt, phases, angles);
-    default: return measure_impl<D, kClamp | kNormalDamping | kTangentialDamping>(law, dt, phases, angles);
-  }
+  MeasuredRestitution m;
+  with_contact_flags(law.flags(), [&](auto fc) { m = measure_impl<D, decltype(fc)::value>(law, dt, phases, angles); });
+  return m;
 }
 
 }  // namespace

@@ -239,3 +239,38 @@ TEST(Fit, CoolingLawRecovered) {
   // too few points: no fit
   EXPECT_FALSE(fit_cooling({1, 2, 3}, {3, 2, 1}, 0, 10).ok);
 }
+
+// Trapezoidal damping removes the first-order restitution bias: at dt = 4e-4 the phase-averaged error is a few
+// 1e-4 (PHYSICS.md: +5e-4) against -0.0066 for the half-step dashpot, and it falls at second order.
+TEST(Restitution, TrapezoidalDampingIsSecondOrder) {
+  const auto ex = exact_restitution(1e5, 102, 51, 1.0);
+  double err[3];
+  const double dts[3] = {4e-4, 2e-4, 1e-4};
+  for (int q = 0; q < 3; ++q) {
+    ContactLaw c = make_contact_law(1.0, 1e5, 102, 51, 1.0, false);
+    c.set_trapezoidal(dts[q]);
+    err[q] = measure_restitution(c, 3, dts[q], 64, 1).normal - ex.normal;
+  }
+  EXPECT_LT(std::fabs(err[0]), 0.0015) << err[0];
+  const double order = std::log(std::fabs(err[0] / err[2])) / std::log(4.0);
+  EXPECT_NEAR(order, 2.0, 0.4) << err[0] << " " << err[1] << " " << err[2];
+  // tangential too (paper convention, oblique impacts)
+  ContactLaw c = make_contact_law(1.0, 1e5, 102, 51, 0.5, false);
+  c.set_trapezoidal(4e-4);
+  const auto e5 = exact_restitution(1e5, 102, 51, 0.5);
+  const auto m = measure_restitution(c, 3, 4e-4, 32, 4);
+  EXPECT_NEAR(m.tangential, e5.tangential, 0.005);
+}
+
+TEST(Restitution, TrapezoidalErrorsPrinted) {
+  const auto ex = exact_restitution(1e5, 102, 51, 1.0);
+  for (double dt : {4e-4, 2e-4, 1e-4}) {
+    ContactLaw c = make_contact_law(1.0, 1e5, 102, 51, 1.0, false);
+    const double half = measure_restitution(c, 3, dt, 64, 1).normal - ex.normal;
+    c.set_trapezoidal(dt);
+    const double trap = measure_restitution(c, 3, dt, 64, 1).normal - ex.normal;
+    RecordProperty("dt" + std::to_string(dt), std::to_string(half) + " " + std::to_string(trap));
+    std::printf("dt %g: half-step error %+.5f, trapezoidal %+.6f\n", dt, half, trap);
+    EXPECT_LT(std::fabs(trap), std::fabs(half));
+  }
+}

@@ -92,8 +92,9 @@ TEST(Engine, ParticlesAndMomentumConserved) {
   }
 }
 
-// Elastic gas (gamma = gamma_s = 0): the kinetic energy is kept up to the elastic energy stored in the contacts
-// at a sampling time (dilute gas: a few per mille) and the integrator's O(dt^2) error. Tolerance: 1%.
+// Elastic gas (gamma = gamma_s = 0): kinetic + elastic contact energy is kept up to the integrator's error
+// (velocity Verlet: bounded, O(dt^2); 25 steps per collision). Tolerance 2e-4 relative for the total, and the
+// kinetic energy alone moves by at most the stored elastic energy (1%).
 TEST(Engine, ElasticGasKeepsItsEnergy) {
   std::vector<std::string> s = {"system.particles=4000", "contact.normal_damping=0", "contact.tangential_damping=0",
                                 "run.steps=4000", "analysis.enabled=false", "output.checkpoint_at_end=false",
@@ -104,13 +105,17 @@ TEST(Engine, ElasticGasKeepsItsEnergy) {
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   if (rank != 0) return;
   const auto E = series_column(r.dir, "E");
+  const auto E_el = series_column(r.dir, "E_el");
   const auto contacts = series_column(r.dir, "contacts");
   ASSERT_GE(E.size(), 20u);
-  double worst = 0, total_contacts = 0;
+  ASSERT_EQ(E_el.size(), E.size());
+  double worst = 0, worst_total = 0, total_contacts = 0;
   for (std::size_t i = 0; i < E.size(); ++i) {
     worst = std::max(worst, std::fabs(E[i] - E[0]) / E[0]);
+    worst_total = std::max(worst_total, std::fabs(E[i] + E_el[i] - E[0] - E_el[0]) / E[0]);
     total_contacts += contacts[i];
   }
   EXPECT_LT(worst, 0.01);
+  EXPECT_LT(worst_total, 2e-4);  // measured 2.3e-5
   EXPECT_GT(total_contacts, 0) << "the test needs collisions to mean anything";
 }

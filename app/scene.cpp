@@ -34,7 +34,7 @@ const std::vector<Key>& schema() {
   static const std::vector<Key> k = {
       {"system.dimension", T::Int, "3", 2, 3, false, false, "", "2 or 3", true},
       {"system.particles", T::Int, "32768", 1, 1e12, false, false, "", "number of particles N", true},
-      {"system.volume_fraction", T::Float, "0.074", 0, 0.74, true, true, "",
+      {"system.volume_fraction", T::Float, "0.074", 0, 0.9069, true, true, "",
        "alpha = N (4/3) pi R^3 / L^3 (area fraction N pi R^2 / L^2 in 2D); sets L", true},
       {"system.box", T::Float, "0", 0, kInf, false, true, "", "box side L; 0 derives it from volume_fraction", true},
       {"system.radius", T::Float, "1.0", 0, kInf, true, true, "", "particle radius R", true},
@@ -279,6 +279,11 @@ void apply_set(const std::string& set, Values& vals, std::set<std::string>& give
   } else if (key == "contact.normal_damping" || key == "contact.tangential_damping") {
     vals["contact.restitution"].f = -1.0;
     given.erase("contact.restitution");
+  } else if (key == "system.box") {  // likewise a box replaces the file's volume fraction, and back
+    given.erase("system.volume_fraction");
+  } else if (key == "system.volume_fraction") {
+    vals["system.box"].f = 0.0;
+    given.erase("system.box");
   }
 }
 
@@ -310,6 +315,8 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
                                   " particles (volume fraction " + fmt_num(sc.alpha) + ")");
   } else {
     sc.alpha = F("system.volume_fraction");
+    if (sc.dim == 3 && !(sc.alpha < 0.74))
+      fail(src, "system.volume_fraction", "must be in (0, 0.74) in 3D, got " + fmt_num(sc.alpha));
     sc.L = std::pow(N * vol1 / sc.alpha, 1.0 / sc.dim);
   }
   vals["system.volume_fraction"].f = sc.alpha;

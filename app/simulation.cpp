@@ -90,7 +90,7 @@ struct Chunk {
 class Engine {
  public:
   Engine(MPI_Comm comm, Scene sc, const RunOptions& opt)
-      : comm_(comm), sc_(std::move(sc)), opt_(opt), law_(sc_.law()), slab_(comm, sc_.dim, sc_.L, 2.0 * sc_.R + sc_.skin) {
+      : comm_(comm), sc_(std::move(sc)), opt_(opt), law_(sc_.law()), slab_(comm, sc_.dim, sc_.L, 2.0 * sc_.R + sc_.skin, sc_.particles) {
     MPI_Comm_rank(comm_, &rank_);
     MPI_Comm_size(comm_, &size_);
     threads_ = omp_get_max_threads();
@@ -162,7 +162,7 @@ class Engine {
   std::vector<double> series_t_, series_E_;
   std::vector<std::vector<double>> analysis_rows_;
   SeriesWriter series_;
-  double E_initial_ = NAN, E_last_ = NAN, E_prev_sample_ = NAN;
+  double E_initial_ = NAN, E_last_ = NAN, E_prev_sample_ = NAN, Eel_initial_ = NAN, Eel_last_ = NAN;
   MeasuredRestitution measured_;
   ExactRestitution exact_;
   std::string out_;
@@ -189,7 +189,10 @@ void Engine::init_lattice() {
   for (std::size_t q = 0; q < n; ++q) {
     const std::uint64_t id = static_cast<std::uint64_t>(lo) + q;
     CounterRng pos(sc_.seed, id, 1), vel(sc_.seed, id, 2);
-    std::uint64_t rem = id;
+    // N need not be a perfect power: spread the N particles over the side^d sites (site = floor(id S / N)), so
+    // the unused sites are scattered through the box instead of leaving its last layers empty.
+    const double S = std::pow(static_cast<double>(side), d);
+    std::uint64_t rem = static_cast<std::uint64_t>(std::floor(static_cast<double>(id) * (S / static_cast<double>(N))));
     for (int k = 0; k < d; ++k) {
       const std::uint64_t ik = rem % static_cast<std::uint64_t>(side);
       rem /= static_cast<std::uint64_t>(side);
@@ -367,6 +370,8 @@ void Engine::sample(std::int64_t step) {
   comm::check_mpi(MPI_Allreduce(&c, &call, 1, MPI_UINT64_T, MPI_SUM, comm_), "sample");
   comm::check_mpi(MPI_Allreduce(&mo, &moall, 1, MPI_DOUBLE, MPI_MAX, comm_), "sample");
   if (std::isnan(E_initial_)) E_initial_ = E;
+  if (std::isnan(Eel_initial_)) Eel_initial_ = E_el;
+  Eel_last_ = E_el;
   if (dissipative_ && sc_.check_energy && std::isfinite(E_prev_sample_) && E > 1.05 * E_prev_sample_ + 1e-12 * E_initial_)
     throw UnstableError(fmt::format(
         "step {} (t = {:.6g}): the kinetic energy of a dissipative gas rose from {:.6g} to {:.6g}: the integration is "
@@ -606,7 +611,12 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
                          {"dt", sc_.dt},
                          {"stability_limit_dt", stability_limit_dt(exact_.omega0, exact_.b)}};
   r["energy"] = {{"initial", std::isfinite(E_initial_) ? json(E_initial_) : json(nullptr)},
-                 {"final", std::isfinite(E_last_) ? json(E_last_) : json(nullptr)}};
+                 {"final", std::isfinite(E_last_) ? json(E_last_) : json(nullptr)},
+                 {"elastic_initial", std::isfinite(Eel_initial_) ? json(Eel_initial_) : json(nullptr)},
+                 {"elastic_final", std::isfinite(Eel_last_) ? json(Eel_last_) : json(nullptr)}};
+  // kinetic + elastic: conserved by an elastic gas, so its drift is the integrator's energy error over the run
+  if (E_initial_ + Eel_initial_ > 0)
+    r["energy"]["total_relative_drift"] = (E_last_ + Eel_last_) / (E_initial_ + Eel_initial_) - 1.0;
   // cooling fit over the window (default: after five initial mean free times, when the lattice has melted)
   const double T0 = sc_.mass * sc_.sigma;
   const double omega = collision_frequency(sc_, T0);
@@ -712,8 +722,8 @@ int Engine::run() {
   if (sc_.dt >= limit)
     throw InputError(fmt::format(
         "{}: run.dt = {:g} is beyond the integrator's stability limit {:.4g} for contact.stiffness = {:g}, gamma = {:g} "
-        "({} convention); use run.dt <= {:.3g} (about 25 steps per collision)",
-        sc_.source, sc_.dt, limit, sc_.Y, sc_.gamma, sc_.convention, exact_.t_coll / 25.0));
+        "({} convention); use run.dt <= {:.3g}",
+        sc_.source, sc_.dt, limit, sc_.Y, sc_.gamma, sc_.convention, std::min(exact_.t_coll / 25.0, 0.5 * limit)));
   if (rank_ == 0 && !opt_.quiet) {
     if (exact_.overdamped)
       std::fprintf(stderr, "warning: gamma = %g is at or past the critical damping %g: contacts do not rebound (r_n = 0)\n",
@@ -771,6 +781,8 @@ int Engine::run() {
     series_t_.push_back(r[0]);
     series_E_.push_back(r[1]);
     if (std::isnan(E_initial_)) E_initial_ = r[1];
+    const auto el = std::find(columns_.begin(), columns_.end(), "E_el") - columns_.begin();
+    if (std::isnan(Eel_initial_)) Eel_initial_ = r[static_cast<std::size_t>(el)];
   }
   if (rank_ == 0) series_.open(out_ + "/series.csv", columns_, keep_rows);
   rebuild();

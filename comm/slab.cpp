@@ -13,12 +13,12 @@ namespace {
 constexpr int kTagToLeft = 11, kTagToRight = 12, kTagCount = 13;
 }
 
-Slab::Slab(MPI_Comm comm, int dim, double L, double cutoff) : comm_(comm) {
+Slab::Slab(MPI_Comm comm, int dim, double L, double cutoff, std::int64_t particles) : comm_(comm) {
   MPI_Comm_rank(comm, &rank_);
   MPI_Comm_size(comm, &size_);
   left_ = (rank_ - 1 + size_) % size_;
   right_ = (rank_ + 1) % size_;
-  grid_ = make_grid(dim, L, cutoff);
+  grid_ = make_grid(dim, L, cutoff, particles);
   if (grid_.nc[0] < 3)
     throw InputError("the box side L = " + std::to_string(L) + " holds fewer than 3 neighbour cells of side 2R + skin = " +
                      std::to_string(cutoff) + " (needs L >= " + std::to_string(3 * cutoff) +

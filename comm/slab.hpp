@@ -23,7 +23,7 @@ class Slab {
  public:
   // Cells of side >= cutoff; layers split evenly over the ranks. Throws InputError when the box holds fewer than 3
   // cells per side or fewer x-layers than ranks (with the limit in the message).
-  Slab(MPI_Comm comm, int dim, double L, double cutoff);
+  Slab(MPI_Comm comm, int dim, double L, double cutoff, std::int64_t particles = 0);
 
   const CellGrid& grid() const { return grid_; }
   int rank() const { return rank_; }

@@ -9,7 +9,7 @@
 
 namespace granular {
 
-CellGrid make_grid(int dim, double L, double cutoff) {
+CellGrid make_grid(int dim, double L, double cutoff, std::int64_t particles) {
   CellGrid g;
   g.dim = dim;
   g.L = L;
@@ -22,6 +22,15 @@ CellGrid make_grid(int dim, double L, double cutoff) {
       g.nc[k] = 1;
       g.w[k] = L;
     }
+  }
+  if (particles > 0) {
+    const double per_layer = 2.0 * static_cast<double>(particles) / g.nc[0];
+    const int cap = std::max(3, static_cast<int>(std::floor(std::pow(per_layer, 1.0 / (dim - 1)))));
+    for (int k = 1; k < dim; ++k)
+      if (g.nc[k] > cap) {
+        g.nc[k] = cap;
+        g.w[k] = L / cap;
+      }
   }
   g.cx0 = 0;
   g.nl = g.nc[0];

@@ -27,8 +27,11 @@ struct CellGrid {
   int global_layer(double x) const;
 };
 
-// Chooses the cells: nc = floor(L / cutoff) per side (at least 3 required; checked by the caller).
-CellGrid make_grid(int dim, double L, double cutoff);
+// Chooses the cells: nc = floor(L / cutoff) per side (at least 3 required; checked by the caller). Given the
+// particle count, the cells across the slabs (y, z) are made larger where a very dilute box would otherwise hold
+// far more cells than particles (alpha = 1e-5: 7.8e8 cells for 32768 particles): at most about 2 cells per
+// particle overall, never fewer than 3 per side. Larger cells only add candidates to the stencil scan.
+CellGrid make_grid(int dim, double L, double cutoff, std::int64_t particles = 0);
 
 struct NeighborLists {
   std::vector<std::size_t> cell_start;  // per local cell, into the particle arrays (storage order: owned

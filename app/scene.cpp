@@ -453,7 +453,7 @@ Scene load_from(const std::string& text, const std::string& src, const std::vect
 
 const char* default_scene_text() {
   return R"(# The embedded default scene: the paper's clustering scene (Chen, Deng, Nie, Tu), scaled down to
-# 32768 particles so that it finishes in about a minute on 2 cores.
+# 32768 particles, to t = 100 (250000 steps): about a minute on 2 cores.
 [system]
 dimension = 3
 particles = 32768
@@ -471,7 +471,10 @@ velocity_variance = 4.0
 
 [run]
 dt = 4e-4
-t_end = 6.0
+t_end = 100.0
+
+[analysis]
+grid = 10    # about 33 particles per sub-box, as the paper's 32^3 sub-boxes of 1e6 particles hold
 )";
 }
 

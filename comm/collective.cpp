@@ -40,10 +40,10 @@ void ExactAccumulator::add(double x) {
     overflow = true;
     return;
   }
-  double s = std::ldexp(x, 60);
+  const double s = x * 0x1p60;  // exact scaling by powers of two (no ldexp call: this runs once per particle)
   // split into high and low 64-bit parts so the conversion is exact for |s| up to 2^100
-  double hi = std::trunc(std::ldexp(s, -64));
-  double lo = s - std::ldexp(hi, 64);  // exact: |lo| < 2^64 and s, hi*2^64 share the exponent range
+  const double hi = std::trunc(s * 0x1p-64);
+  const double lo = s - hi * 0x1p64;  // exact: |lo| < 2^64 and s, hi*2^64 share the exponent range
   acc += (static_cast<int128>(static_cast<long long>(hi)) << 64) + static_cast<int128>(lo);
 }
 

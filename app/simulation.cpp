@@ -880,6 +880,7 @@ std::string scene_info_json(const Scene& sc, int ranks, int threads, bool measur
   j["box"] = sc.L;
   j["volume_fraction"] = sc.alpha;
   j["convention"] = sc.convention;
+  j["damping_scheme"] = sc.trapezoidal ? "trapezoidal" : "half_step";
   j["stiffness"] = sc.Y;
   j["normal_damping"] = sc.gamma;
   j["tangential_damping"] = sc.gamma_s;
@@ -914,7 +915,9 @@ std::string scene_info_json(const Scene& sc, int ranks, int threads, bool measur
   j["memory_estimate_bytes"] = static_cast<double>(sc.particles) * per * (1.0 + ghost_frac);
   j["memory_estimate_bytes_per_particle"] = per * (1.0 + ghost_frac);
   // run time from the throughput measured on this project's 2-core machine (bench/RESULTS.md)
-  constexpr double kParticleStepsPerCoreSecond = 1.5e7;
+  // (bench/RESULTS.md 2026-12-13: 8e7 on one core for the first 2000 steps of the default scene; 5e7 allows for
+  // analysis, output and denser late-time states)
+  constexpr double kParticleStepsPerCoreSecond = 5e7;
   const double est = static_cast<double>(sc.particles) * static_cast<double>(sc.steps) /
                      (kParticleStepsPerCoreSecond * ranks * threads);
   j["estimated_run_seconds"] = est;

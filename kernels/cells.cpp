@@ -1,6 +1,7 @@
 #include "kernels/cells.hpp"
 
 #include <algorithm>
+#include <cstring>
 #include <cmath>
 #include <numeric>
 #include <omp.h>
@@ -66,7 +67,8 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t
   const std::size_t n = p.nlocal;
   const int nc = g.ncells();
   std::vector<int> cell(n);
-  std::vector<std::size_t> start(static_cast<std::size_t>(nc) + 1, 0);
+  // 32-bit cell offsets: a box can hold a few cells per particle, and these arrays are per cell
+  std::vector<std::uint32_t> start(static_cast<std::size_t>(nc) + 1, 0);
   for (std::size_t i = 0; i < n; ++i) {
     cell[i] = owned_cell(p, g, i);
     ++start[cell[i] + 1];
@@ -74,7 +76,7 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t
   for (int c = 0; c < nc; ++c) start[c + 1] += start[c];
   order.resize(n);
   {
-    std::vector<std::size_t> fill(start.begin(), start.end() - 1);
+    std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
     for (std::size_t i = 0; i < n; ++i) order[fill[cell[i]]++] = i;
   }
   for (int c = 0; c < nc; ++c)
@@ -97,20 +99,21 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t
     permute(p.v[k].data());
     permute(p.a[k].data());
   }
-  std::vector<std::uint64_t> ids(n);
-  for (std::size_t i = 0; i < n; ++i) ids[i] = p.id[order[i]];
-  std::copy(ids.begin(), ids.end(), p.id.begin());
+  // the ids go through the same scratch (bit copies), so the sort needs no second buffer
+  for (std::size_t i = 0; i < n; ++i) std::memcpy(&scratch[i], &p.id[order[i]], sizeof(double));
+  for (std::size_t i = 0; i < n; ++i) std::memcpy(&p.id[i], &scratch[i], sizeof(double));
 }
 
 void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, NeighborLists& nl) {
   const int nc = g.ncells(), cpl = g.cells_per_layer();
-  std::vector<std::size_t> count(nc + 1, 0);
-  for (std::size_t i = 0; i < p.nlocal; ++i) ++count[owned_cell(p, g, i) + 1];
+  std::vector<std::uint32_t>& count = nl.cell_count;  // counted in place: no second per-cell array
+  count.assign(nc, 0);
+  for (std::size_t i = 0; i < p.nlocal; ++i) ++count[owned_cell(p, g, i)];
   const std::size_t ng = p.nghost;
   for (std::size_t j = 0; j < ng; ++j) {
     const std::size_t i = p.nlocal + j;
     const int lx = j < n_left ? 0 : g.nl + 1;
-    ++count[lx * cpl + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0) + 1];
+    ++count[lx * cpl + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0)];
   }
   // Storage order is: owned (layers 1..nl), then left ghosts (layer 0), then right ghosts (layer nl+1). Cell
   // starts are therefore assigned in that order, not in layer order.
@@ -118,15 +121,14 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, Neig
   std::size_t pos = 0;
   auto assign_layer = [&](int lx) {
     for (int c = lx * cpl; c < (lx + 1) * cpl; ++c) {
-      nl.cell_start[c] = pos;
-      pos += count[c + 1];
+      nl.cell_start[c] = static_cast<std::uint32_t>(pos);
+      pos += count[c];
     }
   };
   for (int lx = 1; lx <= g.nl; ++lx) assign_layer(lx);
   assign_layer(0);
   assign_layer(g.nl + 1);
-  nl.cell_start[nc] = pos;
-  nl.cell_count.assign(count.begin() + 1, count.end());
+  nl.cell_start[nc] = static_cast<std::uint32_t>(pos);
 }
 
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl) {

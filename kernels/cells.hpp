@@ -34,9 +34,9 @@ struct CellGrid {
 CellGrid make_grid(int dim, double L, double cutoff, std::int64_t particles = 0);
 
 struct NeighborLists {
-  std::vector<std::size_t> cell_start;  // per local cell, into the particle arrays (storage order: owned
+  std::vector<std::uint32_t> cell_start;  // per local cell, into the particle arrays (storage order: owned
                                         // layers 1..nl, then ghost layer 0, then ghost layer nl+1)
-  std::vector<std::size_t> cell_count;  // particles per local cell
+  std::vector<std::uint32_t> cell_count;  // particles per local cell
   std::vector<std::uint32_t> offset;    // per owned particle i: neighbours in index[offset[i], offset[i+1])
   std::vector<std::uint32_t> index;     // local particle indices (owned or ghost), sorted by global id
   std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists

@@ -22,7 +22,7 @@ struct Particles {
   // Grows the arrays to hold n particles; never shrinks, so buffers are reused across rebuilds.
   void reserve_total(std::size_t n) {
     if (id.size() < n) {
-      std::size_t cap = n + n / 4 + 16;
+      std::size_t cap = n + n / 16 + 16;  // little headroom: the arrays are most of the memory per particle
       id.resize(cap);
       for (int k = 0; k < dim; ++k) {
         x[k].resize(cap);

@@ -97,6 +97,12 @@ const std::vector<Key>& schema() {
       {"output.checkpoint_at_end", T::Bool, "true", 0, 0, false, false, "", "checkpoint at the end of the run", false},
       {"stability.max_overlap", T::Float, "0.2", 0, 2, true, false, "", "stop (exit 3) when an overlap exceeds this times R",
        false},
+      {"balance.enabled", T::Bool, "true", 0, 0, false, false, "",
+       "move slab boundaries when the particle counts of the ranks drift apart", false},
+      {"balance.threshold", T::Float, "1.1", 1, kInf, false, true, "",
+       "rebalance when max/avg of the ranks' particle counts exceeds this", false},
+      {"balance.every", T::Int, "10", 1, 1e9, false, false, "", "check the balance every this many neighbour rebuilds",
+       false},
       {"stability.check_energy", T::Bool, "true", 0, 0, false, false, "",
        "stop (exit 3) when the energy of a dissipative gas rises", false},
   };
@@ -382,6 +388,9 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   sc.checkpoint_at_end = B("output.checkpoint_at_end");
   sc.max_overlap_fraction = F("stability.max_overlap");
   sc.check_energy = B("stability.check_energy");
+  sc.balance = B("balance.enabled");
+  sc.balance_threshold = F("balance.threshold");
+  sc.balance_every = static_cast<int>(I("balance.every"));
 
   // cross-key rules
   if (sc.dim == 2 && sc.alpha >= 0.9069)

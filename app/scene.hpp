@@ -49,6 +49,10 @@ struct Scene {
   // stability
   double max_overlap_fraction = 0.2;
   bool check_energy = true;
+  // load balance
+  bool balance = true;
+  double balance_threshold = 1.1;
+  int balance_every = 10;
 
   std::string source;    // where it came from (file name or "<default scene>")
   std::string resolved;  // the resolved scene, every key, as TOML text

@@ -144,6 +144,8 @@ class Engine {
   // (an exact global max each step). It replaces per-particle positions at the rebuild: no x0 array to store or
   // stream, and in a dilute gas the fastest particle, moving straight, sets the rebuild interval either way.
   double moved_bound_ = 0;
+  std::int64_t rebalances_ = 0;
+  double imbalance_first_ = -1, imbalance_last_ = 1;  // particles max/avg at the first balance check, latest
   std::vector<std::size_t> sort_order_;
   std::vector<double> sort_scratch_;
   std::vector<Chunk> chunks_;
@@ -213,6 +215,16 @@ void Engine::init_lattice() {
 void Engine::rebuild() {
   {
     Scoped s(tm_, kComm);
+    if (sc_.balance && size_ > 1 && rebuilds_ % sc_.balance_every == 0) {
+      double before = 1, after = 1;
+      if (slab_.rebalance(p_, sc_.balance_threshold, &before, &after)) {
+        ++rebalances_;
+        if (rank_ == 0 && !opt_.quiet && std::getenv("GRANULAR_VERBOSE_BALANCE"))
+          std::fprintf(stderr, "rebalance: particles max/avg %.3f -> %.3f\n", before, after);
+      }
+      if (imbalance_first_ < 0) imbalance_first_ = before;
+      imbalance_last_ = after;
+    }
     slab_.migrate(p_);
   }
   {
@@ -670,6 +682,9 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   r["haff"] = {{"t0_initial", haff_t0(sc_, T0)}, {"collision_frequency_initial", omega}, {"eps", eps_loss(sc_)}};
   r["timers"] = timers;
   r["rebuilds"] = rebuilds_;
+  r["balance"] = {{"rebalances", rebalances_},
+                  {"particles_max_over_avg_first", imbalance_first_ < 0 ? json(nullptr) : json(imbalance_first_)},
+                  {"particles_max_over_avg_last", imbalance_last_}};
   r["particles_per_rank"] = {{"min", nmin}, {"avg", static_cast<double>(nsum) / size_}, {"max", nmax}};
   r["memory"] = {{"peak_rss_max_bytes", rss_max}, {"peak_rss_total_bytes", rss_sum},
                  {"bytes_per_particle", rss_sum / static_cast<double>(sc_.particles)}};

@@ -45,6 +45,49 @@ int Slab::owner_of_x(double x) const {
   return static_cast<int>(it - layer_start_.begin()) - 1;
 }
 
+bool Slab::rebalance(const Particles& p, double threshold, double* before, double* after) {
+  const int nc = grid_.nc[0];
+  std::vector<long long> mine(nc, 0), all(nc, 0);
+  for (std::size_t i = 0; i < p.nlocal; ++i) ++mine[grid_.global_layer(p.x[0][i])];
+  check_mpi(MPI_Allreduce(mine.data(), all.data(), nc, MPI_LONG_LONG, MPI_SUM, comm_), "rebalance");
+  long long total = 0;
+  for (long long c : all) total += c;
+  auto imbalance = [&](const std::vector<int>& ls) {
+    long long worst = 0;
+    for (int r = 0; r < size_; ++r) {
+      long long n = 0;
+      for (int l = ls[r]; l < ls[r + 1]; ++l) n += all[l];
+      worst = std::max(worst, n);
+    }
+    return total > 0 ? static_cast<double>(worst) * size_ / static_cast<double>(total) : 1.0;
+  };
+  const double now = imbalance(layer_start_);
+  if (before) *before = now;
+  if (after) *after = now;
+  if (size_ == 1 || total == 0 || now <= threshold) return false;
+  // greedy prefix split: rank r ends where the prefix first reaches (r + 1) / P of the particles, keeping at least
+  // one layer for each rank still to come
+  std::vector<int> ls(size_ + 1, 0);
+  ls[size_] = nc;
+  long long prefix = 0;
+  int l = 0;
+  for (int r = 0; r < size_ - 1; ++r) {
+    const long long target = total * (r + 1) / size_;
+    int end = std::max(l + 1, ls[r] + 1);
+    prefix += all[end - 1];
+    while (end < nc - (size_ - 1 - r) && prefix + all[end] <= target) prefix += all[end++];
+    // take the next layer too when that lands closer to the target
+    if (end < nc - (size_ - 1 - r) && target - prefix > prefix + all[end] - target) prefix += all[end++];
+    ls[r + 1] = end;
+    l = end;
+  }
+  const double better = imbalance(ls);
+  if (!(better < now)) return false;
+  set_layer_start(ls);
+  if (after) *after = better;
+  return true;
+}
+
 void Slab::migrate(Particles& p) {
   const int d = p.dim;
   const std::size_t rl = 1 + 3 * static_cast<std::size_t>(d);

@@ -35,6 +35,13 @@ class Slab {
   // Moves the slab boundaries (load balancing); takes effect at the next migrate().
   void set_layer_start(const std::vector<int>& ls);
 
+  // Load balance (collective): from the particles per global layer (an exact integer reduction), the layer
+  // boundaries that split the particles most evenly (prefix sums; every rank keeps at least one layer). Applies
+  // them and returns true when the current max/avg of the ranks' counts exceeds threshold and the new split is
+  // better; the caller then migrates. The decision is integer arithmetic on global counts: every rank agrees, and
+  // the physics does not see it (the state's bits do not depend on the decomposition).
+  bool rebalance(const Particles& p, double threshold, double* imbalance_before, double* imbalance_after);
+
   // Sends owned particles outside this rank's layers to their owners (general: any distance).
   void migrate(Particles& p);
   // After the owned particles are sorted by cell: exchanges the boundary layers (id, x and, when asked, v) and

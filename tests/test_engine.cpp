@@ -56,6 +56,30 @@ TEST(Engine, StateHashIndependentOfDecomposition) {
   }
 }
 
+// Moving the slab boundaries (rebalancing at every rebuild that can improve the split) changes which rank owns
+// what, never the bits: same hash as the run with the default balance settings.
+TEST(Engine, RebalancingKeepsTheBits) {
+  auto s = busy_scene();
+  const RunOut ref = run_scene(MPI_COMM_WORLD, s, "balance_ref");
+  s.push_back("balance.threshold=1.0");
+  s.push_back("balance.every=1");
+  const RunOut bal = run_scene(MPI_COMM_WORLD, s, "balance");
+  ASSERT_EQ(bal.rc, 0);
+  EXPECT_EQ(bal.hash, ref.hash);
+  int rank = 0, size = 1;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  if (rank == 0 && size > 1) {
+    const auto rep = read_report(bal.dir);
+    // never worse than the even split of layers it started from (whole layers may leave nothing to improve)
+    EXPECT_LE(rep["balance"]["particles_max_over_avg_last"].get<double>(),
+              rep["balance"]["particles_max_over_avg_first"].get<double>() + 1e-12);
+    if (size == 3) {
+      EXPECT_GT(rep["balance"]["rebalances"].get<long>(), 0);  // this split can be improved: the path is exercised
+    }
+  }
+}
+
 // Inelastic many-body run: particle count and ids conserved under migration, total momentum zero to round-off.
 TEST(Engine, ParticlesAndMomentumConserved) {
   const RunOut r = run_scene(MPI_COMM_WORLD, busy_scene(), "momentum");

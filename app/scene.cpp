@@ -95,13 +95,13 @@ const std::vector<Key>& schema() {
       {"output.walltime", T::Float, "0.0", 0, kInf, false, true, "",
        "wall-clock budget in seconds: checkpoint and stop before it runs out (0: none)", false},
       {"output.checkpoint_at_end", T::Bool, "true", 0, 0, false, false, "", "checkpoint at the end of the run", false},
-      {"stability.max_overlap", T::Float, "0.2", 0, 2, true, false, "", "stop (exit 3) when an overlap exceeds this times R",
-       false},
       {"balance.enabled", T::Bool, "true", 0, 0, false, false, "",
        "move slab boundaries when the particle counts of the ranks drift apart", false},
       {"balance.threshold", T::Float, "1.1", 1, kInf, false, true, "",
        "rebalance when max/avg of the ranks' particle counts exceeds this", false},
       {"balance.every", T::Int, "10", 1, 1e9, false, false, "", "check the balance every this many neighbour rebuilds",
+       false},
+      {"stability.max_overlap", T::Float, "0.2", 0, 2, true, false, "", "stop (exit 3) when an overlap exceeds this times R",
        false},
       {"stability.check_energy", T::Bool, "true", 0, 0, false, false, "",
        "stop (exit 3) when the energy of a dissipative gas rises", false},
@@ -411,7 +411,17 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   j << "{";
   bool first_sec = true;
   std::string jsec;
+  std::vector<const Key*> ordered;  // grouped by section (TOML allows a table header once), schema order inside
   for (const auto& k : schema()) {
+    const std::string sec = std::string(k.name).substr(0, std::string(k.name).find('.'));
+    bool seen = false;
+    for (const Key* o : ordered) seen = seen || std::string(o->name).rfind(sec + ".", 0) == 0;
+    if (seen) continue;
+    for (const auto& m : schema())
+      if (std::string(m.name).rfind(sec + ".", 0) == 0) ordered.push_back(&m);
+  }
+  for (const Key* kp : ordered) {
+    const Key& k = *kp;
     const std::string name = k.name;
     const std::string sec = name.substr(0, name.find('.')), key = name.substr(name.find('.') + 1);
     if (sec != section) {

@@ -316,6 +316,7 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
       fail(src, "system.box", "= " + fmt_num(sc.L) + " and system.volume_fraction = " +
                                   fmt_num(F("system.volume_fraction")) + " disagree (the box gives " +
                                   fmt_num(sc.alpha) + "): give one of them");
+    if (given.count("system.volume_fraction")) sc.alpha = F("system.volume_fraction");  // agree: keep its digits
     if (!(sc.alpha < (sc.dim == 3 ? 0.74 : 0.9069)))
       fail(src, "system.box", "= " + fmt_num(sc.L) + " is too small for " + std::to_string(sc.particles) +
                                   " particles (volume fraction " + fmt_num(sc.alpha) + ")");
@@ -336,11 +337,18 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   const double r = F("contact.restitution");
   if (r != -1.0) {
     if (!(r > 0.0 && r <= 1.0)) fail(src, "contact.restitution", "must be in (0, 1] (or -1 for unset), got " + fmt_num(r));
-    if (given.count("contact.normal_damping") || given.count("contact.tangential_damping"))
-      fail(src, "contact.restitution", "was given together with contact.normal_damping or tangential_damping: give one");
     const double ratio = F("contact.tangential_ratio");
     sc.gamma = gamma_for_restitution(r, ratio, sc.Y, sc.s);
     sc.gamma_s = ratio * sc.gamma;
+    if (given.count("contact.normal_damping") || given.count("contact.tangential_damping")) {
+      // both given: only when they agree (a resolved scene carries both; its dampings are then the exact ones)
+      const double g = F("contact.normal_damping"), gs = F("contact.tangential_damping");
+      if (std::fabs(g - sc.gamma) > 1e-9 * sc.gamma || std::fabs(gs - sc.gamma_s) > 1e-9 * sc.gamma_s + 1e-300)
+        fail(src, "contact.restitution", "was given together with contact.normal_damping or tangential_damping, and "
+                                         "they disagree: give one");
+      sc.gamma = g;
+      sc.gamma_s = gs;
+    }
     sc.restitution_given = true;
     vals["contact.normal_damping"].f = sc.gamma;
     vals["contact.tangential_damping"].f = sc.gamma_s;

@@ -34,3 +34,8 @@ if(GRANULAR_BUILD_TESTS)
   add_test(NAME long_elastic COMMAND ${CMAKE_SOURCE_DIR}/tests/long_elastic.sh $<TARGET_FILE:granular>)
   set_tests_properties(long_elastic PROPERTIES TIMEOUT 600)
 endif()
+
+if(GRANULAR_BUILD_TESTS)
+  granular_gtest(test_scene tests/test_scene.cpp)
+  granular_mpi_test(test_scene 1 1)
+endif()

@@ -1,7 +1,11 @@
-# Engine tests: analytic kernel checks, MPI invariants on 1-4 ranks x 1-2 threads, Haff's law, bad inputs.
+# Engine tests: analytic kernel checks, scenes, MPI invariants on 1-4 ranks x 1-2 threads, Haff's law, the
+# error ladder, and the shell-driven suites that run the granular binary (bad inputs, extreme scenes, signals and
+# restarts, a long elastic run).
 if(GRANULAR_BUILD_TESTS)
-  granular_gtest(test_contact tests/test_contact.cpp)
-  granular_mpi_test(test_contact 1 1)
+  foreach(t test_contact test_scene test_converge)
+    granular_gtest(${t} tests/${t}.cpp)
+    granular_mpi_test(${t} 1 1)
+  endforeach()
 
   granular_gtest(test_engine tests/test_engine.cpp)
   foreach(cfg "1;1" "2;1" "3;2" "4;1" "1;2")
@@ -9,33 +13,15 @@ if(GRANULAR_BUILD_TESTS)
     list(GET cfg 1 nt)
     granular_mpi_test(test_engine ${np} ${nt})
   endforeach()
-endif()
 
-if(GRANULAR_BUILD_TESTS)
   granular_gtest(test_haff tests/test_haff.cpp)
   granular_mpi_test(test_haff 2 1)
-endif()
 
-if(GRANULAR_BUILD_TESTS)
-  add_test(NAME bad_inputs COMMAND ${CMAKE_SOURCE_DIR}/tests/bad_inputs.sh $<TARGET_FILE:granular>)
-  set_tests_properties(bad_inputs PROPERTIES TIMEOUT 600)
-  add_test(NAME signal_restart COMMAND ${CMAKE_SOURCE_DIR}/tests/signal_restart.sh $<TARGET_FILE:granular>)
-  set_tests_properties(signal_restart PROPERTIES TIMEOUT 600)
-endif()
-
-if(GRANULAR_BUILD_TESTS)
-  granular_gtest(test_converge tests/test_converge.cpp)
-  granular_mpi_test(test_converge 1 1)
-endif()
-
-if(GRANULAR_BUILD_TESTS)
-  add_test(NAME extreme_scenes COMMAND ${CMAKE_SOURCE_DIR}/tests/extreme_scenes.sh $<TARGET_FILE:granular>)
-  set_tests_properties(extreme_scenes PROPERTIES TIMEOUT 900)
-  add_test(NAME long_elastic COMMAND ${CMAKE_SOURCE_DIR}/tests/long_elastic.sh $<TARGET_FILE:granular>)
-  set_tests_properties(long_elastic PROPERTIES TIMEOUT 600)
-endif()
-
-if(GRANULAR_BUILD_TESTS)
-  granular_gtest(test_scene tests/test_scene.cpp)
-  granular_mpi_test(test_scene 1 1)
+  # name timeout(s): each runs tests/<name>.sh with the binary
+  foreach(cfg "bad_inputs;600" "signal_restart;600" "extreme_scenes;900" "long_elastic;600")
+    list(GET cfg 0 name)
+    list(GET cfg 1 limit)
+    add_test(NAME ${name} COMMAND ${CMAKE_SOURCE_DIR}/tests/${name}.sh $<TARGET_FILE:granular>)
+    set_tests_properties(${name} PROPERTIES TIMEOUT ${limit})
+  endforeach()
 endif()

@@ -551,16 +551,15 @@ json Engine::timers_json() {
   double known = 0;
   for (int q = 0; q < kOther; ++q) known += mine[q];
   mine[kOther] = std::max(0.0, loop - known);
-  std::array<double, kPhases> mn{}, mx{}, sm{};
-  MPI_Allreduce(mine.data(), mn.data(), kPhases, MPI_DOUBLE, MPI_MIN, comm_);
-  MPI_Allreduce(mine.data(), mx.data(), kPhases, MPI_DOUBLE, MPI_MAX, comm_);
-  MPI_Allreduce(mine.data(), sm.data(), kPhases, MPI_DOUBLE, MPI_SUM, comm_);
-  for (int q = 0; q < kPhases; ++q) j[phase_name(q)] = {{"min", mn[q]}, {"avg", sm[q] / size_}, {"max", mx[q]}};
-  double hid[3], h = tm_.comm_hidden;
-  MPI_Allreduce(&h, &hid[0], 1, MPI_DOUBLE, MPI_MIN, comm_);
-  MPI_Allreduce(&h, &hid[1], 1, MPI_DOUBLE, MPI_SUM, comm_);
-  MPI_Allreduce(&h, &hid[2], 1, MPI_DOUBLE, MPI_MAX, comm_);
-  j["comm_hidden"] = {{"min", hid[0]}, {"avg", hid[1] / size_}, {"max", hid[2]}};
+  // the phases and the hidden comm time, reduced together: one min, max and sum over ranks
+  std::array<double, kPhases + 1> all{}, mn{}, mx{}, sm{};
+  std::copy(mine.begin(), mine.end(), all.begin());
+  all[kPhases] = tm_.comm_hidden;
+  MPI_Allreduce(all.data(), mn.data(), kPhases + 1, MPI_DOUBLE, MPI_MIN, comm_);
+  MPI_Allreduce(all.data(), mx.data(), kPhases + 1, MPI_DOUBLE, MPI_MAX, comm_);
+  MPI_Allreduce(all.data(), sm.data(), kPhases + 1, MPI_DOUBLE, MPI_SUM, comm_);
+  for (int q = 0; q <= kPhases; ++q)
+    j[q < kPhases ? phase_name(q) : "comm_hidden"] = {{"min", mn[q]}, {"avg", sm[q] / size_}, {"max", mx[q]}};
   return j;
 }
 

@@ -41,6 +41,14 @@ namespace fs = std::filesystem;
 
 namespace {
 
+// A dataset written by write_checkpoint and write_snapshot: ids or one of the (N x d) fields.
+struct Item {
+  const char* name;
+  hid_t file_type, mem_type;
+  int cols;
+  const std::array<std::vector<double>, 3>* field;  // null: the ids
+};
+
 using u64 = std::uint64_t;
 
 // ---- checksum ---------------------------------------------------------------------------------------------
@@ -509,12 +517,6 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
                         "create /particles"),
                   H5Gclose);
     });
-    struct Item {
-      const char* name;
-      hid_t file_type, mem_type;
-      int cols;
-      const std::array<std::vector<double>, 3>* field;  // null: the ids
-    };
     const Item items[] = {{"id", H5T_STD_U64LE, H5T_NATIVE_UINT64, 1, nullptr},
                           {"position", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &src->x},
                           {"velocity", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &src->v},
@@ -803,12 +805,6 @@ void write_snapshot(MPI_Comm comm, const std::string& path, const Particles& p, 
     put_attr(file.get(), "dimension", H5T_STD_I32LE, H5T_NATIVE_INT, d, ck);
     put_string_attr(file.get(), "creator", "granular", ck);
   });
-  struct Item {
-    const char* name;
-    hid_t file_type, mem_type;
-    int cols;
-    const std::array<std::vector<double>, 3>* field;  // null: the ids
-  };
   const Item items[] = {{"id", H5T_STD_U64LE, H5T_NATIVE_UINT64, 1, nullptr},
                         {"position", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &p.x},
                         {"velocity", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &p.v}};

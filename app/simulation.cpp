@@ -104,7 +104,9 @@ class Engine {
  private:
   void init_lattice();
   void init_restart(const CheckpointMeta& meta);
-  void rebuild();
+  void rebuild(std::int64_t step);
+  // Brings the idle particles' positions to `step` (see drift_idle); idempotent, changes no bit of the trajectory.
+  void catch_up(std::int64_t step);
   template <int D, unsigned F>
   int loop();
   template <int D, unsigned F>
@@ -146,6 +148,14 @@ class Engine {
   double moved_bound_ = 0;
   std::int64_t rebalances_ = 0;
   double imbalance_first_ = -1, imbalance_last_ = 1;  // particles max/avg at the first balance check, latest
+  // Particles with an empty neighbour list feel no force until the next rebuild: they leave the per-step work
+  // (force, kicks, drift) and move on their straight line in catch_up(), done when positions are needed. active_
+  // holds the others, ascending; task blocks and the integrator run over it.
+  std::vector<std::uint32_t> active_, idle_;
+  std::int64_t idle_step_ = 0;  // the step the idle particles' stored positions belong to
+  double idle_step2_ = 0;       // their squared step length (constant between rebuilds)
+  bool idle_finite_ = true;
+  double active_count_ = 0, owned_count_ = 0;  // sums over rebuilds of active_.size() and nlocal (report.json)
   std::vector<std::size_t> sort_order_;
   std::vector<double> sort_scratch_;
   std::vector<Chunk> chunks_;
@@ -212,7 +222,26 @@ void Engine::init_lattice() {
   }
 }
 
-void Engine::rebuild() {
+void Engine::catch_up(std::int64_t step) {
+  if (step > idle_step_ && !idle_.empty()) {
+    Scoped s(tm_, kIntegrate);
+    double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+    const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+    const std::size_t n = idle_.size();
+    const std::int64_t steps = step - idle_step_;
+#pragma omp parallel
+    {
+      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+      const std::size_t b = n * t / nt, e = n * (t + 1) / nt;
+      if (sc_.dim == 3) drift_idle<3>(x, v, idle_.data() + b, e - b, steps, sc_.dt, sc_.L);
+      else drift_idle<2>(x, v, idle_.data() + b, e - b, steps, sc_.dt, sc_.L);
+    }
+  }
+  idle_step_ = step;
+}
+
+void Engine::rebuild(std::int64_t step) {
+  catch_up(step);
   {
     Scoped s(tm_, kComm);
     if (sc_.balance && size_ > 1 && rebuilds_ % sc_.balance_every == 0) {
@@ -238,16 +267,50 @@ void Engine::rebuild() {
   Scoped s(tm_, kNeighbor);
   index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
   build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
+  {
+    const std::size_t e1 = std::min(slab_.send_left_end(), p_.nlocal);
+    partition_active(p_, nl_, e1, std::max(e1, slab_.send_right_begin()), sort_scratch_);
+  }
   moved_bound_ = 0;
-  // task blocks: runs of consecutive (sorted) cells, interior ones first
-  const std::size_t n = p_.nlocal, e1 = std::min(slab_.send_left_end(), n);
-  const std::size_t bl = std::max(e1, slab_.send_right_begin());
+  // Split active / idle. An idle particle has a = 0 (no pair within the list cutoff, so no contact now) and adds
+  // 0.0 to its velocity (as the kick would: no -0.0 survives); its step length is the same every step.
+  const std::size_t n = p_.nlocal;
+  active_.clear();
+  idle_.clear();
+  idle_step2_ = 0;
+  idle_finite_ = true;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (nl_.offset[i + 1] > nl_.offset[i]) {
+      active_.push_back(static_cast<std::uint32_t>(i));
+      continue;
+    }
+    idle_.push_back(static_cast<std::uint32_t>(i));
+    double s2 = 0;
+    for (int k = 0; k < sc_.dim; ++k) {
+      p_.a[k][i] = 0.0;
+      p_.v[k][i] += 0.0;
+      const double st = p_.v[k][i] * sc_.dt;
+      s2 += st * st;
+    }
+    if (!(s2 <= 1e300)) idle_finite_ = false;
+    idle_step2_ = s2 > idle_step2_ ? s2 : idle_step2_;
+  }
+  idle_step_ = step;
+  active_count_ += static_cast<double>(active_.size());
+  owned_count_ += static_cast<double>(n);
+  // task blocks over the active particles: runs of consecutive (sorted) cells, interior ones first
+  const std::size_t na = active_.size();
+  auto pos = [&](std::size_t i) {  // first position in active_ holding a particle index >= i
+    return static_cast<std::size_t>(std::lower_bound(active_.begin(), active_.end(), i) - active_.begin());
+  };
+  const std::size_t e1 = pos(std::min(slab_.send_left_end(), n));
+  const std::size_t bl = std::max(e1, pos(slab_.send_right_begin()));
   chunks_.clear();
   const std::size_t target = std::max<std::size_t>(256, (bl - e1) / (8 * static_cast<std::size_t>(threads_)) + 1);
   for (std::size_t b = e1; b < bl; b += target) chunks_.push_back({b, std::min(bl, b + target)});
   n_interior_ = chunks_.size();
   for (std::size_t b = 0; b < e1; b += target) chunks_.push_back({b, std::min(e1, b + target)});
-  for (std::size_t b = bl; b < n; b += target) chunks_.push_back({b, std::min(n, b + target)});
+  for (std::size_t b = bl; b < na; b += target) chunks_.push_back({b, std::min(na, b + target)});
   chunk_stats_.assign(chunks_.size(), ForceStats{});
   ++rebuilds_;
 }
@@ -262,6 +325,8 @@ ForceStats Engine::forces(bool refresh) {
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;
   const std::size_t nc = chunks_.size(), ni = n_interior_;
+  const std::uint32_t* ap = active_.data();
+  auto act = [ap](std::size_t q) { return static_cast<std::size_t>(ap[q]); };
   // Owner computes over blocks of sorted cells: interior blocks while the ghost refresh is in flight, then the
   // thread that posted it (the only one calling MPI: MPI_THREAD_SERIALIZED) waits, then the boundary blocks.
 #pragma omp parallel
@@ -269,7 +334,7 @@ ForceStats Engine::forces(bool refresh) {
   {
     for (std::size_t c = 0; c < ni; ++c) {
 #pragma omp task firstprivate(c)
-      compute_accel<D, F>(p_, nl_, law_, sc_.L, chunks_[c].b, chunks_[c].e, a, chunk_stats_[c]);
+      compute_accel_at<D, F>(p_, nl_, law_, sc_.L, act, chunks_[c].b, chunks_[c].e, a, chunk_stats_[c]);
     }
     if (refresh) {
       wait_start = MPI_Wtime();
@@ -278,7 +343,7 @@ ForceStats Engine::forces(bool refresh) {
     }
     for (std::size_t c = ni; c < nc; ++c) {
 #pragma omp task firstprivate(c)
-      compute_accel<D, F>(p_, nl_, law_, sc_.L, chunks_[c].b, chunks_[c].e, a, chunk_stats_[c]);
+      compute_accel_at<D, F>(p_, nl_, law_, sc_.L, act, chunks_[c].b, chunks_[c].e, a, chunk_stats_[c]);
     }
 #pragma omp taskwait
   }
@@ -297,13 +362,17 @@ DriftStats Engine::integrate_first() {
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  DriftStats all;
-  const std::size_t n = p_.nlocal;
+  DriftStats all;  // the idle particles' step is constant: their part was found at the rebuild
+  all.step2 = idle_step2_;
+  all.finite = idle_finite_;
+  const std::size_t n = active_.size();
+  const std::uint32_t* ap = active_.data();
+  auto act = [ap](std::size_t q) { return static_cast<std::size_t>(ap[q]); };
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     const std::size_t b = n * t / nt, e = n * (t + 1) / nt;
-    const DriftStats mine = kick_drift<D, Pending>(x, v, a, b, e, sc_.dt, sc_.L);
+    const DriftStats mine = kick_drift_at<D, Pending>(x, v, a, act, b, e, sc_.dt, sc_.L);
 #pragma omp critical
     {
       all.step2 = std::max(all.step2, mine.step2);
@@ -318,11 +387,13 @@ void Engine::integrate_second() {
   Scoped s(tm_, kIntegrate);
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  const std::size_t n = p_.nlocal;
+  const std::size_t n = active_.size();  // idle particles have a = 0
+  const std::uint32_t* ap = active_.data();
+  auto act = [ap](std::size_t q) { return static_cast<std::size_t>(ap[q]); };
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    kick<D>(v, a, n * t / nt, n * (t + 1) / nt, sc_.dt);
+    kick<D>(v, a, n * t / nt, n * (t + 1) / nt, sc_.dt, act);
   }
 }
 
@@ -373,6 +444,7 @@ std::string Engine::state_hash() {
 }
 
 void Engine::sample(std::int64_t step) {
+  catch_up(step);
   Scoped s(tm_, kAnalysis);
   const double t = static_cast<double>(step) * sc_.dt;
   const double E = kinetic_energy();
@@ -420,6 +492,7 @@ void Engine::sample(std::int64_t step) {
 }
 
 void Engine::write_checkpoint_now(std::int64_t step, const char* why) {
+  catch_up(step);
   Scoped s(tm_, kIO);
   const double w0 = MPI_Wtime();
   CheckpointMeta m;
@@ -518,7 +591,7 @@ int Engine::loop() {
     // lists stay complete while no particle can have moved more than half the skin since they were built
     moved_bound_ += std::sqrt(glob[1]);
     const bool rb = moved_bound_ > 0.5 * sc_.skin;
-    if (rb) rebuild();
+    if (rb) rebuild(step);
     fstats_ = forces<D, F>(!rb);
     max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
     pending_kick_ = true;
@@ -564,6 +637,7 @@ json Engine::timers_json() {
 }
 
 void Engine::finish(std::int64_t step, const std::string& stop_reason) {
+  catch_up(step);
   const double wall = MPI_Wtime() - wall0_;
   if (sc_.snapshot && sc_.analysis) {
     Scoped s(tm_, kIO);
@@ -589,6 +663,8 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   const auto cc = slab_.counters();
   std::uint64_t cnt[4] = {cc.ghost_messages, cc.ghost_bytes, cc.migrated, cc.migrate_bytes}, cnt_all[4];
   MPI_Allreduce(cnt, cnt_all, 4, MPI_UINT64_T, MPI_SUM, comm_);
+  double act[2] = {active_count_, owned_count_}, act_all[2] = {0, 0};
+  MPI_Allreduce(act, act_all, 2, MPI_DOUBLE, MPI_SUM, comm_);
   if (rank_ != 0) return;
 
   json r;
@@ -681,6 +757,9 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   r["haff"] = {{"t0_initial", haff_t0(sc_, T0)}, {"collision_frequency_initial", omega}, {"eps", eps_loss(sc_)}};
   r["timers"] = timers;
   r["rebuilds"] = rebuilds_;
+  // owned particles with a non-empty neighbour list, averaged over the rebuilds: the share of the per-step work done
+  const double active_fraction = act_all[1] > 0 ? act_all[0] / act_all[1] : 0.0;
+  r["active_fraction"] = active_fraction;
   r["balance"] = {{"rebalances", rebalances_},
                   {"particles_max_over_avg_first", imbalance_first_ < 0 ? json(nullptr) : json(imbalance_first_)},
                   {"particles_max_over_avg_last", imbalance_last_}};
@@ -706,10 +785,10 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   }
   std::fprintf(stderr,
                "ghost refresh overlapped with interior forces: %.3f s (avg over ranks); exposed comm wait is in 'comm'\n"
-               "particles per rank: min %ld avg %.1f max %ld; neighbour rebuilds: %lld\n"
+               "particles per rank: min %ld avg %.1f max %ld; neighbour rebuilds: %lld; with neighbours: %.1f%%\n"
                "%lld particles, %lld steps in %.2f s: %.4g particle-steps/s on %d rank(s) x %d thread(s)\n",
                timers["comm_hidden"]["avg"].get<double>(), nmin, static_cast<double>(nsum) / size_, nmax,
-               static_cast<long long>(rebuilds_), static_cast<long long>(sc_.particles),
+               static_cast<long long>(rebuilds_), 100.0 * active_fraction, static_cast<long long>(sc_.particles),
                static_cast<long long>(step - step0_), wall, r["particle_steps_per_second"].get<double>(), size_, threads_);
   if (fit.ok)
     std::fprintf(stderr, "energy fit over t in [%.3g, %.3g]: beta = %.3f +- %.3f, t_c = %.4g +- %.2g\n", fit.t_lo,
@@ -799,7 +878,7 @@ int Engine::run() {
     if (std::isnan(Eel_initial_)) Eel_initial_ = r[static_cast<std::size_t>(el)];
   }
   if (rank_ == 0) series_.open(out_ + "/series.csv", columns_, keep_rows);
-  rebuild();
+  rebuild(step0_);
   samples_ = sample_steps(sc_);
   next_sample_ = 0;
   while (next_sample_ < samples_.size() && samples_[next_sample_] <= step0_ && restarted_) ++next_sample_;

@@ -245,4 +245,51 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   }
 }
 
+std::size_t partition_active(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e,
+                             std::vector<double>& scratch) {
+  const std::size_t n = p.nlocal, m = e - b;
+  const std::uint32_t* off = nl.offset.data();
+  std::vector<std::uint32_t>& order = nl.order_scratch;  // new position - b -> old index
+  order.resize(2 * m);
+  std::uint32_t* where = order.data() + m;  // old index - b -> new index
+  std::size_t na = 0;
+  for (std::size_t i = b; i < e; ++i)
+    if (off[i + 1] > off[i]) order[na++] = static_cast<std::uint32_t>(i);
+  std::size_t k = na;
+  for (std::size_t i = b; i < e; ++i)
+    if (off[i + 1] == off[i]) order[k++] = static_cast<std::uint32_t>(i);
+  if (na == m || na == 0) return na;  // nothing moves
+  for (std::size_t q = 0; q < m; ++q) where[order[q] - b] = static_cast<std::uint32_t>(b + q);
+  // lists in the new order, their entries renumbered
+  std::vector<std::uint32_t>& o2 = nl.offset_scratch;
+  std::vector<std::uint32_t>& i2 = nl.index_scratch;
+  o2.resize(n + 1);
+  i2.resize(nl.index.size());
+  o2[0] = 0;
+  std::uint32_t at = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::size_t old = i >= b && i < e ? order[i - b] : i;
+    for (std::uint32_t q = off[old]; q < off[old + 1]; ++q) {
+      const std::uint32_t j = nl.index[q];
+      i2[at++] = j >= b && j < e ? where[j - b] : j;
+    }
+    o2[i + 1] = at;
+  }
+  nl.offset.swap(o2);
+  nl.index.swap(i2);
+  scratch.resize(std::max(scratch.size(), m));
+  auto permute = [&](double* arr) {
+    for (std::size_t q = 0; q < m; ++q) scratch[q] = arr[order[q]];
+    std::copy(scratch.begin(), scratch.begin() + static_cast<std::ptrdiff_t>(m), arr + b);
+  };
+  for (int c = 0; c < p.dim; ++c) {
+    permute(p.x[c].data());
+    permute(p.v[c].data());
+    permute(p.a[c].data());
+  }
+  for (std::size_t q = 0; q < m; ++q) std::memcpy(&scratch[q], &p.id[order[q]], sizeof(double));
+  for (std::size_t q = 0; q < m; ++q) std::memcpy(&p.id[b + q], &scratch[q], sizeof(double));
+  return na;
+}
+
 }  // namespace granular

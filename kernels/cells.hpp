@@ -40,6 +40,7 @@ struct NeighborLists {
   std::vector<std::uint32_t> offset;    // per owned particle i: neighbours in index[offset[i], offset[i+1])
   std::vector<std::uint32_t> index;     // local particle indices (owned or ghost), sorted by global id
   std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
+  std::vector<std::uint32_t> offset_scratch, index_scratch, order_scratch;  // reused by partition_active
 };
 
 // Sorts the owned particles [0, nlocal) by (cell, id), permuting id, x, v, a. scratch is reused.
@@ -53,5 +54,13 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left_ghost
 // Builds full neighbour lists (each pair in both particles' lists) of pairs closer than rlist, each list
 // sorted by global id: the canonical summation order that makes the forces independent of the decomposition.
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
+
+// Moves the owned particles of [b, e) that have a non-empty list to the front of that range, both groups keeping
+// their order (a stable partition), permuting id, x, v, a and renumbering the lists; returns how many have
+// neighbours. The engine applies it to the particles that are nobody's ghosts, so the send ranges keep their
+// order; with the particles that move on straight lines out of the way, the per-step passes stream through one
+// dense run. Storage order changes no result: the lists stay sorted by id. cell_start/cell_count go stale.
+std::size_t partition_active(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e,
+                             std::vector<double>& scratch);
 
 }  // namespace granular

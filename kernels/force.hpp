@@ -18,9 +18,11 @@ struct ForceStats {
   }
 };
 
-template <int D, unsigned F>
-inline void compute_accel(const Particles& p, const NeighborLists& nl, const ContactLaw& law, double L,
-                          std::size_t b, std::size_t e, double* const* a, ForceStats& st) {
+// Accelerations of the particles idx(b) .. idx(e - 1) (idx: the identity, or the engine's list of particles that
+// have neighbours).
+template <int D, unsigned F, class Idx>
+inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const ContactLaw& law, double L, Idx at,
+                             std::size_t b, std::size_t e, double* const* a, ForceStats& st) {
   const double hL = 0.5 * L;
   const std::uint32_t* off = nl.offset.data();
   const std::uint32_t* idx = nl.index.data();
@@ -32,7 +34,8 @@ inline void compute_accel(const Particles& p, const NeighborLists& nl, const Con
   }
   std::uint64_t contacts = 0;
   double worst = st.max_overlap;
-  for (std::size_t i = b; i < e; ++i) {
+  for (std::size_t iq = b; iq < e; ++iq) {
+    const std::size_t i = at(iq);
     double acc[D];
     for (int k = 0; k < D; ++k) acc[k] = 0.0;
     for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
@@ -53,6 +56,12 @@ inline void compute_accel(const Particles& p, const NeighborLists& nl, const Con
   }
   st.contacts += contacts;
   st.max_overlap = worst;
+}
+
+template <int D, unsigned F>
+inline void compute_accel(const Particles& p, const NeighborLists& nl, const ContactLaw& law, double L,
+                          std::size_t b, std::size_t e, double* const* a, ForceStats& st) {
+  compute_accel_at<D, F>(p, nl, law, L, [](std::size_t q) { return q; }, b, e, a, st);
 }
 
 }  // namespace granular

@@ -3,9 +3,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
+#include <map>
 
 #include "kernels/cells.hpp"
 #include "kernels/contact.hpp"
+#include "kernels/force.hpp"
 #include "kernels/fit.hpp"
 #include "kernels/rng.hpp"
 #include "kernels/integrate.hpp"
@@ -152,45 +155,68 @@ TEST(Stability, LimitOfTheDampedOscillator) {
 // The neighbour lists hold exactly the pairs closer than the list cutoff (minimum image), each list sorted by id:
 // cell sort + one-rank periodic ghost layers (copies of the last and first layer, as Slab makes them) against a
 // brute-force O(N^2) search, in 3D and 2D, on a box with just 3 cells per side (the smallest allowed).
+namespace {
+// Random particles in a periodic box with the ghost layers Slab sends to itself on one rank: layer 0 = copies of
+// the last layer, layer nl+1 = copies of the first. Sorted by cell, lists built.
+struct ListState {
+  CellGrid g;
+  Particles p;
+  NeighborLists nl;
+  std::size_t n = 0, n_first = 0, n_last = 0;  // owned, and how many sit in the first / last layer
+};
+ListState make_list_state(int dim, double L, double rl, std::size_t n, std::uint64_t seed) {
+  ListState s;
+  s.g = make_grid(dim, L, rl);
+  s.n = n;
+  Particles& p = s.p;
+  p.dim = dim;
+  p.reserve_total(3 * n);
+  p.nlocal = n;
+  CounterRng rng(seed, static_cast<std::uint64_t>(L * 10), dim);
+  for (std::size_t i = 0; i < n; ++i) {
+    p.id[i] = 1000 - i;  // ids not in index order
+    for (int k = 0; k < dim; ++k) {
+      p.x[k][i] = L * rng.uniform(i * 3 + k);
+      p.v[k][i] = rng.uniform(7 * n + i * 3 + k) - 0.5;
+      p.a[k][i] = 0;
+    }
+  }
+  std::vector<std::size_t> order;
+  std::vector<double> scratch;
+  sort_owned_by_cell(p, s.g, order, scratch);
+  std::vector<std::size_t> left, right;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (s.g.global_layer(p.x[0][i]) == s.g.nc[0] - 1) left.push_back(i);
+    if (s.g.global_layer(p.x[0][i]) == 0) right.push_back(i);
+  }
+  s.n_first = right.size();
+  s.n_last = left.size();
+  std::size_t at = n;
+  for (auto src : {&left, &right})
+    for (std::size_t i : *src) {
+      p.id[at] = p.id[i];
+      for (int k = 0; k < dim; ++k) {
+        p.x[k][at] = p.x[k][i];
+        p.v[k][at] = p.v[k][i];
+      }
+      ++at;
+    }
+  p.nghost = at - n;
+  index_cells(p, s.g, left.size(), s.nl);
+  build_neighbor_lists(p, s.g, rl, s.nl);
+  return s;
+}
+}  // namespace
+
 TEST(Neighbors, ListsMatchBruteForce) {
   for (int dim : {3, 2}) {
     for (double L : {7.9, 23.0}) {
       const double rl = 2.6;
-      CellGrid g = make_grid(dim, L, rl);
-      ASSERT_GE(g.nc[0], 3);
-      Particles p;
-      p.dim = dim;
       const std::size_t n = dim == 3 ? 400 : 300;
-      p.reserve_total(3 * n);
-      p.nlocal = n;
-      CounterRng rng(5, static_cast<std::uint64_t>(L * 10), dim);
-      for (std::size_t i = 0; i < n; ++i) {
-        p.id[i] = 1000 - i;  // ids not in index order
-        for (int k = 0; k < dim; ++k) {
-          p.x[k][i] = L * rng.uniform(i * 3 + k);
-          p.v[k][i] = p.a[k][i] = 0;
-        }
-      }
-      std::vector<std::size_t> order;
-      std::vector<double> scratch;
-      sort_owned_by_cell(p, g, order, scratch);
-      // ghosts: layer 0 = copies of the last layer, layer nl+1 = copies of the first (what Slab sends to itself)
-      std::vector<std::size_t> left, right;
-      for (std::size_t i = 0; i < n; ++i) {
-        if (g.global_layer(p.x[0][i]) == g.nc[0] - 1) left.push_back(i);
-        if (g.global_layer(p.x[0][i]) == 0) right.push_back(i);
-      }
-      std::size_t at = n;
-      for (auto src : {&left, &right})
-        for (std::size_t i : *src) {
-          p.id[at] = p.id[i];
-          for (int k = 0; k < dim; ++k) p.x[k][at] = p.x[k][i];
-          ++at;
-        }
-      p.nghost = at - n;
-      NeighborLists nl;
-      index_cells(p, g, left.size(), nl);
-      build_neighbor_lists(p, g, rl, nl);
+      ListState s = make_list_state(dim, L, rl, n, 5);
+      ASSERT_GE(s.g.nc[0], 3);
+      const Particles& p = s.p;
+      const NeighborLists& nl = s.nl;
       std::size_t pairs = 0;
       for (std::size_t i = 0; i < n; ++i) {
         std::vector<std::uint64_t> got, want;
@@ -209,6 +235,103 @@ TEST(Neighbors, ListsMatchBruteForce) {
         pairs += want.size();
       }
       EXPECT_GT(pairs, n / 4);  // the test means something only with many pairs
+    }
+  }
+}
+
+// Moving the particles with neighbours to the front of the range that is nobody's ghost (what the engine does at
+// each rebuild) keeps each group's order, each particle's list (as ids) and every acceleration, bit for bit.
+TEST(Neighbors, PartitionActiveKeepsListsAndForces) {
+  for (int dim : {3, 2}) {
+    const double L = dim == 3 ? 40.0 : 60.0, rl = 2.6;  // about half the particles without neighbours
+    ListState s = make_list_state(dim, L, rl, dim == 3 ? 400 : 300, 9);
+    ContactLaw law;
+    auto state = [&](const ListState& t) {  // per id: its list as ids, its acceleration
+      std::map<std::uint64_t, std::pair<std::vector<std::uint64_t>, std::vector<double>>> m;
+      double* a[3] = {const_cast<double*>(t.p.a[0].data()), const_cast<double*>(t.p.a[1].data()),
+                      const_cast<double*>(t.p.a[2].data())};
+      ForceStats st;
+      if (dim == 3) compute_accel<3, kFull>(t.p, t.nl, law, L, 0, t.n, a, st);
+      else compute_accel<2, kFull>(t.p, t.nl, law, L, 0, t.n, a, st);
+      for (std::size_t i = 0; i < t.n; ++i) {
+        auto& e = m[t.p.id[i]];
+        for (std::uint32_t q = t.nl.offset[i]; q < t.nl.offset[i + 1]; ++q) e.first.push_back(t.p.id[t.nl.index[q]]);
+        for (int k = 0; k < dim; ++k) e.second.push_back(t.p.a[k][i]);
+      }
+      return std::make_pair(m, st.contacts);
+    };
+    const auto before = state(s);
+    ASSERT_GT(before.second, 10u);  // contacts exist, so the accelerations say something
+    const std::size_t b = s.n_first, e = s.n - s.n_last;
+    std::vector<std::uint64_t> with_before, without_before;
+    for (std::size_t i = b; i < e; ++i)
+      (s.nl.offset[i + 1] > s.nl.offset[i] ? with_before : without_before).push_back(s.p.id[i]);
+    ASSERT_FALSE(with_before.empty());
+    ASSERT_FALSE(without_before.empty());
+    std::vector<double> scratch;
+    const std::size_t na = partition_active(s.p, s.nl, b, e, scratch);
+    EXPECT_EQ(na, with_before.size());
+    std::vector<std::uint64_t> with_after, without_after;
+    for (std::size_t i = b; i < e; ++i) {
+      const bool has = s.nl.offset[i + 1] > s.nl.offset[i];
+      EXPECT_EQ(has, i < b + na) << "position " << i;
+      (has ? with_after : without_after).push_back(s.p.id[i]);
+    }
+    EXPECT_EQ(with_after, with_before);
+    EXPECT_EQ(without_after, without_before);
+    const auto after = state(s);
+    EXPECT_EQ(after.second, before.second);
+    EXPECT_TRUE(after.first == before.first) << "dim " << dim;
+  }
+}
+
+// Catching up the particles with no neighbours (drift_idle, n drifts at once) is bit for bit what n steps of the
+// integrator do to them (a = 0), wraps across the periodic boundary included.
+TEST(Integrator, IdleDriftEqualsSteppedDrift) {
+  for (int dim : {3, 2}) {
+    const double L = 3.0, dt = 1e-2;
+    const std::size_t n = 77;  // not a multiple of the block
+    std::vector<double> xs[3], vs[3], as[3];
+    std::vector<std::uint32_t> idx;
+    CounterRng rng(3, 4, dim);
+    for (int k = 0; k < 3; ++k) {
+      xs[k].resize(2 * n);
+      vs[k].resize(2 * n);
+      as[k].assign(2 * n, 0.0);
+    }
+    for (std::size_t i = 0; i < 2 * n; ++i)
+      for (int k = 0; k < dim; ++k) {
+        xs[k][i] = L * rng.uniform(i * 3 + k);
+        vs[k][i] = 40.0 * (rng.uniform(1000 + i * 3 + k) - 0.5);  // up to 0.2 per step: many wraps
+      }
+    vs[0][1] = 0.0;
+    xs[0][3] = 0.0;
+    vs[0][3] = -1e-300;  // -tiny + L rounds to L: the wrap's special case
+    for (std::size_t i = 1; i < 2 * n; i += 2) idx.push_back(static_cast<std::uint32_t>(i));  // every other one
+    for (std::int64_t steps : {0, 1, 7, 300}) {
+      std::vector<double> x1[3], x2[3], v1[3];
+      for (int k = 0; k < 3; ++k) {
+        x1[k] = x2[k] = xs[k];
+        v1[k] = vs[k];
+      }
+      double* xp1[3] = {x1[0].data(), x1[1].data(), x1[2].data()};
+      double* xp2[3] = {x2[0].data(), x2[1].data(), x2[2].data()};
+      double* vp1[3] = {v1[0].data(), v1[1].data(), v1[2].data()};
+      const double* vc[3] = {vs[0].data(), vs[1].data(), vs[2].data()};
+      const double* ap[3] = {as[0].data(), as[1].data(), as[2].data()};
+      auto at = [&](std::size_t q) { return static_cast<std::size_t>(idx[q]); };
+      for (std::int64_t s = 0; s < steps; ++s) {
+        if (dim == 3) kick_drift_at<3, true>(xp1, vp1, ap, at, 0, idx.size(), dt, L);
+        else kick_drift_at<2, true>(xp1, vp1, ap, at, 0, idx.size(), dt, L);
+      }
+      if (dim == 3) drift_idle<3>(xp2, vc, idx.data(), idx.size(), steps, dt, L);
+      else drift_idle<2>(xp2, vc, idx.data(), idx.size(), steps, dt, L);
+      for (std::size_t i = 0; i < 2 * n; ++i)
+        for (int k = 0; k < dim; ++k) {
+          EXPECT_EQ(std::memcmp(&x1[k][i], &x2[k][i], sizeof(double)), 0)
+              << "dim " << dim << " steps " << steps << " particle " << i << " " << x1[k][i] << " " << x2[k][i];
+          EXPECT_TRUE(x2[k][i] >= 0.0 && x2[k][i] < L);
+        }
     }
   }
 }

@@ -85,7 +85,14 @@ std::vector<std::int64_t> sample_steps(const Scene& sc) {
 
 struct Chunk {
   std::size_t b, e;
+  bool boundary;  // positions in the boundary list, else particle indices
 };
+
+// Wake buckets: a particle whose nearest list neighbour was at distance r at the rebuild cannot touch anything
+// while the displacement bound M (moved_bound_) stays below g = (r - 2R) / 2, since both particles moved at most
+// M. Bucket k holds g in [k h, (k + 1) h), h = skin / (2 K), and wakes when M >= k h; bucket K holds the particles
+// with an empty list, which never wake before the next rebuild.
+constexpr int kWakeBuckets = 16;
 
 class Engine {
  public:
@@ -107,6 +114,7 @@ class Engine {
   void rebuild(std::int64_t step);
   // Brings the idle particles' positions to `step` (see drift_idle); idempotent, changes no bit of the trajectory.
   void catch_up(std::int64_t step);
+  void drift_buckets(int k0, int k1, std::int64_t step);
   template <int D, unsigned F>
   int loop();
   template <int D, unsigned F>
@@ -148,14 +156,25 @@ class Engine {
   double moved_bound_ = 0;
   std::int64_t rebalances_ = 0;
   double imbalance_first_ = -1, imbalance_last_ = 1;  // particles max/avg at the first balance check, latest
-  // Particles with an empty neighbour list feel no force until the next rebuild: they leave the per-step work
-  // (force, kicks, drift) and move on their straight line in catch_up(), done when positions are needed. active_
-  // holds the others, ascending; task blocks and the integrator run over it.
-  std::vector<std::uint32_t> active_, idle_;
-  std::int64_t idle_step_ = 0;  // the step the idle particles' stored positions belong to
-  double idle_step2_ = 0;       // their squared step length (constant between rebuilds)
+  // Particles that cannot touch anything yet (an empty list, or a nearest list neighbour farther than twice the
+  // displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their
+  // straight line, caught up by catch_up() when positions are needed or when they wake (see kWakeBuckets). The
+  // interior particles (in no send range, [in_b_, in_e_)) are sorted by wake bucket at the rebuild, so the awake
+  // ones are the dense run [in_b_, in_start_[wake_]); the boundary ones are the list bnd_, sorted the same way.
+  std::size_t in_b_ = 0, in_e_ = 0;
+  std::array<std::size_t, kWakeBuckets + 2> in_start_{}, bnd_start_{};
+  std::vector<std::uint32_t> bnd_;
+  std::vector<std::uint8_t> wake_key_;
+  int wake_ = 0;                // buckets [0, wake_) are awake
+  double wake_h_ = 0;           // bucket width in units of moved_bound_
+  std::int64_t idle_step_ = 0;  // the step the sleeping particles' stored positions belong to
+  double idle_step2_ = 0;       // the largest squared step length of those asleep at the rebuild (constant)
   bool idle_finite_ = true;
-  double active_count_ = 0, owned_count_ = 0;  // sums over rebuilds of active_.size() and nlocal (report.json)
+  double active_count_ = 0, owned_count_ = 0;  // sums over steps of awake and owned particles (report.json)
+  std::size_t awake() const { return (in_start_[wake_] - in_b_) + bnd_start_[wake_]; }
+  void wake(std::int64_t step);
+  void make_chunks();
+
   std::vector<std::size_t> sort_order_;
   std::vector<double> sort_scratch_;
   std::vector<Chunk> chunks_;
@@ -222,22 +241,60 @@ void Engine::init_lattice() {
   }
 }
 
-void Engine::catch_up(std::int64_t step) {
-  if (step > idle_step_ && !idle_.empty()) {
-    Scoped s(tm_, kIntegrate);
-    double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
-    const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
-    const std::size_t n = idle_.size();
-    const std::int64_t steps = step - idle_step_;
-#pragma omp parallel
-    {
-      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-      const std::size_t b = n * t / nt, e = n * (t + 1) / nt;
-      if (sc_.dim == 3) drift_idle<3>(x, v, idle_.data() + b, e - b, steps, sc_.dt, sc_.L);
-      else drift_idle<2>(x, v, idle_.data() + b, e - b, steps, sc_.dt, sc_.L);
+// Drifts the sleeping particles of buckets [k0, k1) from idle_step_ to step (the interior run and the boundary
+// list part of those buckets), split over the threads.
+void Engine::drift_buckets(int k0, int k1, std::int64_t step) {
+  const std::int64_t steps = step - idle_step_;
+  const std::size_t ib = in_start_[k0], ie = in_start_[k1], bb = bnd_start_[k0], be = bnd_start_[k1];
+  if (steps <= 0 || (ib == ie && bb == be)) return;
+  Scoped s(tm_, kIntegrate);
+  double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+  const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+  const std::uint32_t* bp = bnd_.data();
+  auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  const double dt = sc_.dt, L = sc_.L;
+  const int D = sc_.dim;
+#pragma omp parallel if (ie - ib + be - bb > 2048)
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    const std::size_t ni = ie - ib, nb = be - bb;
+    const std::size_t i0 = ib + ni * t / nt, i1 = ib + ni * (t + 1) / nt;
+    const std::size_t b0 = bb + nb * t / nt, b1 = bb + nb * (t + 1) / nt;
+    if (D == 3) {
+      drift_idle<3>(x, v, Identity{}, i0, i1, steps, dt, L);
+      drift_idle<3>(x, v, bnd, b0, b1, steps, dt, L);
+    } else {
+      drift_idle<2>(x, v, Identity{}, i0, i1, steps, dt, L);
+      drift_idle<2>(x, v, bnd, b0, b1, steps, dt, L);
     }
   }
+}
+
+void Engine::catch_up(std::int64_t step) {
+  drift_buckets(wake_, kWakeBuckets + 1, step);
   idle_step_ = step;
+}
+
+// After the displacement bound grew: the buckets that may touch something now are caught up and join the awake.
+void Engine::wake(std::int64_t step) {
+  int k = wake_;
+  while (k < kWakeBuckets && moved_bound_ >= wake_h_ * k) ++k;
+  if (k == wake_) return;
+  drift_buckets(wake_, k, step);
+  wake_ = k;
+  make_chunks();
+}
+
+// Task blocks over the awake particles: runs of consecutive (sorted) interior particles first (they overlap the
+// ghost refresh), then the boundary list.
+void Engine::make_chunks() {
+  chunks_.clear();
+  const std::size_t ie = in_start_[wake_], nb = bnd_start_[wake_];
+  const std::size_t target = std::max<std::size_t>(256, (ie - in_b_) / (8 * static_cast<std::size_t>(threads_)) + 1);
+  for (std::size_t b = in_b_; b < ie; b += target) chunks_.push_back({b, std::min(ie, b + target), false});
+  n_interior_ = chunks_.size();
+  for (std::size_t b = 0; b < nb; b += target) chunks_.push_back({b, std::min(nb, b + target), true});
+  chunk_stats_.assign(chunks_.size(), ForceStats{});
 }
 
 void Engine::rebuild(std::int64_t step) {
@@ -267,24 +324,55 @@ void Engine::rebuild(std::int64_t step) {
   Scoped s(tm_, kNeighbor);
   index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
   build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
-  {
-    const std::size_t e1 = std::min(slab_.send_left_end(), p_.nlocal);
-    partition_active(p_, nl_, e1, std::max(e1, slab_.send_right_begin()), sort_scratch_);
-  }
   moved_bound_ = 0;
-  // Split active / idle. An idle particle has a = 0 (no pair within the list cutoff, so no contact now) and adds
-  // 0.0 to its velocity (as the kick would: no -0.0 survives); its step length is the same every step.
+  // Wake buckets from each particle's nearest list neighbour (a margin of 1e-9 R covers the rounding of r and M).
   const std::size_t n = p_.nlocal;
-  active_.clear();
-  idle_.clear();
+  wake_h_ = 0.5 * sc_.skin / kWakeBuckets;
+  wake_key_.resize(n);
+  {
+    const double hL = 0.5 * sc_.L, two_r = 2.0 * sc_.R, margin = 1e-9 * sc_.R;
+    const std::uint32_t* off = nl_.offset.data();
+    const std::uint32_t* idx = nl_.index.data();
+#pragma omp parallel for schedule(static)
+    for (std::size_t i = 0; i < n; ++i) {
+      if (off[i + 1] == off[i]) {
+        wake_key_[i] = kWakeBuckets;
+        continue;
+      }
+      double r2min = INFINITY;
+      for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
+        const std::uint32_t j = idx[q];
+        double r2 = 0;
+        for (int k = 0; k < sc_.dim; ++k) {
+          const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
+          r2 += d * d;
+        }
+        r2min = r2 < r2min ? r2 : r2min;
+      }
+      const double g = 0.5 * (std::sqrt(r2min) - two_r) - margin;
+      wake_key_[i] = g < wake_h_ ? 0 : static_cast<std::uint8_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
+    }
+  }
+  in_b_ = std::min(slab_.send_left_end(), n);
+  in_e_ = std::max(in_b_, slab_.send_right_begin());
+  partition_by_key(p_, nl_, in_b_, in_e_, wake_key_.data(), kWakeBuckets + 1, in_start_.data(), sort_scratch_);
+  // (wake_key_ still holds the keys by the old interior order; only the boundary particles' keys are read below)
+  bnd_start_.fill(0);
+  for (std::size_t i = 0; i < n; ++i)
+    if (i < in_b_ || i >= in_e_) ++bnd_start_[wake_key_[i] + 1];
+  for (int k = 0; k <= kWakeBuckets; ++k) bnd_start_[k + 1] += bnd_start_[k];
+  bnd_.resize(bnd_start_[kWakeBuckets + 1]);
+  {
+    std::array<std::size_t, kWakeBuckets + 2> fill = bnd_start_;
+    for (std::size_t i = 0; i < n; ++i)
+      if (i < in_b_ || i >= in_e_) bnd_[fill[wake_key_[i]]++] = static_cast<std::uint32_t>(i);
+  }
+  wake_ = 1;
+  // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
+  // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
   idle_step2_ = 0;
   idle_finite_ = true;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (nl_.offset[i + 1] > nl_.offset[i]) {
-      active_.push_back(static_cast<std::uint32_t>(i));
-      continue;
-    }
-    idle_.push_back(static_cast<std::uint32_t>(i));
+  auto sleep = [&](std::size_t i) {
     double s2 = 0;
     for (int k = 0; k < sc_.dim; ++k) {
       p_.a[k][i] = 0.0;
@@ -294,24 +382,11 @@ void Engine::rebuild(std::int64_t step) {
     }
     if (!(s2 <= 1e300)) idle_finite_ = false;
     idle_step2_ = s2 > idle_step2_ ? s2 : idle_step2_;
-  }
-  idle_step_ = step;
-  active_count_ += static_cast<double>(active_.size());
-  owned_count_ += static_cast<double>(n);
-  // task blocks over the active particles: runs of consecutive (sorted) cells, interior ones first
-  const std::size_t na = active_.size();
-  auto pos = [&](std::size_t i) {  // first position in active_ holding a particle index >= i
-    return static_cast<std::size_t>(std::lower_bound(active_.begin(), active_.end(), i) - active_.begin());
   };
-  const std::size_t e1 = pos(std::min(slab_.send_left_end(), n));
-  const std::size_t bl = std::max(e1, pos(slab_.send_right_begin()));
-  chunks_.clear();
-  const std::size_t target = std::max<std::size_t>(256, (bl - e1) / (8 * static_cast<std::size_t>(threads_)) + 1);
-  for (std::size_t b = e1; b < bl; b += target) chunks_.push_back({b, std::min(bl, b + target)});
-  n_interior_ = chunks_.size();
-  for (std::size_t b = 0; b < e1; b += target) chunks_.push_back({b, std::min(e1, b + target)});
-  for (std::size_t b = bl; b < na; b += target) chunks_.push_back({b, std::min(na, b + target)});
-  chunk_stats_.assign(chunks_.size(), ForceStats{});
+  for (std::size_t i = in_start_[1]; i < in_e_; ++i) sleep(i);
+  for (std::size_t q = bnd_start_[1]; q < bnd_.size(); ++q) sleep(bnd_[q]);
+  idle_step_ = step;
+  make_chunks();
   ++rebuilds_;
 }
 
@@ -325,8 +400,13 @@ ForceStats Engine::forces(bool refresh) {
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;
   const std::size_t nc = chunks_.size(), ni = n_interior_;
-  const std::uint32_t* ap = active_.data();
-  auto act = [ap](std::size_t q) { return static_cast<std::size_t>(ap[q]); };
+  const std::uint32_t* bp = bnd_.data();
+  auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  auto block = [&](std::size_t c) {
+    const Chunk& ch = chunks_[c];
+    if (ch.boundary) compute_accel_at<D, F>(p_, nl_, law_, sc_.L, bnd, ch.b, ch.e, a, chunk_stats_[c]);
+    else compute_accel_at<D, F>(p_, nl_, law_, sc_.L, Identity{}, ch.b, ch.e, a, chunk_stats_[c]);
+  };
   // Owner computes over blocks of sorted cells: interior blocks while the ghost refresh is in flight, then the
   // thread that posted it (the only one calling MPI: MPI_THREAD_SERIALIZED) waits, then the boundary blocks.
 #pragma omp parallel
@@ -334,7 +414,7 @@ ForceStats Engine::forces(bool refresh) {
   {
     for (std::size_t c = 0; c < ni; ++c) {
 #pragma omp task firstprivate(c)
-      compute_accel_at<D, F>(p_, nl_, law_, sc_.L, act, chunks_[c].b, chunks_[c].e, a, chunk_stats_[c]);
+      block(c);
     }
     if (refresh) {
       wait_start = MPI_Wtime();
@@ -343,7 +423,7 @@ ForceStats Engine::forces(bool refresh) {
     }
     for (std::size_t c = ni; c < nc; ++c) {
 #pragma omp task firstprivate(c)
-      compute_accel_at<D, F>(p_, nl_, law_, sc_.L, act, chunks_[c].b, chunks_[c].e, a, chunk_stats_[c]);
+      block(c);
     }
 #pragma omp taskwait
   }
@@ -365,14 +445,16 @@ DriftStats Engine::integrate_first() {
   DriftStats all;  // the idle particles' step is constant: their part was found at the rebuild
   all.step2 = idle_step2_;
   all.finite = idle_finite_;
-  const std::size_t n = active_.size();
-  const std::uint32_t* ap = active_.data();
-  auto act = [ap](std::size_t q) { return static_cast<std::size_t>(ap[q]); };
+  const std::size_t ni = in_start_[wake_] - in_b_, nb = bnd_start_[wake_];
+  const std::uint32_t* bp = bnd_.data();
+  auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const std::size_t b = n * t / nt, e = n * (t + 1) / nt;
-    const DriftStats mine = kick_drift_at<D, Pending>(x, v, a, act, b, e, sc_.dt, sc_.L);
+    DriftStats mine = kick_drift<D, Pending>(x, v, a, in_b_ + ni * t / nt, in_b_ + ni * (t + 1) / nt, sc_.dt, sc_.L);
+    const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, nb * t / nt, nb * (t + 1) / nt, sc_.dt, sc_.L);
+    mine.step2 = std::max(mine.step2, mb.step2);
+    mine.finite = mine.finite && mb.finite;
 #pragma omp critical
     {
       all.step2 = std::max(all.step2, mine.step2);
@@ -387,13 +469,14 @@ void Engine::integrate_second() {
   Scoped s(tm_, kIntegrate);
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  const std::size_t n = active_.size();  // idle particles have a = 0
-  const std::uint32_t* ap = active_.data();
-  auto act = [ap](std::size_t q) { return static_cast<std::size_t>(ap[q]); };
+  const std::size_t ni = in_start_[wake_] - in_b_, nb = bnd_start_[wake_];  // sleeping particles have a = 0
+  const std::uint32_t* bp = bnd_.data();
+  auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    kick<D>(v, a, n * t / nt, n * (t + 1) / nt, sc_.dt, act);
+    kick<D>(v, a, in_b_ + ni * t / nt, in_b_ + ni * (t + 1) / nt, sc_.dt);
+    kick<D>(v, a, nb * t / nt, nb * (t + 1) / nt, sc_.dt, bnd);
   }
 }
 
@@ -592,6 +675,9 @@ int Engine::loop() {
     moved_bound_ += std::sqrt(glob[1]);
     const bool rb = moved_bound_ > 0.5 * sc_.skin;
     if (rb) rebuild(step);
+    else wake(step);
+    active_count_ += static_cast<double>(awake());
+    owned_count_ += static_cast<double>(p_.nlocal);
     fstats_ = forces<D, F>(!rb);
     max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
     pending_kick_ = true;
@@ -757,7 +843,8 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   r["haff"] = {{"t0_initial", haff_t0(sc_, T0)}, {"collision_frequency_initial", omega}, {"eps", eps_loss(sc_)}};
   r["timers"] = timers;
   r["rebuilds"] = rebuilds_;
-  // owned particles with a non-empty neighbour list, averaged over the rebuilds: the share of the per-step work done
+  // awake particles (those that may touch something, see kWakeBuckets) over owned ones, averaged over the steps:
+  // the share of the particles that get per-step work
   const double active_fraction = act_all[1] > 0 ? act_all[0] / act_all[1] : 0.0;
   r["active_fraction"] = active_fraction;
   r["balance"] = {{"rebalances", rebalances_},
@@ -785,7 +872,7 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   }
   std::fprintf(stderr,
                "ghost refresh overlapped with interior forces: %.3f s (avg over ranks); exposed comm wait is in 'comm'\n"
-               "particles per rank: min %ld avg %.1f max %ld; neighbour rebuilds: %lld; with neighbours: %.1f%%\n"
+               "particles per rank: min %ld avg %.1f max %ld; neighbour rebuilds: %lld; awake: %.1f%%\n"
                "%lld particles, %lld steps in %.2f s: %.4g particle-steps/s on %d rank(s) x %d thread(s)\n",
                timers["comm_hidden"]["avg"].get<double>(), nmin, static_cast<double>(nsum) / size_, nmax,
                static_cast<long long>(rebuilds_), 100.0 * active_fraction, static_cast<long long>(sc_.particles),

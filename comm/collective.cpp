@@ -40,11 +40,18 @@ void ExactAccumulator::add(double x) {
     overflow = true;
     return;
   }
-  const double s = x * 0x1p60;  // exact scaling by powers of two (no ldexp call: this runs once per particle)
-  // split into high and low 64-bit parts so the conversion is exact for |s| up to 2^100
-  const double hi = std::trunc(s * 0x1p-64);
-  const double lo = s - hi * 0x1p64;  // exact: |lo| < 2^64 and s, hi*2^64 share the exponent range
-  acc += (static_cast<int128>(static_cast<long long>(hi)) << 64) + static_cast<int128>(lo);
+  // trunc(x * 2^60) straight from the bits (no double -> int128 conversion call: this runs once per particle):
+  // x = m 2^(ex - 1075) with the 53-bit significand m, so x 2^60 = m 2^(ex - 1015).
+  std::uint64_t b;
+  std::memcpy(&b, &x, sizeof b);
+  const int ex = static_cast<int>((b >> 52) & 0x7ff);
+  if (ex == 0) return;  // zero or subnormal: below 2^-60 in magnitude, truncates to 0
+  const std::uint64_t m = (b & ((std::uint64_t{1} << 52) - 1)) | (std::uint64_t{1} << 52);
+  const int sh = ex - 1015;  // at most 1023 + 39 - 1015 = 47: m 2^47 < 2^100
+  int128 v = 0;
+  if (sh >= 0) v = static_cast<int128>(m) << sh;
+  else if (sh > -64) v = static_cast<int128>(m >> -sh);
+  acc += (b >> 63) != 0 ? -v : v;
 }
 
 double ExactAccumulator::global(MPI_Comm comm) const {

@@ -245,22 +245,27 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   }
 }
 
-std::size_t partition_active(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e,
-                             std::vector<double>& scratch) {
+void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint8_t* key,
+                      int nkeys, std::size_t* starts, std::vector<double>& scratch) {
   const std::size_t n = p.nlocal, m = e - b;
-  const std::uint32_t* off = nl.offset.data();
+  for (int k = 0; k <= nkeys; ++k) starts[k] = 0;
+  for (std::size_t i = b; i < e; ++i) ++starts[key[i] + 1];
+  starts[0] = b;
+  for (int k = 0; k < nkeys; ++k) starts[k + 1] += starts[k];
+  bool sorted = true;
+  for (std::size_t i = b + 1; i < e && sorted; ++i) sorted = key[i - 1] <= key[i];
+  if (sorted) return;  // nothing moves
   std::vector<std::uint32_t>& order = nl.order_scratch;  // new position - b -> old index
   order.resize(2 * m);
   std::uint32_t* where = order.data() + m;  // old index - b -> new index
-  std::size_t na = 0;
-  for (std::size_t i = b; i < e; ++i)
-    if (off[i + 1] > off[i]) order[na++] = static_cast<std::uint32_t>(i);
-  std::size_t k = na;
-  for (std::size_t i = b; i < e; ++i)
-    if (off[i + 1] == off[i]) order[k++] = static_cast<std::uint32_t>(i);
-  if (na == m || na == 0) return na;  // nothing moves
+  {
+    std::size_t fill[256];
+    for (int k = 0; k < nkeys; ++k) fill[k] = starts[k] - b;
+    for (std::size_t i = b; i < e; ++i) order[fill[key[i]]++] = static_cast<std::uint32_t>(i);
+  }
   for (std::size_t q = 0; q < m; ++q) where[order[q] - b] = static_cast<std::uint32_t>(b + q);
   // lists in the new order, their entries renumbered
+  const std::uint32_t* off = nl.offset.data();
   std::vector<std::uint32_t>& o2 = nl.offset_scratch;
   std::vector<std::uint32_t>& i2 = nl.index_scratch;
   o2.resize(n + 1);
@@ -289,7 +294,6 @@ std::size_t partition_active(Particles& p, NeighborLists& nl, std::size_t b, std
   }
   for (std::size_t q = 0; q < m; ++q) std::memcpy(&scratch[q], &p.id[order[q]], sizeof(double));
   for (std::size_t q = 0; q < m; ++q) std::memcpy(&p.id[b + q], &scratch[q], sizeof(double));
-  return na;
 }
 
 }  // namespace granular

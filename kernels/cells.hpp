@@ -55,12 +55,12 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left_ghost
 // sorted by global id: the canonical summation order that makes the forces independent of the decomposition.
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
 
-// Moves the owned particles of [b, e) that have a non-empty list to the front of that range, both groups keeping
-// their order (a stable partition), permuting id, x, v, a and renumbering the lists; returns how many have
-// neighbours. The engine applies it to the particles that are nobody's ghosts, so the send ranges keep their
-// order; with the particles that move on straight lines out of the way, the per-step passes stream through one
-// dense run. Storage order changes no result: the lists stay sorted by id. cell_start/cell_count go stale.
-std::size_t partition_active(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e,
-                             std::vector<double>& scratch);
+// Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
+// the sort), permuting id, x, v, a and renumbering the lists; starts[k] (k = 0..nkeys) receives where group k
+// begins (starts[nkeys] = e). The engine sorts the particles that are nobody's ghosts by when they can first touch
+// something, so the send ranges keep their order and the particles that need per-step work are one dense run.
+// Storage order changes no result: the lists stay sorted by id. cell_start/cell_count go stale.
+void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint8_t* key,
+                      int nkeys, std::size_t* starts, std::vector<double>& scratch);
 
 }  // namespace granular

@@ -40,9 +40,15 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
     for (int k = 0; k < D; ++k) acc[k] = 0.0;
     for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
       const std::uint32_t j = idx[q];
-      double dx[D], dv[D];
+      double dx[D], dv[D], r2 = 0.0;
       for (int k = 0; k < D; ++k) {
         dx[k] = min_image(x[k][i] - x[k][j], L, hL);
+        r2 += dx[k] * dx[k];
+      }
+      // most list entries do not touch: leave before loading the neighbour's velocity (contact_accel makes the
+      // same test on the same bits, so this changes no result)
+      if (!(r2 < law.two_r_sq)) continue;
+      for (int k = 0; k < D; ++k) {
         if constexpr ((F & (kNormalDamping | kTangentialDamping)) != 0) dv[k] = v[k][i] - v[k][j];
         else dv[k] = 0.0;
       }

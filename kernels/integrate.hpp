@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 
 namespace granular {
 
@@ -32,7 +33,9 @@ template <int D, bool Pending, class Idx>
 inline DriftStats kick_drift_at(double* const* x, double* const* v, const double* const* a, Idx idx, std::size_t b,
                                 std::size_t e, double dt, double L) {
   const double h = 0.5 * dt;
-  DriftStats st;
+  // The largest squared step as an integer max of the bit patterns (non-negative doubles order like their bits, and
+  // inf and NaN lie above every finite value): the loop has no branch and vectorizes.
+  std::uint64_t top = 0;
   for (std::size_t q = b; q < e; ++q) {
     const std::size_t i = idx(q);
     double s2 = 0.0;
@@ -43,11 +46,23 @@ inline DriftStats kick_drift_at(double* const* x, double* const* v, const double
       v[k][i] = vk;
       const double step = vk * dt;
       s2 += step * step;
-      x[k][i] = wrap(x[k][i] + step, L);
+      // wrap(x + step, L) without branches
+      const double y = x[k][i] + step;
+      double dn = y + L;
+      dn = dn >= L ? 0.0 : dn;
+      x[k][i] = y >= L ? y - L : (y < 0.0 ? dn : y);
     }
-    if (!(s2 <= 1e300)) st.finite = false;  // catches NaN and inf
-    st.step2 = s2 > st.step2 ? s2 : st.step2;
+    std::uint64_t bits;
+    std::memcpy(&bits, &s2, sizeof bits);
+    top = bits > top ? bits : top;
   }
+  DriftStats st;
+  std::uint64_t lim;
+  const double big = 1e300;
+  std::memcpy(&lim, &big, sizeof lim);
+  st.finite = top <= lim;  // catches NaN and inf
+  if (st.finite) std::memcpy(&st.step2, &top, sizeof top);
+  else st.step2 = 0.0;
   return st;
 }
 
@@ -55,10 +70,52 @@ struct Identity {
   std::size_t operator()(std::size_t q) const { return q; }
 };
 
+namespace detail {
+// One component of kick_drift over a dense run, restrict-qualified so that it vectorizes.
+template <bool Pending>
+inline void kick_drift_component(double* __restrict x, double* __restrict v, const double* __restrict a,
+                                 double* __restrict s2, std::size_t m, double h, double dt, double L) {
+  for (std::size_t j = 0; j < m; ++j) {
+    double vk = v[j];
+    if constexpr (Pending) vk += h * a[j];
+    vk += h * a[j];
+    v[j] = vk;
+    const double step = vk * dt;
+    s2[j] += step * step;
+    const double y = x[j] + step;
+    double dn = y + L;
+    dn = dn >= L ? 0.0 : dn;
+    x[j] = y >= L ? y - L : (y < 0.0 ? dn : y);
+  }
+}
+}  // namespace detail
+
+// kick_drift_at for the dense run [b, e): the same arithmetic in the same order (s2 sums the components in order),
+// one component at a time over blocks, so the loops vectorize.
 template <int D, bool Pending = false>
 inline DriftStats kick_drift(double* const* x, double* const* v, const double* const* a, std::size_t b, std::size_t e,
                              double dt, double L) {
-  return kick_drift_at<D, Pending>(x, v, a, Identity{}, b, e, dt, L);
+  constexpr std::size_t B = 256;
+  const double h = 0.5 * dt;
+  double s2[B];
+  std::uint64_t top = 0;
+  for (std::size_t q0 = b; q0 < e; q0 += B) {
+    const std::size_t m = e - q0 < B ? e - q0 : B;
+    for (std::size_t j = 0; j < m; ++j) s2[j] = 0.0;
+    for (int k = 0; k < D; ++k) detail::kick_drift_component<Pending>(x[k] + q0, v[k] + q0, a[k] + q0, s2, m, h, dt, L);
+    for (std::size_t j = 0; j < m; ++j) {
+      std::uint64_t bits;
+      std::memcpy(&bits, &s2[j], sizeof bits);
+      top = bits > top ? bits : top;
+    }
+  }
+  DriftStats st;
+  std::uint64_t lim;
+  const double big = 1e300;
+  std::memcpy(&lim, &big, sizeof lim);
+  st.finite = top <= lim;
+  if (st.finite) std::memcpy(&st.step2, &top, sizeof top);
+  return st;
 }
 
 // Second half kick for particles idx(b) .. idx(e - 1).
@@ -71,22 +128,24 @@ inline void kick(double* const* v, const double* const* a, std::size_t b, std::s
   }
 }
 
-// A particle that has no neighbour in its list feels no force until the next rebuild, so each step's kick leaves v
-// as it is and its drift is x = wrap(x + v dt): `steps` such drifts, done at once when somebody needs the positions.
-// This is the arithmetic kick_drift does for a = 0, bit for bit (v must not be -0.0, which the engine rules out by
-// adding 0.0 when the particle goes idle), so when the drifts are done does not change a bit. Blocks of particles
-// advance together so the steps of one particle (a dependency chain) overlap with those of the others (SIMD lanes).
-template <int D>
-inline void drift_idle(double* const* x, const double* const* v, const std::uint32_t* idx, std::size_t count,
+// A particle that cannot touch anything before the next rebuild (or before the engine wakes it) feels no force, so
+// each step's kick leaves v as it is and its drift is x = wrap(x + v dt): `steps` such drifts of the particles
+// idx(b) .. idx(e - 1), done at once when somebody needs the positions. This is the arithmetic kick_drift does for
+// a = 0, bit for bit (v must not be -0.0, which the engine rules out by adding 0.0 when the particle goes idle), so
+// when the drifts are done does not change a bit. Blocks of particles advance together so the steps of one
+// particle (a dependency chain) overlap with those of the others (SIMD lanes).
+template <int D, class Idx>
+inline void drift_idle(double* const* x, const double* const* v, Idx idx, std::size_t b, std::size_t e,
                        std::int64_t steps, double dt, double L) {
   constexpr std::size_t B = 32, W = D * B;  // W independent chains: enough to hide the add latency
-  for (std::size_t q0 = 0; q0 < count; q0 += B) {
-    const std::size_t m = count - q0 < B ? count - q0 : B;
+  if (steps <= 0) return;
+  for (std::size_t q0 = b; q0 < e; q0 += B) {
+    const std::size_t m = e - q0 < B ? e - q0 : B;
     double xs[W], s[W];
     for (int k = 0; k < D; ++k)
       for (std::size_t j = 0; j < B; ++j) {
-        xs[k * B + j] = j < m ? x[k][idx[q0 + j]] : 0.0;
-        s[k * B + j] = j < m ? v[k][idx[q0 + j]] * dt : 0.0;
+        xs[k * B + j] = j < m ? x[k][idx(q0 + j)] : 0.0;
+        s[k * B + j] = j < m ? v[k][idx(q0 + j)] * dt : 0.0;
       }
     for (std::int64_t n = 0; n < steps; ++n)
       for (std::size_t j = 0; j < W; ++j) {
@@ -97,7 +156,7 @@ inline void drift_idle(double* const* x, const double* const* v, const std::uint
         xs[j] = y >= L ? y - L : (y < 0.0 ? dn : y);
       }
     for (int k = 0; k < D; ++k)
-      for (std::size_t j = 0; j < m; ++j) x[k][idx[q0 + j]] = xs[k * B + j];
+      for (std::size_t j = 0; j < m; ++j) x[k][idx(q0 + j)] = xs[k * B + j];
   }
 }
 

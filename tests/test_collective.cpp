@@ -35,6 +35,26 @@ TEST(Collective, ExactSumIndependentOfSplit) {
   EXPECT_NEAR(dist, static_cast<double>(ref), 1e-9 * std::fabs(static_cast<double>(ref)) + 1e-9);
 }
 
+// The accumulator adds trunc(x 2^60) exactly: checked against a slow reference (split into two exactly
+// convertible halves) on values across the whole accepted range, both signs, tiny and subnormal ones included.
+TEST(Collective, ExactAccumulatorAddsTruncatedFixedPoint) {
+  std::mt19937_64 g(11);
+  std::uniform_real_distribution<double> u(-1, 1);
+  std::vector<double> xs = {0.0, -0.0, 1.0, -1.0, 0x1p-60, -0x1p-60, 0x1p-61, 3 * 0x1p-61, 4.9e-324, -2.2e-308,
+                            1099511627775.9998, -1099511627775.9998, 0x1p39, 0.1, -0.3};
+  for (int i = 0; i < 20000; ++i) xs.push_back(u(g) * std::ldexp(1.0, static_cast<int>(u(g) * 100) - 55));
+  for (double x : xs) {
+    if (!(std::fabs(x) < 0x1p40)) continue;
+    comm::ExactAccumulator a;
+    a.add(x);
+    const double s = x * 0x1p60;
+    const double hi = std::trunc(s * 0x1p-64);
+    const double lo = s - hi * 0x1p64;
+    const comm::int128 want = (static_cast<comm::int128>(static_cast<long long>(hi)) << 64) + static_cast<comm::int128>(lo);
+    EXPECT_TRUE(a.acc == want) << x;
+  }
+}
+
 TEST(Collective, ExactSumRejectsHuge) {
   double big = 1e300;
   EXPECT_THROW(comm::exact_sum(MPI_COMM_WORLD, &big, 1), UnstableError);

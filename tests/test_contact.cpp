@@ -239,9 +239,9 @@ TEST(Neighbors, ListsMatchBruteForce) {
   }
 }
 
-// Moving the particles with neighbours to the front of the range that is nobody's ghost (what the engine does at
-// each rebuild) keeps each group's order, each particle's list (as ids) and every acceleration, bit for bit.
-TEST(Neighbors, PartitionActiveKeepsListsAndForces) {
+// Sorting the range that is nobody's ghost by a key (what the engine does at each rebuild, with the wake bucket)
+// keeps each group's order, each particle's list (as ids) and every acceleration, bit for bit.
+TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
   for (int dim : {3, 2}) {
     const double L = dim == 3 ? 40.0 : 60.0, rl = 2.6;  // about half the particles without neighbours
     ListState s = make_list_state(dim, L, rl, dim == 3 ? 400 : 300, 9);
@@ -263,22 +263,29 @@ TEST(Neighbors, PartitionActiveKeepsListsAndForces) {
     const auto before = state(s);
     ASSERT_GT(before.second, 10u);  // contacts exist, so the accelerations say something
     const std::size_t b = s.n_first, e = s.n - s.n_last;
-    std::vector<std::uint64_t> with_before, without_before;
-    for (std::size_t i = b; i < e; ++i)
-      (s.nl.offset[i + 1] > s.nl.offset[i] ? with_before : without_before).push_back(s.p.id[i]);
-    ASSERT_FALSE(with_before.empty());
-    ASSERT_FALSE(without_before.empty());
+    // key: 2 for an empty list, 1 for one neighbour, 0 for more (so the groups are not in index order)
+    auto key_of = [&](std::size_t i) {
+      const std::uint32_t c = s.nl.offset[i + 1] - s.nl.offset[i];
+      return static_cast<std::uint8_t>(c == 0 ? 2 : (c == 1 ? 1 : 0));
+    };
+    std::vector<std::uint8_t> key(s.n);
+    std::vector<std::vector<std::uint64_t>> groups_before(3), groups_after(3);
+    for (std::size_t i = 0; i < s.n; ++i) key[i] = key_of(i);
+    for (std::size_t i = b; i < e; ++i) groups_before[key[i]].push_back(s.p.id[i]);
+    for (const auto& g : groups_before) ASSERT_FALSE(g.empty());
     std::vector<double> scratch;
-    const std::size_t na = partition_active(s.p, s.nl, b, e, scratch);
-    EXPECT_EQ(na, with_before.size());
-    std::vector<std::uint64_t> with_after, without_after;
-    for (std::size_t i = b; i < e; ++i) {
-      const bool has = s.nl.offset[i + 1] > s.nl.offset[i];
-      EXPECT_EQ(has, i < b + na) << "position " << i;
-      (has ? with_after : without_after).push_back(s.p.id[i]);
+    std::size_t starts[4];
+    partition_by_key(s.p, s.nl, b, e, key.data(), 3, starts, scratch);
+    EXPECT_EQ(starts[0], b);
+    EXPECT_EQ(starts[3], e);
+    for (int k = 0; k < 3; ++k) {
+      EXPECT_EQ(starts[k + 1] - starts[k], groups_before[k].size());
+      for (std::size_t i = starts[k]; i < starts[k + 1]; ++i) {
+        EXPECT_EQ(key_of(i), k) << "position " << i;
+        groups_after[k].push_back(s.p.id[i]);
+      }
     }
-    EXPECT_EQ(with_after, with_before);
-    EXPECT_EQ(without_after, without_before);
+    EXPECT_EQ(groups_after, groups_before);
     const auto after = state(s);
     EXPECT_EQ(after.second, before.second);
     EXPECT_TRUE(after.first == before.first) << "dim " << dim;
@@ -324,8 +331,8 @@ TEST(Integrator, IdleDriftEqualsSteppedDrift) {
         if (dim == 3) kick_drift_at<3, true>(xp1, vp1, ap, at, 0, idx.size(), dt, L);
         else kick_drift_at<2, true>(xp1, vp1, ap, at, 0, idx.size(), dt, L);
       }
-      if (dim == 3) drift_idle<3>(xp2, vc, idx.data(), idx.size(), steps, dt, L);
-      else drift_idle<2>(xp2, vc, idx.data(), idx.size(), steps, dt, L);
+      if (dim == 3) drift_idle<3>(xp2, vc, at, 0, idx.size(), steps, dt, L);
+      else drift_idle<2>(xp2, vc, at, 0, idx.size(), steps, dt, L);
       for (std::size_t i = 0; i < 2 * n; ++i)
         for (int k = 0; k < dim; ++k) {
           EXPECT_EQ(std::memcmp(&x1[k][i], &x2[k][i], sizeof(double)), 0)

@@ -325,7 +325,8 @@ void Engine::rebuild(std::int64_t step) {
   index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
   build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
   moved_bound_ = 0;
-  // Wake buckets from each particle's nearest list neighbour (a margin of 1e-9 R covers the rounding of r and M).
+  // Gap bounds of the list entries and wake buckets from each particle's nearest one (a margin of 1e-9 R covers the
+  // rounding of r and M; the float is rounded down).
   const std::size_t n = p_.nlocal;
   wake_h_ = 0.5 * sc_.skin / kWakeBuckets;
   wake_key_.resize(n);
@@ -333,13 +334,15 @@ void Engine::rebuild(std::int64_t step) {
     const double hL = 0.5 * sc_.L, two_r = 2.0 * sc_.R, margin = 1e-9 * sc_.R;
     const std::uint32_t* off = nl_.offset.data();
     const std::uint32_t* idx = nl_.index.data();
+    nl_.gap.resize(nl_.index.size());
+    float* gap = nl_.gap.data();
 #pragma omp parallel for schedule(static)
     for (std::size_t i = 0; i < n; ++i) {
       if (off[i + 1] == off[i]) {
         wake_key_[i] = kWakeBuckets;
         continue;
       }
-      double r2min = INFINITY;
+      double g = INFINITY;
       for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
         const std::uint32_t j = idx[q];
         double r2 = 0;
@@ -347,9 +350,12 @@ void Engine::rebuild(std::int64_t step) {
           const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
           r2 += d * d;
         }
-        r2min = r2 < r2min ? r2 : r2min;
+        const double gq = 0.5 * (std::sqrt(r2) - two_r) - margin;
+        float gf = static_cast<float>(gq);
+        if (static_cast<double>(gf) > gq) gf = std::nextafter(gf, -INFINITY);
+        gap[q] = gf;
+        g = gq < g ? gq : g;
       }
-      const double g = 0.5 * (std::sqrt(r2min) - two_r) - margin;
       wake_key_[i] = g < wake_h_ ? 0 : static_cast<std::uint8_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
     }
   }
@@ -402,10 +408,11 @@ ForceStats Engine::forces(bool refresh) {
   const std::size_t nc = chunks_.size(), ni = n_interior_;
   const std::uint32_t* bp = bnd_.data();
   auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  const double M = moved_bound_;
   auto block = [&](std::size_t c) {
     const Chunk& ch = chunks_[c];
-    if (ch.boundary) compute_accel_at<D, F>(p_, nl_, law_, sc_.L, bnd, ch.b, ch.e, a, chunk_stats_[c]);
-    else compute_accel_at<D, F>(p_, nl_, law_, sc_.L, Identity{}, ch.b, ch.e, a, chunk_stats_[c]);
+    if (ch.boundary) compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, ch.b, ch.e, a, chunk_stats_[c], M);
+    else compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ch.b, ch.e, a, chunk_stats_[c], M);
   };
   // Owner computes over blocks of sorted cells: interior blocks while the ghost refresh is in flight, then the
   // thread that posted it (the only one calling MPI: MPI_THREAD_SERIALIZED) waits, then the boundary blocks.

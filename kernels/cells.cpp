@@ -270,18 +270,23 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   std::vector<std::uint32_t>& i2 = nl.index_scratch;
   o2.resize(n + 1);
   i2.resize(nl.index.size());
+  const bool gaps = !nl.gap.empty();  // the gaps follow their entries
+  std::vector<float>& g2 = nl.gap_scratch;
+  if (gaps) g2.resize(nl.gap.size());
   o2[0] = 0;
   std::uint32_t at = 0;
   for (std::size_t i = 0; i < n; ++i) {
     const std::size_t old = i >= b && i < e ? order[i - b] : i;
     for (std::uint32_t q = off[old]; q < off[old + 1]; ++q) {
       const std::uint32_t j = nl.index[q];
+      if (gaps) g2[at] = nl.gap[q];
       i2[at++] = j >= b && j < e ? where[j - b] : j;
     }
     o2[i + 1] = at;
   }
   nl.offset.swap(o2);
   nl.index.swap(i2);
+  if (gaps) nl.gap.swap(g2);
   scratch.resize(std::max(scratch.size(), m));
   auto permute = [&](double* arr) {
     for (std::size_t q = 0; q < m; ++q) scratch[q] = arr[order[q]];

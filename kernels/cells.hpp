@@ -39,8 +39,12 @@ struct NeighborLists {
   std::vector<std::uint32_t> cell_count;  // particles per local cell
   std::vector<std::uint32_t> offset;    // per owned particle i: neighbours in index[offset[i], offset[i+1])
   std::vector<std::uint32_t> index;     // local particle indices (owned or ghost), sorted by global id
+  // Optional, per entry (filled by the engine at a rebuild): a lower bound on half the entry's gap, (r - 2R) / 2 at
+  // the rebuild. While the displacement bound M is below it the pair cannot touch, so the force loop skips it.
+  std::vector<float> gap;
   std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
-  std::vector<std::uint32_t> offset_scratch, index_scratch, order_scratch;  // reused by partition_active
+  std::vector<std::uint32_t> offset_scratch, index_scratch, order_scratch;  // reused by partition_by_key
+  std::vector<float> gap_scratch;
 };
 
 // Sorts the owned particles [0, nlocal) by (cell, id), permuting id, x, v, a. scratch is reused.

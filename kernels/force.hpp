@@ -20,9 +20,12 @@ struct ForceStats {
 
 // Accelerations of the particles idx(b) .. idx(e - 1) (idx: the identity, or the engine's list of particles that
 // have neighbours).
-template <int D, unsigned F, class Idx>
+// With Gated, entries whose gap bound (nl.gap) exceeds the displacement bound M cannot touch and are skipped
+// before their neighbour is loaded: no result changes, since such a pair would add nothing.
+template <int D, unsigned F, class Idx, bool Gated = false>
 inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const ContactLaw& law, double L, Idx at,
-                             std::size_t b, std::size_t e, double* const* a, ForceStats& st) {
+                             std::size_t b, std::size_t e, double* const* a, ForceStats& st, double M = 0.0) {
+  const float* gap = nl.gap.data();
   const double hL = 0.5 * L;
   const std::uint32_t* off = nl.offset.data();
   const std::uint32_t* idx = nl.index.data();
@@ -39,6 +42,9 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
     double acc[D];
     for (int k = 0; k < D; ++k) acc[k] = 0.0;
     for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
+      if constexpr (Gated) {
+        if (static_cast<double>(gap[q]) > M) continue;
+      }
       const std::uint32_t j = idx[q];
       double dx[D], dv[D], r2 = 0.0;
       for (int k = 0; k < D; ++k) {

@@ -141,19 +141,23 @@ inline void drift_idle(double* const* x, const double* const* v, Idx idx, std::s
   if (steps <= 0) return;
   for (std::size_t q0 = b; q0 < e; q0 += B) {
     const std::size_t m = e - q0 < B ? e - q0 : B;
-    double xs[W], s[W];
+    double x0[W], xs[W], s[W];
     for (int k = 0; k < D; ++k)
       for (std::size_t j = 0; j < B; ++j) {
-        xs[k * B + j] = j < m ? x[k][idx(q0 + j)] : 0.0;
+        x0[k * B + j] = j < m ? x[k][idx(q0 + j)] : 0.0;
         s[k * B + j] = j < m ? v[k][idx(q0 + j)] * dt : 0.0;
       }
+    // The chain without the wrap: with a fixed step the sum is monotone, so if it ends inside [0, L) no step
+    // left the box and no wrap would have fired: these are the wrapped chain's bits. The few coordinates that
+    // crossed the boundary are redone with the wrap at every step.
+    for (std::size_t j = 0; j < W; ++j) xs[j] = x0[j];
     for (std::int64_t n = 0; n < steps; ++n)
-      for (std::size_t j = 0; j < W; ++j) {
-        // wrap(xs + s, L) without branches
-        const double y = xs[j] + s[j];
-        double dn = y + L;
-        dn = dn >= L ? 0.0 : dn;
-        xs[j] = y >= L ? y - L : (y < 0.0 ? dn : y);
+      for (std::size_t j = 0; j < W; ++j) xs[j] += s[j];
+    for (std::size_t j = 0; j < W; ++j)
+      if (!(xs[j] >= 0.0 && xs[j] < L)) {
+        double y = x0[j];
+        for (std::int64_t n = 0; n < steps; ++n) y = wrap(y + s[j], L);
+        xs[j] = y;
       }
     for (int k = 0; k < D; ++k)
       for (std::size_t j = 0; j < m; ++j) x[k][idx(q0 + j)] = xs[k * B + j];

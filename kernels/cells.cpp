@@ -5,6 +5,9 @@
 #include <cmath>
 #include <numeric>
 #include <omp.h>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 #include "kernels/contact.hpp"
 
@@ -179,6 +182,50 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     std::size_t rb[18], re[18];
     const int m = stencil(c, rb, re);
     const std::size_t b0 = nl.cell_start[c], e0 = b0 + nl.cell_count[c];
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+    // Eight candidates at a time under a mask: a stencil range holds one or two particles in a dilute gas, so the
+    // scalar loop spends its time on mispredicted trip counts, which this loop does not have. Same operations in
+    // the same order as the scalar loop below (min_image, then d0 d0 + d1 d1 (+ d2 d2)), hence the same lists.
+    {
+      const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
+                    rl2v = _mm512_set1_pd(rl2);
+      const __m512i iota = _mm512_set_epi64(7, 6, 5, 4, 3, 2, 1, 0);
+      auto mi = [&](__m512d d) {
+        d = _mm512_mask_sub_pd(d, _mm512_cmp_pd_mask(d, hv, _CMP_GT_OQ), d, Lv);
+        return _mm512_mask_add_pd(d, _mm512_cmp_pd_mask(d, nhv, _CMP_LT_OQ), d, Lv);
+      };
+      const double* X0 = p.x[0].data();
+      const double* X1 = p.x[1].data();
+      const double* X2 = D == 3 ? p.x[2].data() : nullptr;
+      for (std::size_t i = b0; i < e0; ++i) {
+        const __m512d xi0 = _mm512_set1_pd(X0[i]), xi1 = _mm512_set1_pd(X1[i]),
+                      xi2 = _mm512_set1_pd(D == 3 ? X2[i] : 0.0);
+        const __m512i iv = _mm512_set1_epi64(static_cast<long long>(i));
+        for (int q = 0; q < m; ++q) {
+          for (std::size_t j0 = rb[q]; j0 < re[q]; j0 += 8) {
+            const std::size_t cnt = re[q] - j0 < 8 ? re[q] - j0 : 8;
+            const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
+            const __m512d d0 = mi(_mm512_sub_pd(xi0, _mm512_maskz_loadu_pd(lanes, X0 + j0)));
+            const __m512d d1 = mi(_mm512_sub_pd(xi1, _mm512_maskz_loadu_pd(lanes, X1 + j0)));
+            __m512d r2 = _mm512_add_pd(_mm512_mul_pd(d0, d0), _mm512_mul_pd(d1, d1));
+            if (D == 3) {
+              const __m512d d2 = mi(_mm512_sub_pd(xi2, _mm512_maskz_loadu_pd(lanes, X2 + j0)));
+              r2 = _mm512_add_pd(r2, _mm512_mul_pd(d2, d2));
+            }
+            const __m512i jv = _mm512_add_epi64(_mm512_set1_epi64(static_cast<long long>(j0)), iota);
+            __mmask8 hit = _mm512_mask_cmp_pd_mask(lanes, r2, rl2v, _CMP_LT_OQ);
+            hit = static_cast<__mmask8>(hit & ~_mm512_cmpeq_epi64_mask(jv, iv));
+            while (hit) {
+              const int lane = __builtin_ctz(hit);
+              emit(i, j0 + static_cast<std::size_t>(lane));
+              hit = static_cast<__mmask8>(hit & (hit - 1));
+            }
+          }
+        }
+      }
+      return;
+    }
+#endif
     for (std::size_t i = b0; i < e0; ++i) {
       const double xi0 = p.x[0][i], xi1 = p.x[1][i], xi2 = D == 3 ? p.x[2][i] : 0.0;
       for (int q = 0; q < m; ++q) {

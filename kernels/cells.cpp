@@ -72,16 +72,16 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t
   std::vector<int> cell(n);
   // 32-bit cell offsets: a box can hold a few cells per particle, and these arrays are per cell
   std::vector<std::uint32_t> start(static_cast<std::size_t>(nc) + 1, 0);
-  for (std::size_t i = 0; i < n; ++i) {
-    cell[i] = owned_cell(p, g, i);
-    ++start[cell[i] + 1];
-  }
+#pragma omp parallel for schedule(static)
+  for (std::size_t i = 0; i < n; ++i) cell[i] = owned_cell(p, g, i);
+  for (std::size_t i = 0; i < n; ++i) ++start[cell[i] + 1];
   for (int c = 0; c < nc; ++c) start[c + 1] += start[c];
   order.resize(n);
   {
     std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
     for (std::size_t i = 0; i < n; ++i) order[fill[cell[i]]++] = i;
   }
+#pragma omp parallel for schedule(static)
   for (int c = 0; c < nc; ++c)
     for (std::size_t a = start[c] + 1; a < start[c + 1]; ++a) {
       const std::size_t v = order[a];
@@ -93,9 +93,13 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t
       order[b] = v;
     }
   scratch.resize(n);
+  double* sc = scratch.data();
+  const std::size_t* od = order.data();
   auto permute = [&](double* arr) {
-    for (std::size_t i = 0; i < n; ++i) scratch[i] = arr[order[i]];
-    std::copy(scratch.begin(), scratch.begin() + static_cast<std::ptrdiff_t>(n), arr);
+#pragma omp parallel for schedule(static)
+    for (std::size_t i = 0; i < n; ++i) sc[i] = arr[od[i]];
+#pragma omp parallel for schedule(static)
+    for (std::size_t i = 0; i < n; ++i) arr[i] = sc[i];
   };
   for (int k = 0; k < p.dim; ++k) {
     permute(p.x[k].data());
@@ -103,8 +107,11 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t
     permute(p.a[k].data());
   }
   // the ids go through the same scratch (bit copies), so the sort needs no second buffer
-  for (std::size_t i = 0; i < n; ++i) std::memcpy(&scratch[i], &p.id[order[i]], sizeof(double));
-  for (std::size_t i = 0; i < n; ++i) std::memcpy(&p.id[i], &scratch[i], sizeof(double));
+  std::uint64_t* ids = p.id.data();
+#pragma omp parallel for schedule(static)
+  for (std::size_t i = 0; i < n; ++i) std::memcpy(&sc[i], &ids[od[i]], sizeof(double));
+#pragma omp parallel for schedule(static)
+  for (std::size_t i = 0; i < n; ++i) std::memcpy(&ids[i], &sc[i], sizeof(double));
 }
 
 void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, NeighborLists& nl) {
@@ -321,23 +328,33 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   std::vector<float>& g2 = nl.gap_scratch;
   if (gaps) g2.resize(nl.gap.size());
   o2[0] = 0;
-  std::uint32_t at = 0;
   for (std::size_t i = 0; i < n; ++i) {
     const std::size_t old = i >= b && i < e ? order[i - b] : i;
-    for (std::uint32_t q = off[old]; q < off[old + 1]; ++q) {
-      const std::uint32_t j = nl.index[q];
-      if (gaps) g2[at] = nl.gap[q];
-      i2[at++] = j >= b && j < e ? where[j - b] : j;
+    o2[i + 1] = o2[i] + (off[old + 1] - off[old]);
+  }
+  const std::uint32_t* idx = nl.index.data();
+  const float* gp = nl.gap.data();
+#pragma omp parallel for schedule(static)
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::size_t old = i >= b && i < e ? order[i - b] : i;
+    std::uint32_t at = o2[i];
+    for (std::uint32_t q = off[old]; q < off[old + 1]; ++q, ++at) {
+      const std::uint32_t j = idx[q];
+      if (gaps) g2[at] = gp[q];
+      i2[at] = j >= b && j < e ? where[j - b] : j;
     }
-    o2[i + 1] = at;
   }
   nl.offset.swap(o2);
   nl.index.swap(i2);
   if (gaps) nl.gap.swap(g2);
   scratch.resize(std::max(scratch.size(), m));
+  double* sc = scratch.data();
+  const std::uint32_t* od = order.data();
   auto permute = [&](double* arr) {
-    for (std::size_t q = 0; q < m; ++q) scratch[q] = arr[order[q]];
-    std::copy(scratch.begin(), scratch.begin() + static_cast<std::ptrdiff_t>(m), arr + b);
+#pragma omp parallel for schedule(static)
+    for (std::size_t q = 0; q < m; ++q) sc[q] = arr[od[q]];
+#pragma omp parallel for schedule(static)
+    for (std::size_t q = 0; q < m; ++q) arr[b + q] = sc[q];
   };
   for (int c = 0; c < p.dim; ++c) {
     permute(p.x[c].data());

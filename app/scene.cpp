@@ -96,9 +96,12 @@ const std::vector<Key>& schema() {
        "wall-clock budget in seconds: checkpoint and stop before it runs out (0: none)", false},
       {"output.checkpoint_at_end", T::Bool, "true", 0, 0, false, false, "", "checkpoint at the end of the run", false},
       {"balance.enabled", T::Bool, "true", 0, 0, false, false, "",
-       "move slab boundaries when the particle counts of the ranks drift apart", false},
+       "move slab boundaries when the ranks' loads drift apart", false},
+      {"balance.by", T::String, "'work'", 0, 0, false, false, "particles|work",
+       "the load of a slab: its particles, or its work (1 + list entries per particle: what the force loop and the "
+       "rebuild cost; clusters make it uneven where the particle counts are not)", false},
       {"balance.threshold", T::Float, "1.1", 1, kInf, false, true, "",
-       "rebalance when max/avg of the ranks' particle counts exceeds this", false},
+       "rebalance when max/avg of the ranks' loads exceeds this", false},
       {"balance.every", T::Int, "10", 1, 1e9, false, false, "", "check the balance every this many neighbour rebuilds",
        false},
       {"stability.max_overlap", T::Float, "0.2", 0, 2, true, false, "", "stop (exit 3) when an overlap exceeds this times R",
@@ -398,6 +401,7 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   sc.check_energy = B("stability.check_energy");
   sc.balance = B("balance.enabled");
   sc.balance_threshold = F("balance.threshold");
+  sc.balance_by_work = S("balance.by") == "work";
   sc.balance_every = static_cast<int>(I("balance.every"));
 
   // cross-key rules

@@ -52,6 +52,7 @@ struct Scene {
   // load balance
   bool balance = true;
   double balance_threshold = 1.1;
+  bool balance_by_work = true;  // load = 1 + list entries per particle (else: particles)
   int balance_every = 10;
 
   std::string source;    // where it came from (file name or "<default scene>")

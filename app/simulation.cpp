@@ -155,7 +155,7 @@ class Engine {
   // stream, and in a dilute gas the fastest particle, moving straight, sets the rebuild interval either way.
   double moved_bound_ = 0;
   std::int64_t rebalances_ = 0;
-  double imbalance_first_ = -1, imbalance_last_ = 1;  // particles max/avg at the first balance check, latest
+  double imbalance_first_ = -1, imbalance_last_ = 1;  // load max/avg at the first balance check, latest
   // Particles that cannot touch anything yet (an empty list, or a nearest list neighbour farther than twice the
   // displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their
   // straight line, caught up by catch_up() when positions are needed or when they wake (see kWakeBuckets). The
@@ -165,6 +165,7 @@ class Engine {
   std::array<std::size_t, kWakeBuckets + 2> in_start_{}, bnd_start_{};
   std::vector<std::uint32_t> bnd_;
   std::vector<std::uint8_t> wake_key_;
+  std::vector<std::uint32_t> load_;  // per particle, for the work balance
   int wake_ = 0;                // buckets [0, wake_) are awake
   double wake_h_ = 0;           // bucket width in units of moved_bound_
   std::int64_t idle_step_ = 0;  // the step the sleeping particles' stored positions belong to
@@ -303,10 +304,19 @@ void Engine::rebuild(std::int64_t step) {
     Scoped s(tm_, kComm);
     if (sc_.balance && size_ > 1 && rebuilds_ % sc_.balance_every == 0) {
       double before = 1, after = 1;
-      if (slab_.rebalance(p_, sc_.balance_threshold, &before, &after)) {
+      // load per particle: 1 + its list entries at the last build (the lists are in the current storage order)
+      const std::uint32_t* w = nullptr;
+      if (sc_.balance_by_work && nl_.offset.size() == p_.nlocal + 1) {
+        load_.resize(p_.nlocal);
+        for (std::size_t i = 0; i < p_.nlocal; ++i) load_[i] = 1 + nl_.offset[i + 1] - nl_.offset[i];
+        w = load_.data();
+      }
+      const bool moved = slab_.rebalance(p_, sc_.balance_threshold, &before, &after, w);
+      std::vector<std::uint32_t>().swap(load_);
+      if (moved) {
         ++rebalances_;
         if (rank_ == 0 && !opt_.quiet && std::getenv("GRANULAR_VERBOSE_BALANCE"))
-          std::fprintf(stderr, "rebalance: particles max/avg %.3f -> %.3f\n", before, after);
+          std::fprintf(stderr, "rebalance: %s max/avg %.3f -> %.3f\n", w ? "work" : "particles", before, after);
       }
       if (imbalance_first_ < 0) imbalance_first_ = before;
       imbalance_last_ = after;
@@ -855,8 +865,9 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   const double active_fraction = act_all[1] > 0 ? act_all[0] / act_all[1] : 0.0;
   r["active_fraction"] = active_fraction;
   r["balance"] = {{"rebalances", rebalances_},
-                  {"particles_max_over_avg_first", imbalance_first_ < 0 ? json(nullptr) : json(imbalance_first_)},
-                  {"particles_max_over_avg_last", imbalance_last_}};
+                  {"by", sc_.balance_by_work ? "work" : "particles"},
+                  {"load_max_over_avg_first", imbalance_first_ < 0 ? json(nullptr) : json(imbalance_first_)},
+                  {"load_max_over_avg_last", imbalance_last_}};
   r["particles_per_rank"] = {{"min", nmin}, {"avg", static_cast<double>(nsum) / size_}, {"max", nmax}};
   r["memory"] = {{"peak_rss_max_bytes", rss_max}, {"peak_rss_total_bytes", rss_sum},
                  {"bytes_per_particle", rss_sum / static_cast<double>(sc_.particles)}};

@@ -45,10 +45,11 @@ int Slab::owner_of_x(double x) const {
   return static_cast<int>(it - layer_start_.begin()) - 1;
 }
 
-bool Slab::rebalance(const Particles& p, double threshold, double* before, double* after) {
+bool Slab::rebalance(const Particles& p, double threshold, double* before, double* after,
+                     const std::uint32_t* weight) {
   const int nc = grid_.nc[0];
   std::vector<long long> mine(nc, 0), all(nc, 0);
-  for (std::size_t i = 0; i < p.nlocal; ++i) ++mine[grid_.global_layer(p.x[0][i])];
+  for (std::size_t i = 0; i < p.nlocal; ++i) mine[grid_.global_layer(p.x[0][i])] += weight ? weight[i] : 1;
   check_mpi(MPI_Allreduce(mine.data(), all.data(), nc, MPI_LONG_LONG, MPI_SUM, comm_), "rebalance");
   long long total = 0;
   for (long long c : all) total += c;

@@ -40,7 +40,9 @@ class Slab {
   // them and returns true when the current max/avg of the ranks' counts exceeds threshold and the new split is
   // better; the caller then migrates. The decision is integer arithmetic on global counts: every rank agrees, and
   // the physics does not see it (the state's bits do not depend on the decomposition).
-  bool rebalance(const Particles& p, double threshold, double* imbalance_before, double* imbalance_after);
+  // weight (optional, per owned particle): its load; without it every particle counts 1
+  bool rebalance(const Particles& p, double threshold, double* imbalance_before, double* imbalance_after,
+                 const std::uint32_t* weight = nullptr);
 
   // Sends owned particles outside this rank's layers to their owners (general: any distance).
   void migrate(Particles& p);

@@ -19,9 +19,10 @@ struct Particles {
   std::array<std::vector<double>, 3> a;  // accelerations of the owned particles (force / m)
 
   std::size_t total() const { return nlocal + nghost; }
-  // Grows the arrays to hold n particles; never shrinks, so buffers are reused across rebuilds.
+  // Grows the arrays to hold n particles and 8 more (the neighbour build's masked vector loads may touch up to 7
+  // slots past the last particle); never shrinks, so buffers are reused across rebuilds.
   void reserve_total(std::size_t n) {
-    if (id.size() < n) {
+    if (id.size() < n + 8) {
       std::size_t cap = n + n / 16 + 16;  // little headroom: the arrays are most of the memory per particle
       id.resize(cap);
       for (int k = 0; k < dim; ++k) {

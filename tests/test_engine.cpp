@@ -56,26 +56,33 @@ TEST(Engine, StateHashIndependentOfDecomposition) {
   }
 }
 
-// Moving the slab boundaries (rebalancing at every rebuild that can improve the split) changes which rank owns
-// what, never the bits: same hash as the run with the default balance settings.
+// Moving the slab boundaries (rebalancing at every rebuild that can improve the split, by particle count or by
+// work) changes which rank owns what, never the bits: same hash as the run with the default balance settings.
 TEST(Engine, RebalancingKeepsTheBits) {
   auto s = busy_scene();
   const RunOut ref = run_scene(MPI_COMM_WORLD, s, "balance_ref");
   s.push_back("balance.threshold=1.0");
   s.push_back("balance.every=1");
-  const RunOut bal = run_scene(MPI_COMM_WORLD, s, "balance");
-  ASSERT_EQ(bal.rc, 0);
-  EXPECT_EQ(bal.hash, ref.hash);
   int rank = 0, size = 1;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &size);
-  if (rank == 0 && size > 1) {
-    const auto rep = read_report(bal.dir);
-    // never worse than the even split of layers it started from (whole layers may leave nothing to improve)
-    EXPECT_LE(rep["balance"]["particles_max_over_avg_last"].get<double>(),
-              rep["balance"]["particles_max_over_avg_first"].get<double>() + 1e-12);
-    if (size == 3) {
-      EXPECT_GT(rep["balance"]["rebalances"].get<long>(), 0);  // this split can be improved: the path is exercised
+  for (const char* by : {"particles", "work"}) {
+    auto sb = s;
+    sb.push_back(std::string("balance.by=") + by);
+    const RunOut bal = run_scene(MPI_COMM_WORLD, sb, std::string("balance_") + by);
+    ASSERT_EQ(bal.rc, 0);
+    EXPECT_EQ(bal.hash, ref.hash) << by;
+    if (rank == 0 && size > 1) {
+      const auto rep = read_report(bal.dir);
+      EXPECT_EQ(rep["balance"]["by"].get<std::string>(), by);
+      // by particles (a lattice start, little motion): never worse than the even split of layers it started from
+      if (std::string(by) == "particles") {
+        EXPECT_LE(rep["balance"]["load_max_over_avg_last"].get<double>(),
+                  rep["balance"]["load_max_over_avg_first"].get<double>() + 1e-12);
+      }
+      if (size == 3) {
+        EXPECT_GT(rep["balance"]["rebalances"].get<long>(), 0) << by;  // the path is exercised
+      }
     }
   }
 }

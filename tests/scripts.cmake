@@ -24,6 +24,7 @@ set(GRANULAR_SHELL_SCRIPTS
     tests/chain_scheduler.sh
     tests/bad_inputs.sh
     tests/signal_restart.sh
+    tests/vs_lammps_state.sh
     scripts/mpirun
     scripts/quickstart.sh
     scripts/test.sh
@@ -92,6 +93,13 @@ if(LAMMPS_EXECUTABLE)
   add_test(NAME bench.lammps_restitution COMMAND ${_gr_src}/bench/lammps/check_restitution.sh)
   set_tests_properties(bench.lammps_restitution PROPERTIES ENVIRONMENT "LMP=${LAMMPS_EXECUTABLE}"
                        LABELS "scripts;lammps" TIMEOUT 120)
+  # the clustered-state comparison path (bench/vs_lammps --state): same state, same model, same energy after 20 steps
+  if(TARGET granular AND GRANULAR_PYTHON)
+    add_test(NAME bench.vs_lammps_state COMMAND ${_gr_src}/tests/vs_lammps_state.sh)
+    set_tests_properties(bench.vs_lammps_state PROPERTIES
+                         ENVIRONMENT "LMP=${LAMMPS_EXECUTABLE};GRANULAR_BIN=$<TARGET_FILE:granular>;${GRANULAR_MPI_ENV}"
+                         LABELS "scripts;lammps" TIMEOUT 300)
+  endif()
 endif()
 
 # --- the job scripts end to end, here without a scheduler (needs the granular target) --------------------------

@@ -58,6 +58,30 @@ int CellGrid::cell_yz(double y, double z) const {
 }
 
 namespace {
+// Particle b + q takes the id, x, v, a of particle order[q], q < m (order: indices into the particles), through one
+// scratch array of m doubles (the ids as bit copies).
+template <class Ord>
+void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m, std::vector<double>& scratch) {
+  scratch.resize(std::max(scratch.size(), m));
+  double* sc = scratch.data();
+  auto permute = [&](double* arr) {
+#pragma omp parallel for schedule(static)
+    for (std::size_t q = 0; q < m; ++q) sc[q] = arr[order[q]];
+#pragma omp parallel for schedule(static)
+    for (std::size_t q = 0; q < m; ++q) arr[b + q] = sc[q];
+  };
+  for (int k = 0; k < p.dim; ++k) {
+    permute(p.x[k].data());
+    permute(p.v[k].data());
+    permute(p.a[k].data());
+  }
+  std::uint64_t* ids = p.id.data();
+#pragma omp parallel for schedule(static)
+  for (std::size_t q = 0; q < m; ++q) std::memcpy(&sc[q], &ids[order[q]], sizeof(double));
+#pragma omp parallel for schedule(static)
+  for (std::size_t q = 0; q < m; ++q) std::memcpy(&ids[b + q], &sc[q], sizeof(double));
+}
+
 inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
   const int lx = g.global_layer(p.x[0][i]) - g.cx0 + 1;
   return lx * g.cells_per_layer() + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0);
@@ -92,26 +116,7 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t
       }
       order[b] = v;
     }
-  scratch.resize(n);
-  double* sc = scratch.data();
-  const std::size_t* od = order.data();
-  auto permute = [&](double* arr) {
-#pragma omp parallel for schedule(static)
-    for (std::size_t i = 0; i < n; ++i) sc[i] = arr[od[i]];
-#pragma omp parallel for schedule(static)
-    for (std::size_t i = 0; i < n; ++i) arr[i] = sc[i];
-  };
-  for (int k = 0; k < p.dim; ++k) {
-    permute(p.x[k].data());
-    permute(p.v[k].data());
-    permute(p.a[k].data());
-  }
-  // the ids go through the same scratch (bit copies), so the sort needs no second buffer
-  std::uint64_t* ids = p.id.data();
-#pragma omp parallel for schedule(static)
-  for (std::size_t i = 0; i < n; ++i) std::memcpy(&sc[i], &ids[od[i]], sizeof(double));
-#pragma omp parallel for schedule(static)
-  for (std::size_t i = 0; i < n; ++i) std::memcpy(&ids[i], &sc[i], sizeof(double));
+  permute_owned(p, order.data(), 0, n, scratch);
 }
 
 void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, NeighborLists& nl) {
@@ -347,22 +352,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   nl.offset.swap(o2);
   nl.index.swap(i2);
   if (gaps) nl.gap.swap(g2);
-  scratch.resize(std::max(scratch.size(), m));
-  double* sc = scratch.data();
-  const std::uint32_t* od = order.data();
-  auto permute = [&](double* arr) {
-#pragma omp parallel for schedule(static)
-    for (std::size_t q = 0; q < m; ++q) sc[q] = arr[od[q]];
-#pragma omp parallel for schedule(static)
-    for (std::size_t q = 0; q < m; ++q) arr[b + q] = sc[q];
-  };
-  for (int c = 0; c < p.dim; ++c) {
-    permute(p.x[c].data());
-    permute(p.v[c].data());
-    permute(p.a[c].data());
-  }
-  for (std::size_t q = 0; q < m; ++q) std::memcpy(&scratch[q], &p.id[order[q]], sizeof(double));
-  for (std::size_t q = 0; q < m; ++q) std::memcpy(&p.id[b + q], &scratch[q], sizeof(double));
+  permute_owned(p, order.data(), b, m, scratch);
 }
 
 }  // namespace granular

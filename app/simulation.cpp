@@ -383,6 +383,25 @@ void Engine::rebuild(std::int64_t step) {
     for (std::size_t i = 0; i < n; ++i)
       if (i < in_b_ || i >= in_e_) bnd_[fill[wake_key_[i]]++] = static_cast<std::uint32_t>(i);
   }
+  // The ghost refresh sends only the awake buckets: each send range's particles in bucket order.
+  {
+    auto by_bucket = [&](std::size_t b, std::size_t e, std::vector<std::uint32_t>& ord, std::vector<std::uint32_t>& st) {
+      st.assign(kWakeBuckets + 2, 0);
+      for (std::size_t i = b; i < e; ++i) ++st[wake_key_[i] + 1u];
+      for (int k = 0; k <= kWakeBuckets; ++k) st[k + 1] += st[k];
+      ord.resize(e - b);
+      std::vector<std::uint32_t> fill(st);
+      for (std::size_t i = b; i < e; ++i) ord[fill[wake_key_[i]]++] = static_cast<std::uint32_t>(i - b);
+    };
+    std::vector<std::uint32_t> lo, ls, ro, rs;
+    by_bucket(0, std::min(slab_.send_left_end(), n), lo, ls);
+    by_bucket(std::min(slab_.send_right_begin(), n), n, ro, rs);
+    const double c0 = MPI_Wtime();
+    slab_.set_refresh_order(std::move(lo), std::move(ls), std::move(ro), std::move(rs));
+    const double dc = MPI_Wtime() - c0;  // comm, not neighbour time (this runs inside the neighbour timer)
+    tm_.add(kComm, dc);
+    tm_.add(kNeighbor, -dc);
+  }
   wake_ = 1;
   // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
   // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
@@ -411,7 +430,7 @@ ForceStats Engine::forces(bool refresh) {
   double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
   for (auto& c : chunk_stats_) c = ForceStats{};
   double t_post = MPI_Wtime();
-  if (refresh) slab_.begin_update(p_, with_v_);
+  if (refresh) slab_.begin_update(p_, with_v_, wake_);
   const double t0 = MPI_Wtime();
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <stdexcept>
 #include <string>
 
 #include "comm/collective.hpp"
@@ -194,6 +195,8 @@ void Slab::build_ghosts(Particles& p, bool with_v) {
   while (bl > 0 && grid_.global_layer(p.x[0][bl - 1]) == xl) --bl;
   send_left_end_ = e1;
   send_right_begin_ = bl;
+  send_right_n_ = p.nlocal - bl;
+  ordered_ = false;
   long to_left = static_cast<long>(e1), to_right = static_cast<long>(p.nlocal - bl), from_left = 0, from_right = 0;
   check_mpi(MPI_Sendrecv(&to_left, 1, MPI_LONG, left_, kTagCount, &from_right, 1, MPI_LONG, right_, kTagCount, comm_,
                          MPI_STATUS_IGNORE),
@@ -248,8 +251,93 @@ void Slab::end_update(Particles& p) {
   if (!in_flight_) return;
   check_mpi(MPI_Waitall(4, req_, MPI_STATUSES_IGNORE), "ghost update wait");
   in_flight_ = false;
-  unpack(p, p.nlocal, n_left_, upd_with_v_, false, rbuf_l_);
-  unpack(p, p.nlocal + n_left_, n_right_, upd_with_v_, false, rbuf_r_);
+  if (!ordered_) {
+    unpack(p, p.nlocal, n_left_, upd_with_v_, false, rbuf_l_);
+    unpack(p, p.nlocal + n_left_, n_right_, upd_with_v_, false, rbuf_r_);
+    return;
+  }
+  const int d = p.dim;
+  auto scatter = [&](const std::vector<double>& buf, const std::vector<std::uint32_t>& ro, std::size_t n,
+                     std::size_t base) {
+    const double* in = buf.data();
+    for (std::size_t q = 0; q < n; ++q) {
+      const std::size_t i = base + ro[q];
+      for (int k = 0; k < d; ++k) p.x[k][i] = *in++;
+      if (upd_with_v_)
+        for (int k = 0; k < d; ++k) p.v[k][i] = *in++;
+    }
+  };
+  scatter(rbuf_l_, ro_l_, upd_n_l_, p.nlocal);
+  scatter(rbuf_r_, ro_r_, upd_n_r_, p.nlocal + n_left_);
+}
+
+void Slab::set_refresh_order(std::vector<std::uint32_t> left_order, std::vector<std::uint32_t> left_starts,
+                             std::vector<std::uint32_t> right_order, std::vector<std::uint32_t> right_starts) {
+  if (left_order.size() != send_left_end_ || right_order.size() != send_right_n_ ||
+      left_starts.size() != right_starts.size())
+    throw std::logic_error("Slab::set_refresh_order: the orders do not match the send ranges");
+  so_l_ = std::move(left_order);
+  ss_l_ = std::move(left_starts);
+  so_r_ = std::move(right_order);
+  ss_r_ = std::move(right_starts);
+  // what I send to the left, my left neighbour receives as its right ghosts, and the other way round
+  ro_l_.resize(n_left_);
+  ro_r_.resize(n_right_);
+  rs_l_.resize(ss_l_.size());
+  rs_r_.resize(ss_l_.size());
+  const int ns = static_cast<int>(ss_l_.size());
+  check_mpi(MPI_Sendrecv(so_l_.data(), static_cast<int>(so_l_.size()), MPI_UINT32_T, left_, kTagToLeft, ro_r_.data(),
+                         static_cast<int>(ro_r_.size()), MPI_UINT32_T, right_, kTagToLeft, comm_, MPI_STATUS_IGNORE),
+            "refresh order");
+  check_mpi(MPI_Sendrecv(so_r_.data(), static_cast<int>(so_r_.size()), MPI_UINT32_T, right_, kTagToRight,
+                         ro_l_.data(), static_cast<int>(ro_l_.size()), MPI_UINT32_T, left_, kTagToRight, comm_,
+                         MPI_STATUS_IGNORE),
+            "refresh order");
+  check_mpi(MPI_Sendrecv(ss_l_.data(), ns, MPI_UINT32_T, left_, kTagCount, rs_r_.data(), ns, MPI_UINT32_T, right_,
+                         kTagCount, comm_, MPI_STATUS_IGNORE),
+            "refresh order");
+  check_mpi(MPI_Sendrecv(ss_r_.data(), ns, MPI_UINT32_T, right_, kTagCount + 1, rs_l_.data(), ns, MPI_UINT32_T, left_,
+                         kTagCount + 1, comm_, MPI_STATUS_IGNORE),
+            "refresh order");
+  ordered_ = true;
+}
+
+void Slab::begin_update(const Particles& p, bool with_v, int level) {
+  if (!ordered_) {
+    begin_update(p, with_v);
+    return;
+  }
+  const int d = p.dim;
+  const std::size_t rl = static_cast<std::size_t>(d) * (with_v ? 2 : 1);
+  const auto lv = static_cast<std::size_t>(level);
+  upd_with_v_ = with_v;
+  auto gather = [&](std::vector<double>& buf, const std::vector<std::uint32_t>& so, std::size_t n, std::size_t base) {
+    buf.resize(n * rl);
+    double* out = buf.data();
+    for (std::size_t q = 0; q < n; ++q) {
+      const std::size_t i = base + so[q];
+      for (int k = 0; k < d; ++k) *out++ = p.x[k][i];
+      if (with_v)
+        for (int k = 0; k < d; ++k) *out++ = p.v[k][i];
+    }
+  };
+  gather(sbuf_l_, so_l_, ss_l_[lv], 0);
+  gather(sbuf_r_, so_r_, ss_r_[lv], send_right_begin_);
+  upd_n_l_ = rs_l_[lv];
+  upd_n_r_ = rs_r_[lv];
+  rbuf_l_.resize(upd_n_l_ * rl);
+  rbuf_r_.resize(upd_n_r_ * rl);
+  check_mpi(MPI_Irecv(rbuf_l_.data(), static_cast<int>(rbuf_l_.size()), MPI_DOUBLE, left_, kTagToRight, comm_, &req_[0]),
+            "ghost update");
+  check_mpi(MPI_Irecv(rbuf_r_.data(), static_cast<int>(rbuf_r_.size()), MPI_DOUBLE, right_, kTagToLeft, comm_, &req_[1]),
+            "ghost update");
+  check_mpi(MPI_Isend(sbuf_l_.data(), static_cast<int>(sbuf_l_.size()), MPI_DOUBLE, left_, kTagToLeft, comm_, &req_[2]),
+            "ghost update");
+  check_mpi(MPI_Isend(sbuf_r_.data(), static_cast<int>(sbuf_r_.size()), MPI_DOUBLE, right_, kTagToRight, comm_, &req_[3]),
+            "ghost update");
+  in_flight_ = true;
+  counters_.ghost_messages += 2;
+  counters_.ghost_bytes += (sbuf_l_.size() + sbuf_r_.size()) * sizeof(double);
 }
 
 }  // namespace granular::comm

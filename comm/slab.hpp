@@ -1,8 +1,9 @@
 // Slab decomposition along x: each rank owns a run of cell layers; ghosts are the neighbours' boundary layers.
 //
 // Send lists are index ranges: after the cell sort, a rank's first layer is [0, send_left_end) and its last
-// layer is [send_right_begin, nlocal), so a ghost refresh packs two contiguous ranges, built once per rebuild and
-// reused every step until the next. The refresh is non-blocking (begin_update / end_update) so the force on
+// layer is [send_right_begin, nlocal), built once per rebuild and reused every step until the next. A ghost refresh
+// packs those ranges, or (set_refresh_order) only their particles of the levels asked for, in an order both sides
+// agreed at the rebuild: the engine refreshes only the awake particles. The refresh is non-blocking (begin_update / end_update) so the force on
 // interior particles is computed while it is in flight. With one rank both neighbours are this rank itself and
 // the same code runs: there is no special case.
 #pragma once
@@ -57,6 +58,16 @@ class Slab {
   void begin_update(const Particles& p, bool with_velocity);
   void end_update(Particles& p);
 
+  // Optional, after build_ghosts (collective with the neighbours): the send ranges' particles grouped by a level
+  // (the engine's wake bucket), as positions inside each range (left_order for [0, send_left_end), right_order
+  // for [send_right_begin, nlocal)) with where each level begins (starts, nlevels + 1 entries). The neighbours
+  // learn the receiving side. From then until the next build_ghosts, begin_update(p, v, level) refreshes only the
+  // particles of levels [0, level): the others' ghost copies keep the values they had (the engine's sleeping
+  // particles, which nobody reads closer than 2R).
+  void set_refresh_order(std::vector<std::uint32_t> left_order, std::vector<std::uint32_t> left_starts,
+                         std::vector<std::uint32_t> right_order, std::vector<std::uint32_t> right_starts);
+  void begin_update(const Particles& p, bool with_velocity, int level);
+
   const CommCounters& counters() const { return counters_; }
 
  private:
@@ -65,9 +76,14 @@ class Slab {
   int rank_ = 0, size_ = 1, left_ = 0, right_ = 0;
   CellGrid grid_;
   std::vector<int> layer_start_;  // size + 1 global layer boundaries
-  std::size_t n_left_ = 0, n_right_ = 0, send_left_end_ = 0, send_right_begin_ = 0;
+  std::size_t n_left_ = 0, n_right_ = 0, send_left_end_ = 0, send_right_begin_ = 0, send_right_n_ = 0;
   std::vector<double> sbuf_l_, sbuf_r_, rbuf_l_, rbuf_r_;
   MPI_Request req_[4];
+  // refresh by level (set_refresh_order): what this rank sends (positions in its send ranges) and receives
+  // (positions in its ghost blocks), each with the starts of the levels
+  bool ordered_ = false;
+  std::vector<std::uint32_t> so_l_, ss_l_, so_r_, ss_r_, ro_l_, rs_l_, ro_r_, rs_r_;
+  std::size_t upd_n_l_ = 0, upd_n_r_ = 0;  // ghosts received by the refresh in flight (ordered)
   bool in_flight_ = false, upd_with_v_ = false;
   std::vector<double> mig_send_, mig_recv_;
   std::vector<int> mig_dest_;

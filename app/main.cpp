@@ -1,5 +1,4 @@
 // granular: the command line (CLI11). A thin main over the library that the tests and benchmarks link too.
-#include <malloc.h>
 #include <mpi.h>
 #include <omp.h>
 
@@ -40,10 +39,6 @@ int finish_error(int code, const std::string& msg, bool print_anyway) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  // The rebuild's scratch arrays are freed and reallocated every few dozen steps; with glibc's defaults the large
-  // ones go back to the kernel and every reuse pays its page faults again (measured: 5-8% of a run). Keep them.
-  mallopt(M_MMAP_THRESHOLD, 1 << 30);
-  mallopt(M_TRIM_THRESHOLD, 1 << 30);
   int provided = 0;
   MPI_Init_thread(&argc, &argv, MPI_THREAD_SERIALIZED, &provided);
   MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);

@@ -176,7 +176,7 @@ class Engine {
   void wake(std::int64_t step);
   void make_chunks();
 
-  std::vector<std::size_t> sort_order_;
+  std::vector<std::uint32_t> sort_order_;  // the cell sort's order, then the wake partition's
   std::vector<double> sort_scratch_;
   std::vector<Chunk> chunks_;
   std::size_t n_interior_ = 0;
@@ -371,7 +371,8 @@ void Engine::rebuild(std::int64_t step) {
   }
   in_b_ = std::min(slab_.send_left_end(), n);
   in_e_ = std::max(in_b_, slab_.send_right_begin());
-  partition_by_key(p_, nl_, in_b_, in_e_, wake_key_.data(), kWakeBuckets + 1, in_start_.data(), sort_scratch_);
+  partition_by_key(p_, nl_, in_b_, in_e_, wake_key_.data(), kWakeBuckets + 1, in_start_.data(), sort_order_,
+                   sort_scratch_);
   // (wake_key_ still holds the keys by the old interior order; only the boundary particles' keys are read below)
   bnd_start_.fill(0);
   for (std::size_t i = 0; i < n; ++i)

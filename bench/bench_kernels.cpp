@@ -61,7 +61,7 @@ struct State {
   std::unique_ptr<comm::Slab> slab;
   Particles p;
   NeighborLists nl;
-  std::vector<std::size_t> order;
+  std::vector<std::uint32_t> order;
   std::vector<double> scratch;
   bool with_v = true;
 

@@ -37,14 +37,12 @@ void Slab::set_layer_start(const std::vector<int>& ls) {
   layer_start_ = ls;
   grid_.cx0 = ls[rank_];
   grid_.nl = ls[rank_ + 1] - ls[rank_];
+  layer_owner_.assign(static_cast<std::size_t>(grid_.nc[0]), 0);
+  for (int r = 0; r < size_; ++r)
+    for (int l = ls[r]; l < ls[r + 1]; ++l) layer_owner_[static_cast<std::size_t>(l)] = r;
 }
 
-int Slab::owner_of_x(double x) const {
-  const int gx = grid_.global_layer(x);
-  // last r with layer_start[r] <= gx
-  auto it = std::upper_bound(layer_start_.begin(), layer_start_.end(), gx);
-  return static_cast<int>(it - layer_start_.begin()) - 1;
-}
+int Slab::owner_of_x(double x) const { return layer_owner_[static_cast<std::size_t>(grid_.global_layer(x))]; }
 
 bool Slab::rebalance(const Particles& p, double threshold, double* before, double* after,
                      const std::uint32_t* weight) {
@@ -94,11 +92,10 @@ void Slab::migrate(Particles& p) {
   const int d = p.dim;
   const std::size_t rl = 1 + 3 * static_cast<std::size_t>(d);
   std::vector<int> scount(size_, 0), rcount(size_, 0);
-  mig_dest_.resize(p.nlocal);
   std::size_t leaving = 0;
+  // the owner is found twice (count, then pack) instead of stored: no per-particle array
   for (std::size_t i = 0; i < p.nlocal; ++i) {
     const int o = owner_of_x(p.x[0][i]);
-    mig_dest_[i] = o;
     if (o != rank_) {
       scount[o] += static_cast<int>(rl);
       ++leaving;
@@ -115,7 +112,7 @@ void Slab::migrate(Particles& p) {
   std::vector<int> fill(sdisp);
   std::size_t keep = 0;
   for (std::size_t i = 0; i < p.nlocal; ++i) {
-    const int o = mig_dest_[i];
+    const int o = owner_of_x(p.x[0][i]);
     if (o != rank_) {
       double* r = &mig_send_[fill[o]];
       fill[o] += static_cast<int>(rl);

@@ -76,6 +76,7 @@ class Slab {
   int rank_ = 0, size_ = 1, left_ = 0, right_ = 0;
   CellGrid grid_;
   std::vector<int> layer_start_;  // size + 1 global layer boundaries
+  std::vector<int> layer_owner_;  // per global layer, its rank
   std::size_t n_left_ = 0, n_right_ = 0, send_left_end_ = 0, send_right_begin_ = 0, send_right_n_ = 0;
   std::vector<double> sbuf_l_, sbuf_r_, rbuf_l_, rbuf_r_;
   MPI_Request req_[4];
@@ -86,7 +87,6 @@ class Slab {
   std::size_t upd_n_l_ = 0, upd_n_r_ = 0;  // ghosts received by the refresh in flight (ordered)
   bool in_flight_ = false, upd_with_v_ = false;
   std::vector<double> mig_send_, mig_recv_;
-  std::vector<int> mig_dest_;
   CommCounters counters_;
 };
 

@@ -88,34 +88,33 @@ inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
 }
 }  // namespace
 
-void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t>& order,
+void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32_t>& order,
                         std::vector<double>& scratch) {
   // Counting sort by cell, then by id inside each cell (cells hold a handful of particles: insertion sort).
   const std::size_t n = p.nlocal;
   const int nc = g.ncells();
-  std::vector<int> cell(n);
-  // 32-bit cell offsets: a box can hold a few cells per particle, and these arrays are per cell
-  std::vector<std::uint32_t> start(static_cast<std::size_t>(nc) + 1, 0);
+  // 32-bit cell offsets: a box can hold a few cells per particle, and these arrays are per cell. end[c] = where
+  // cell c ends; the scatter (backwards, so each cell keeps index order) moves it down to where c begins. The cell
+  // of a particle is computed twice rather than stored (memory per particle is the budget that limits N).
+  std::vector<std::uint32_t> end(static_cast<std::size_t>(nc), 0);
+  for (std::size_t i = 0; i < n; ++i) ++end[owned_cell(p, g, i)];
+  for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
+  order.resize(std::max(order.size(), n));
+  for (std::size_t i = n; i-- > 0;) order[--end[owned_cell(p, g, i)]] = static_cast<std::uint32_t>(i);
+  // now end[c] is where cell c begins
 #pragma omp parallel for schedule(static)
-  for (std::size_t i = 0; i < n; ++i) cell[i] = owned_cell(p, g, i);
-  for (std::size_t i = 0; i < n; ++i) ++start[cell[i] + 1];
-  for (int c = 0; c < nc; ++c) start[c + 1] += start[c];
-  order.resize(n);
-  {
-    std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
-    for (std::size_t i = 0; i < n; ++i) order[fill[cell[i]]++] = i;
-  }
-#pragma omp parallel for schedule(static)
-  for (int c = 0; c < nc; ++c)
-    for (std::size_t a = start[c] + 1; a < start[c + 1]; ++a) {
-      const std::size_t v = order[a];
+  for (int c = 0; c < nc; ++c) {
+    const std::size_t b0 = end[c], e0 = c + 1 < nc ? end[c + 1] : n;
+    for (std::size_t a = b0 + 1; a < e0; ++a) {
+      const std::uint32_t v = order[a];
       std::size_t b = a;
-      while (b > start[c] && p.id[order[b - 1]] > p.id[v]) {
+      while (b > b0 && p.id[order[b - 1]] > p.id[v]) {
         order[b] = order[b - 1];
         --b;
       }
       order[b] = v;
     }
+  }
   permute_owned(p, order.data(), 0, n, scratch);
 }
 
@@ -305,7 +304,8 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
 }
 
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint8_t* key,
-                      int nkeys, std::size_t* starts, std::vector<double>& scratch) {
+                      int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
+                      std::vector<double>& scratch) {
   const std::size_t n = p.nlocal, m = e - b;
   for (int k = 0; k <= nkeys; ++k) starts[k] = 0;
   for (std::size_t i = b; i < e; ++i) ++starts[key[i] + 1];
@@ -314,8 +314,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   bool sorted = true;
   for (std::size_t i = b + 1; i < e && sorted; ++i) sorted = key[i - 1] <= key[i];
   if (sorted) return;  // nothing moves
-  std::vector<std::uint32_t>& order = nl.order_scratch;  // new position - b -> old index
-  order.resize(2 * m);
+  order.resize(std::max(order.size(), 2 * m));  // [0, m): new position - b -> old index
   std::uint32_t* where = order.data() + m;  // old index - b -> new index
   {
     std::size_t fill[256];

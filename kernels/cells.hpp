@@ -43,12 +43,12 @@ struct NeighborLists {
   // the rebuild. While the displacement bound M is below it the pair cannot touch, so the force loop skips it.
   std::vector<float> gap;
   std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
-  std::vector<std::uint32_t> offset_scratch, index_scratch, order_scratch;  // reused by partition_by_key
+  std::vector<std::uint32_t> offset_scratch, index_scratch;  // reused by partition_by_key
   std::vector<float> gap_scratch;
 };
 
 // Sorts the owned particles [0, nlocal) by (cell, id), permuting id, x, v, a. scratch is reused.
-void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::size_t>& scratch_order,
+void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32_t>& scratch_order,
                         std::vector<double>& scratch);
 
 // Fills cell_start for owned (layers 1..nl, already sorted) and ghosts: ghosts [nlocal, nlocal + n_left) are
@@ -64,7 +64,9 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
 // begins (starts[nkeys] = e). The engine sorts the particles that are nobody's ghosts by when they can first touch
 // something, so the send ranges keep their order and the particles that need per-step work are one dense run.
 // Storage order changes no result: the lists stay sorted by id. cell_start/cell_count go stale.
+// scratch_order: 2 (e - b) indices (the engine passes the cell sort's, free by then).
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint8_t* key,
-                      int nkeys, std::size_t* starts, std::vector<double>& scratch);
+                      int nkeys, std::size_t* starts, std::vector<std::uint32_t>& scratch_order,
+                      std::vector<double>& scratch);
 
 }  // namespace granular

@@ -23,7 +23,7 @@ struct Particles {
   // slots past the last particle); never shrinks, so buffers are reused across rebuilds.
   void reserve_total(std::size_t n) {
     if (id.size() < n + 8) {
-      std::size_t cap = n + n / 16 + 16;  // little headroom: the arrays are most of the memory per particle
+      std::size_t cap = n + n / 32 + 16;  // little headroom: the arrays are most of the memory per particle
       id.resize(cap);
       for (int k = 0; k < dim; ++k) {
         x[k].resize(cap);

@@ -181,7 +181,7 @@ ListState make_list_state(int dim, double L, double rl, std::size_t n, std::uint
       p.a[k][i] = 0;
     }
   }
-  std::vector<std::size_t> order;
+  std::vector<std::uint32_t> order;
   std::vector<double> scratch;
   sort_owned_by_cell(p, s.g, order, scratch);
   std::vector<std::size_t> left, right;
@@ -275,7 +275,8 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
     for (const auto& g : groups_before) ASSERT_FALSE(g.empty());
     std::vector<double> scratch;
     std::size_t starts[4];
-    partition_by_key(s.p, s.nl, b, e, key.data(), 3, starts, scratch);
+    std::vector<std::uint32_t> order;
+    partition_by_key(s.p, s.nl, b, e, key.data(), 3, starts, order, scratch);
     EXPECT_EQ(starts[0], b);
     EXPECT_EQ(starts[3], e);
     for (int k = 0; k < 3; ++k) {

@@ -297,9 +297,10 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   for (std::size_t i = 0; i < n; ++i) nl.offset[i + 1] = nl.offset[i] + counts[i];
   nl.index.resize(nl.offset[n]);
   std::size_t at = 0;
-  for (const auto& bfr : bufs) {
+  for (auto& bfr : bufs) {
     std::copy(bfr.begin(), bfr.end(), nl.index.begin() + static_cast<std::ptrdiff_t>(at));
     at += bfr.size();
+    std::vector<std::uint32_t>().swap(bfr);  // copied: not kept as a second copy of the lists
   }
 }
 
@@ -351,6 +352,10 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   nl.offset.swap(o2);
   nl.index.swap(i2);
   if (gaps) nl.gap.swap(g2);
+  // the old lists are not needed again: give their memory back (a second copy of the lists would otherwise stay)
+  std::vector<std::uint32_t>().swap(o2);
+  std::vector<std::uint32_t>().swap(i2);
+  std::vector<float>().swap(g2);
   permute_owned(p, order.data(), b, m, scratch);
 }
 

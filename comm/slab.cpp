@@ -224,13 +224,8 @@ void Slab::build_ghosts(Particles& p, bool with_v) {
   counters_.ghost_bytes += (sbuf_l_.size() + sbuf_r_.size()) * sizeof(double);
 }
 
-void Slab::begin_update(const Particles& p, bool with_v) {
-  const std::size_t rl = static_cast<std::size_t>(p.dim) * (with_v ? 2 : 1);
-  upd_with_v_ = with_v;
-  pack(p, 0, send_left_end_, with_v, false, sbuf_l_);
-  pack(p, send_right_begin_, p.nlocal, with_v, false, sbuf_r_);
-  rbuf_l_.resize(n_left_ * rl);
-  rbuf_r_.resize(n_right_ * rl);
+// The refresh's four non-blocking messages, the receive buffers sized by the caller.
+void Slab::post_update() {
   check_mpi(MPI_Irecv(rbuf_l_.data(), static_cast<int>(rbuf_l_.size()), MPI_DOUBLE, left_, kTagToRight, comm_, &req_[0]),
             "ghost update");
   check_mpi(MPI_Irecv(rbuf_r_.data(), static_cast<int>(rbuf_r_.size()), MPI_DOUBLE, right_, kTagToLeft, comm_, &req_[1]),
@@ -242,6 +237,16 @@ void Slab::begin_update(const Particles& p, bool with_v) {
   in_flight_ = true;
   counters_.ghost_messages += 2;
   counters_.ghost_bytes += (sbuf_l_.size() + sbuf_r_.size()) * sizeof(double);
+}
+
+void Slab::begin_update(const Particles& p, bool with_v) {
+  const std::size_t rl = static_cast<std::size_t>(p.dim) * (with_v ? 2 : 1);
+  upd_with_v_ = with_v;
+  pack(p, 0, send_left_end_, with_v, false, sbuf_l_);
+  pack(p, send_right_begin_, p.nlocal, with_v, false, sbuf_r_);
+  rbuf_l_.resize(n_left_ * rl);
+  rbuf_r_.resize(n_right_ * rl);
+  post_update();
 }
 
 void Slab::end_update(Particles& p) {
@@ -324,17 +329,7 @@ void Slab::begin_update(const Particles& p, bool with_v, int level) {
   upd_n_r_ = rs_r_[lv];
   rbuf_l_.resize(upd_n_l_ * rl);
   rbuf_r_.resize(upd_n_r_ * rl);
-  check_mpi(MPI_Irecv(rbuf_l_.data(), static_cast<int>(rbuf_l_.size()), MPI_DOUBLE, left_, kTagToRight, comm_, &req_[0]),
-            "ghost update");
-  check_mpi(MPI_Irecv(rbuf_r_.data(), static_cast<int>(rbuf_r_.size()), MPI_DOUBLE, right_, kTagToLeft, comm_, &req_[1]),
-            "ghost update");
-  check_mpi(MPI_Isend(sbuf_l_.data(), static_cast<int>(sbuf_l_.size()), MPI_DOUBLE, left_, kTagToLeft, comm_, &req_[2]),
-            "ghost update");
-  check_mpi(MPI_Isend(sbuf_r_.data(), static_cast<int>(sbuf_r_.size()), MPI_DOUBLE, right_, kTagToRight, comm_, &req_[3]),
-            "ghost update");
-  in_flight_ = true;
-  counters_.ghost_messages += 2;
-  counters_.ghost_bytes += (sbuf_l_.size() + sbuf_r_.size()) * sizeof(double);
+  post_update();
 }
 
 }  // namespace granular::comm

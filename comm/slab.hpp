@@ -72,6 +72,7 @@ class Slab {
 
  private:
   void pack(const Particles& p, std::size_t b, std::size_t e, bool with_v, bool with_id, std::vector<double>& buf);
+  void post_update();
   MPI_Comm comm_;
   int rank_ = 0, size_ = 1, left_ = 0, right_ = 0;
   CellGrid grid_;

@@ -173,6 +173,11 @@ class Engine {
   bool idle_finite_ = true;
   double active_count_ = 0, owned_count_ = 0;  // sums over steps of awake and owned particles (report.json)
   std::size_t awake() const { return (in_start_[wake_] - in_b_) + bnd_start_[wake_]; }
+  // position in bnd_ -> particle index, for the kernels' Idx parameter
+  auto bnd_at() const {
+    const std::uint32_t* bp = bnd_.data();
+    return [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  }
   void wake(std::int64_t step);
   void make_chunks();
 
@@ -251,8 +256,7 @@ void Engine::drift_buckets(int k0, int k1, std::int64_t step) {
   Scoped s(tm_, kIntegrate);
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
   const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
-  const std::uint32_t* bp = bnd_.data();
-  auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  const auto bnd = bnd_at();
   const double dt = sc_.dt, L = sc_.L;
   const int D = sc_.dim;
 #pragma omp parallel if (ie - ib + be - bb > 2048)
@@ -331,99 +335,97 @@ void Engine::rebuild(std::int64_t step) {
     Scoped s(tm_, kComm);
     slab_.build_ghosts(p_, with_v_);
   }
-  Scoped s(tm_, kNeighbor);
-  index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
-  build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
-  moved_bound_ = 0;
-  // Gap bounds of the list entries and wake buckets from each particle's nearest one (a margin of 1e-9 R covers the
-  // rounding of r and M; the float is rounded down).
-  const std::size_t n = p_.nlocal;
-  wake_h_ = 0.5 * sc_.skin / kWakeBuckets;
-  wake_key_.resize(n);
+  std::vector<std::uint32_t> lo, ls(kWakeBuckets + 2), ro, rs(kWakeBuckets + 2);  // the refresh order (below)
   {
-    const double hL = 0.5 * sc_.L, two_r = 2.0 * sc_.R, margin = 1e-9 * sc_.R;
-    const std::uint32_t* off = nl_.offset.data();
-    const std::uint32_t* idx = nl_.index.data();
-    nl_.gap.resize(nl_.index.size());
-    float* gap = nl_.gap.data();
-#pragma omp parallel for schedule(static)
-    for (std::size_t i = 0; i < n; ++i) {
-      if (off[i + 1] == off[i]) {
-        wake_key_[i] = kWakeBuckets;
-        continue;
-      }
-      double g = INFINITY;
-      for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
-        const std::uint32_t j = idx[q];
-        double r2 = 0;
-        for (int k = 0; k < sc_.dim; ++k) {
-          const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
-          r2 += d * d;
+    Scoped s(tm_, kNeighbor);
+    index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
+    build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
+    moved_bound_ = 0;
+    // Gap bounds of the list entries and wake buckets from each particle's nearest one (a margin of 1e-9 R covers the
+    // rounding of r and M; the float is rounded down).
+    const std::size_t n = p_.nlocal;
+    wake_h_ = 0.5 * sc_.skin / kWakeBuckets;
+    wake_key_.resize(n);
+    {
+      const double hL = 0.5 * sc_.L, two_r = 2.0 * sc_.R, margin = 1e-9 * sc_.R;
+      const std::uint32_t* off = nl_.offset.data();
+      const std::uint32_t* idx = nl_.index.data();
+      nl_.gap.resize(nl_.index.size());
+      float* gap = nl_.gap.data();
+  #pragma omp parallel for schedule(static)
+      for (std::size_t i = 0; i < n; ++i) {
+        if (off[i + 1] == off[i]) {
+          wake_key_[i] = kWakeBuckets;
+          continue;
         }
-        const double gq = 0.5 * (std::sqrt(r2) - two_r) - margin;
-        float gf = static_cast<float>(gq);
-        if (static_cast<double>(gf) > gq) gf = std::nextafter(gf, -INFINITY);
-        gap[q] = gf;
-        g = gq < g ? gq : g;
+        double g = INFINITY;
+        for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
+          const std::uint32_t j = idx[q];
+          double r2 = 0;
+          for (int k = 0; k < sc_.dim; ++k) {
+            const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
+            r2 += d * d;
+          }
+          const double gq = 0.5 * (std::sqrt(r2) - two_r) - margin;
+          float gf = static_cast<float>(gq);
+          if (static_cast<double>(gf) > gq) gf = std::nextafter(gf, -INFINITY);
+          gap[q] = gf;
+          g = gq < g ? gq : g;
+        }
+        wake_key_[i] = g < wake_h_ ? 0 : static_cast<std::uint8_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
       }
-      wake_key_[i] = g < wake_h_ ? 0 : static_cast<std::uint8_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
     }
-  }
-  in_b_ = std::min(slab_.send_left_end(), n);
-  in_e_ = std::max(in_b_, slab_.send_right_begin());
-  partition_by_key(p_, nl_, in_b_, in_e_, wake_key_.data(), kWakeBuckets + 1, in_start_.data(), sort_order_,
-                   sort_scratch_);
-  // (wake_key_ still holds the keys by the old interior order; only the boundary particles' keys are read below)
-  bnd_start_.fill(0);
-  for (std::size_t i = 0; i < n; ++i)
-    if (i < in_b_ || i >= in_e_) ++bnd_start_[wake_key_[i] + 1];
-  for (int k = 0; k <= kWakeBuckets; ++k) bnd_start_[k + 1] += bnd_start_[k];
-  bnd_.resize(bnd_start_[kWakeBuckets + 1]);
-  {
-    std::array<std::size_t, kWakeBuckets + 2> fill = bnd_start_;
-    for (std::size_t i = 0; i < n; ++i)
-      if (i < in_b_ || i >= in_e_) bnd_[fill[wake_key_[i]]++] = static_cast<std::uint32_t>(i);
-  }
-  // The ghost refresh sends only the awake buckets: each send range's particles in bucket order.
-  {
-    auto by_bucket = [&](std::size_t b, std::size_t e, std::vector<std::uint32_t>& ord, std::vector<std::uint32_t>& st) {
-      st.assign(kWakeBuckets + 2, 0);
-      for (std::size_t i = b; i < e; ++i) ++st[wake_key_[i] + 1u];
-      for (int k = 0; k <= kWakeBuckets; ++k) st[k + 1] += st[k];
-      ord.resize(e - b);
-      std::vector<std::uint32_t> fill(st);
-      for (std::size_t i = b; i < e; ++i) ord[fill[wake_key_[i]]++] = static_cast<std::uint32_t>(i - b);
+    in_b_ = std::min(slab_.send_left_end(), n);
+    in_e_ = std::max(in_b_, slab_.send_right_begin());
+    partition_by_key(p_, nl_, in_b_, in_e_, wake_key_.data(), kWakeBuckets + 1, in_start_.data(), sort_order_,
+                     sort_scratch_);
+    // The boundary particles (not permuted: wake_key_ still holds their keys) by bucket, as the list bnd_; and each
+    // send range's particles by bucket, as positions in the range, for the ghost refresh of the awake buckets only.
+    // by_bucket: a counting sort of the indices of [b0, e0) and [b1, e1), minus base, by wake key.
+    auto by_bucket = [&](std::size_t b0, std::size_t e0, std::size_t b1, std::size_t e1, std::size_t base,
+                         std::vector<std::uint32_t>& ord, std::uint32_t* starts) {
+      std::fill(starts, starts + kWakeBuckets + 2, 0u);
+      for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
+        for (std::size_t i = b; i < e; ++i) ++starts[wake_key_[i] + 1u];
+      for (int k = 0; k <= kWakeBuckets; ++k) starts[k + 1] += starts[k];
+      ord.resize(starts[kWakeBuckets + 1]);
+      std::array<std::uint32_t, kWakeBuckets + 2> fill;
+      std::copy(starts, starts + kWakeBuckets + 2, fill.begin());
+      for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
+        for (std::size_t i = b; i < e; ++i) ord[fill[wake_key_[i]]++] = static_cast<std::uint32_t>(i - base);
     };
-    std::vector<std::uint32_t> lo, ls, ro, rs;
-    by_bucket(0, std::min(slab_.send_left_end(), n), lo, ls);
-    by_bucket(std::min(slab_.send_right_begin(), n), n, ro, rs);
-    const double c0 = MPI_Wtime();
-    slab_.set_refresh_order(std::move(lo), std::move(ls), std::move(ro), std::move(rs));
-    const double dc = MPI_Wtime() - c0;  // comm, not neighbour time (this runs inside the neighbour timer)
-    tm_.add(kComm, dc);
-    tm_.add(kNeighbor, -dc);
-  }
-  wake_ = 1;
-  // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
-  // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
-  idle_step2_ = 0;
-  idle_finite_ = true;
-  auto sleep = [&](std::size_t i) {
-    double s2 = 0;
-    for (int k = 0; k < sc_.dim; ++k) {
-      p_.a[k][i] = 0.0;
-      p_.v[k][i] += 0.0;
-      const double st = p_.v[k][i] * sc_.dt;
-      s2 += st * st;
+    {
+      std::array<std::uint32_t, kWakeBuckets + 2> st;
+      by_bucket(0, in_b_, in_e_, n, 0, bnd_, st.data());
+      std::copy(st.begin(), st.end(), bnd_start_.begin());
     }
-    if (!(s2 <= 1e300)) idle_finite_ = false;
-    idle_step2_ = s2 > idle_step2_ ? s2 : idle_step2_;
-  };
-  for (std::size_t i = in_start_[1]; i < in_e_; ++i) sleep(i);
-  for (std::size_t q = bnd_start_[1]; q < bnd_.size(); ++q) sleep(bnd_[q]);
-  idle_step_ = step;
-  make_chunks();
-  ++rebuilds_;
+    const std::size_t srb = std::min(slab_.send_right_begin(), n);
+    by_bucket(0, std::min(slab_.send_left_end(), n), 0, 0, 0, lo, ls.data());
+    by_bucket(srb, n, 0, 0, srb, ro, rs.data());
+    wake_ = 1;
+    // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
+    // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
+    idle_step2_ = 0;
+    idle_finite_ = true;
+    auto sleep = [&](std::size_t i) {
+      double s2 = 0;
+      for (int k = 0; k < sc_.dim; ++k) {
+        p_.a[k][i] = 0.0;
+        p_.v[k][i] += 0.0;
+        const double st = p_.v[k][i] * sc_.dt;
+        s2 += st * st;
+      }
+      if (!(s2 <= 1e300)) idle_finite_ = false;
+      idle_step2_ = s2 > idle_step2_ ? s2 : idle_step2_;
+    };
+    for (std::size_t i = in_start_[1]; i < in_e_; ++i) sleep(i);
+    for (std::size_t q = bnd_start_[1]; q < bnd_.size(); ++q) sleep(bnd_[q]);
+    idle_step_ = step;
+    make_chunks();
+    ++rebuilds_;
+  }
+  Scoped c(tm_, kComm);
+  slab_.set_refresh_order(std::move(lo), std::move(ls), std::move(ro), std::move(rs));
 }
 
 template <int D, unsigned F>
@@ -436,8 +438,7 @@ ForceStats Engine::forces(bool refresh) {
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;
   const std::size_t nc = chunks_.size(), ni = n_interior_;
-  const std::uint32_t* bp = bnd_.data();
-  auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  const auto bnd = bnd_at();
   const double M = moved_bound_;
   auto block = [&](std::size_t c) {
     const Chunk& ch = chunks_[c];
@@ -483,8 +484,7 @@ DriftStats Engine::integrate_first() {
   all.step2 = idle_step2_;
   all.finite = idle_finite_;
   const std::size_t ni = in_start_[wake_] - in_b_, nb = bnd_start_[wake_];
-  const std::uint32_t* bp = bnd_.data();
-  auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  const auto bnd = bnd_at();
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
@@ -507,8 +507,7 @@ void Engine::integrate_second() {
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
   const std::size_t ni = in_start_[wake_] - in_b_, nb = bnd_start_[wake_];  // sleeping particles have a = 0
-  const std::uint32_t* bp = bnd_.data();
-  auto bnd = [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  const auto bnd = bnd_at();
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();

@@ -6,6 +6,7 @@
 
 #include "kernels/cells.hpp"
 #include "kernels/contact.hpp"
+#include "kernels/integrate.hpp"
 
 namespace granular {
 
@@ -73,7 +74,7 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
 template <int D, unsigned F>
 inline void compute_accel(const Particles& p, const NeighborLists& nl, const ContactLaw& law, double L,
                           std::size_t b, std::size_t e, double* const* a, ForceStats& st) {
-  compute_accel_at<D, F>(p, nl, law, L, [](std::size_t q) { return q; }, b, e, a, st);
+  compute_accel_at<D, F>(p, nl, law, L, Identity{}, b, e, a, st);
 }
 
 }  // namespace granular

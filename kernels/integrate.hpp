@@ -19,16 +19,40 @@ inline double wrap(double x, double L) {
   return x;
 }
 
+// wrap() without branches, so loops that call it vectorize: the same result for every input.
+inline double wrap_select(double y, double L) {
+  double dn = y + L;
+  dn = dn >= L ? 0.0 : dn;
+  return y >= L ? y - L : (y < 0.0 ? dn : y);
+}
+
+// Maps a position in a run of particles to a particle index: the identity (a dense run).
+struct Identity {
+  std::size_t operator()(std::size_t q) const { return q; }
+};
+
 struct DriftStats {
   double step2 = 0;  // largest squared displacement in this step
   bool finite = true;
+  // From the largest bit pattern of the squared steps (non-negative doubles order like their bits; inf and NaN lie
+  // above every finite value): finite unless it exceeds 1e300, which catches NaN and inf.
+  static DriftStats from_bits(std::uint64_t top) {
+    DriftStats st;
+    std::uint64_t lim;
+    const double big = 1e300;
+    std::memcpy(&lim, &big, sizeof lim);
+    st.finite = top <= lim;
+    if (st.finite) std::memcpy(&st.step2, &top, sizeof top);
+    return st;
+  }
 };
 
 // First half of the step for particles idx(b) .. idx(e - 1): half kick and drift, and the largest step length (the
 // skin check sums its global maximum over the steps since the last rebuild). With Pending, the previous step's second
 // half kick is applied first in the same pass: v = (v + h a) + h a is exactly what kick() followed by kick_drift()
 // computes, so deferring the second kick to the next step saves a pass over v and a without changing a bit.
-// idx maps a position to a particle index (the identity, or the engine's list of particles that have neighbours).
+// idx maps a position to a particle index (Identity for a dense run, or the engine's list of awake boundary
+// particles).
 template <int D, bool Pending, class Idx>
 inline DriftStats kick_drift_at(double* const* x, double* const* v, const double* const* a, Idx idx, std::size_t b,
                                 std::size_t e, double dt, double L) {
@@ -46,29 +70,14 @@ inline DriftStats kick_drift_at(double* const* x, double* const* v, const double
       v[k][i] = vk;
       const double step = vk * dt;
       s2 += step * step;
-      // wrap(x + step, L) without branches
-      const double y = x[k][i] + step;
-      double dn = y + L;
-      dn = dn >= L ? 0.0 : dn;
-      x[k][i] = y >= L ? y - L : (y < 0.0 ? dn : y);
+      x[k][i] = wrap_select(x[k][i] + step, L);
     }
     std::uint64_t bits;
     std::memcpy(&bits, &s2, sizeof bits);
     top = bits > top ? bits : top;
   }
-  DriftStats st;
-  std::uint64_t lim;
-  const double big = 1e300;
-  std::memcpy(&lim, &big, sizeof lim);
-  st.finite = top <= lim;  // catches NaN and inf
-  if (st.finite) std::memcpy(&st.step2, &top, sizeof top);
-  else st.step2 = 0.0;
-  return st;
+  return DriftStats::from_bits(top);
 }
-
-struct Identity {
-  std::size_t operator()(std::size_t q) const { return q; }
-};
 
 namespace detail {
 // One component of kick_drift over a dense run, restrict-qualified so that it vectorizes.
@@ -82,10 +91,7 @@ inline void kick_drift_component(double* __restrict x, double* __restrict v, con
     v[j] = vk;
     const double step = vk * dt;
     s2[j] += step * step;
-    const double y = x[j] + step;
-    double dn = y + L;
-    dn = dn >= L ? 0.0 : dn;
-    x[j] = y >= L ? y - L : (y < 0.0 ? dn : y);
+    x[j] = wrap_select(x[j] + step, L);
   }
 }
 }  // namespace detail
@@ -109,13 +115,7 @@ inline DriftStats kick_drift(double* const* x, double* const* v, const double* c
       top = bits > top ? bits : top;
     }
   }
-  DriftStats st;
-  std::uint64_t lim;
-  const double big = 1e300;
-  std::memcpy(&lim, &big, sizeof lim);
-  st.finite = top <= lim;
-  if (st.finite) std::memcpy(&st.step2, &top, sizeof top);
-  return st;
+  return DriftStats::from_bits(top);
 }
 
 // Second half kick for particles idx(b) .. idx(e - 1).

@@ -83,9 +83,9 @@ std::vector<std::int64_t> sample_steps(const Scene& sc) {
   return s;
 }
 
-struct Chunk {
-  std::size_t b, e;
-  bool boundary;  // positions in the boundary list, else particle indices
+// Force statistics of one thread, on its own cache line.
+struct alignas(64) ThreadStats {
+  ForceStats f;
 };
 
 // Wake buckets: a particle whose nearest list neighbour was at distance r at the rebuild cannot touch anything
@@ -101,6 +101,7 @@ class Engine {
     MPI_Comm_rank(comm_, &rank_);
     MPI_Comm_size(comm_, &size_);
     threads_ = omp_get_max_threads();
+    in_start_.assign(static_cast<std::size_t>(threads_) * (kWakeBuckets + 1) + 1, 0);
     p_.dim = sc_.dim;
     with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
     dissipative_ = with_v_;
@@ -159,12 +160,19 @@ class Engine {
   // Particles that cannot touch anything yet (an empty list, or a nearest list neighbour farther than twice the
   // displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their
   // straight line, caught up by catch_up() when positions are needed or when they wake (see kWakeBuckets). The
-  // interior particles (in no send range, [in_b_, in_e_)) are sorted by wake bucket at the rebuild, so the awake
-  // ones are the dense run [in_b_, in_start_[wake_]); the boundary ones are the list bnd_, sorted the same way.
+  // interior particles (in no send range, [in_b_, in_e_)) are cut at the rebuild into one segment of consecutive
+  // cells per thread, and each segment is sorted by wake bucket, so the awake ones of segment s are the dense run
+  // [ist(s, 0), ist(s, wake_)); the boundary ones are the list bnd_, sorted by bucket. Thread s works on segment s
+  // in every per-step phase (kick-drift, force, kick), so a particle and most of its neighbours stay in one core's
+  // cache from step to step: with one run for all threads, sorted by bucket only, every thread's particles were
+  // spread over the whole box and each step moved their neighbours' lines between cores (threads then ran the force
+  // loop at half the speed of ranks).
   std::size_t in_b_ = 0, in_e_ = 0;
-  std::array<std::size_t, kWakeBuckets + 2> in_start_{}, bnd_start_{};
+  std::vector<std::size_t> in_start_;  // ist(s, k) = in_start_[s (K + 1) + k]; ist(s, K + 1) = ist(s + 1, 0)
+  std::array<std::size_t, kWakeBuckets + 2> bnd_start_{};
+  std::size_t ist(int seg, int k) const { return in_start_[static_cast<std::size_t>(seg) * (kWakeBuckets + 1) + k]; }
   std::vector<std::uint32_t> bnd_;
-  std::vector<std::uint8_t> wake_key_;
+  std::vector<std::uint16_t> wake_key_;  // during a rebuild: (segment, bucket) of the interior, bucket of the rest
   std::vector<std::uint32_t> load_;  // per particle, for the work balance
   int wake_ = 0;                // buckets [0, wake_) are awake
   double wake_h_ = 0;           // bucket width in units of moved_bound_
@@ -172,20 +180,31 @@ class Engine {
   double idle_step2_ = 0;       // the largest squared step length of those asleep at the rebuild (constant)
   bool idle_finite_ = true;
   double active_count_ = 0, owned_count_ = 0;  // sums over steps of awake and owned particles (report.json)
-  std::size_t awake() const { return (in_start_[wake_] - in_b_) + bnd_start_[wake_]; }
+  std::size_t awake() const {
+    std::size_t n = bnd_start_[wake_];
+    for (int seg = 0; seg < threads_; ++seg) n += ist(seg, wake_) - ist(seg, 0);
+    return n;
+  }
   // position in bnd_ -> particle index, for the kernels' Idx parameter
   auto bnd_at() const {
     const std::uint32_t* bp = bnd_.data();
     return [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
   }
   void wake(std::int64_t step);
-  void make_chunks();
+  void split_boundary();
+  // The awake boundary list positions [bnd_split_[t], bnd_split_[t + 1]) go to thread t, balanced by 1 + list
+  // entries per particle.
+  std::vector<std::size_t> bnd_split_;
+  // the segments and the boundary part of thread t of a team of nt (nt <= threads_: a smaller team merges
+  // neighbouring parts)
+  std::pair<int, int> segs(int t, int nt) const { return {threads_ * t / nt, threads_ * (t + 1) / nt}; }
+  std::pair<std::size_t, std::size_t> bnd_part(int t, int nt) const {
+    return {bnd_split_[static_cast<std::size_t>(threads_) * t / nt], bnd_split_[static_cast<std::size_t>(threads_) * (t + 1) / nt]};
+  }
 
   std::vector<std::uint32_t> sort_order_;  // the cell sort's order, then the wake partition's
   std::vector<double> sort_scratch_;
-  std::vector<Chunk> chunks_;
-  std::size_t n_interior_ = 0;
-  std::vector<ForceStats> chunk_stats_;
+  std::vector<ThreadStats> thread_stats_;
   Timers tm_;
   std::int64_t step0_ = 0, rebuilds_ = 0;
   double wall0_ = 0, last_ckpt_wall_ = 0, last_ckpt_seconds_ = 0, last_progress_ = 0;
@@ -247,31 +266,32 @@ void Engine::init_lattice() {
   }
 }
 
-// Drifts the sleeping particles of buckets [k0, k1) from idle_step_ to step (the interior run and the boundary
-// list part of those buckets), split over the threads.
+// Drifts the sleeping particles of buckets [k0, k1) from idle_step_ to step (each segment's part of those buckets,
+// on its thread, and the boundary list part, split over the threads).
 void Engine::drift_buckets(int k0, int k1, std::int64_t step) {
   const std::int64_t steps = step - idle_step_;
-  const std::size_t ib = in_start_[k0], ie = in_start_[k1], bb = bnd_start_[k0], be = bnd_start_[k1];
-  if (steps <= 0 || (ib == ie && bb == be)) return;
+  if (steps <= 0) return;
+  std::size_t count = bnd_start_[k1] - bnd_start_[k0];
+  for (int seg = 0; seg < threads_; ++seg) count += ist(seg, k1) - ist(seg, k0);
+  if (count == 0) return;
   Scoped s(tm_, kIntegrate);
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
   const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const auto bnd = bnd_at();
   const double dt = sc_.dt, L = sc_.L;
   const int D = sc_.dim;
-#pragma omp parallel if (ie - ib + be - bb > 2048)
+  const std::size_t bb = bnd_start_[k0], nb = bnd_start_[k1] - bb;
+#pragma omp parallel if (count > 2048)
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const std::size_t ni = ie - ib, nb = be - bb;
-    const std::size_t i0 = ib + ni * t / nt, i1 = ib + ni * (t + 1) / nt;
     const std::size_t b0 = bb + nb * t / nt, b1 = bb + nb * (t + 1) / nt;
-    if (D == 3) {
-      drift_idle<3>(x, v, Identity{}, i0, i1, steps, dt, L);
-      drift_idle<3>(x, v, bnd, b0, b1, steps, dt, L);
-    } else {
-      drift_idle<2>(x, v, Identity{}, i0, i1, steps, dt, L);
-      drift_idle<2>(x, v, bnd, b0, b1, steps, dt, L);
+    const auto [s0, s1] = segs(t, nt);
+    for (int seg = s0; seg < s1; ++seg) {
+      if (D == 3) drift_idle<3>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, dt, L);
+      else drift_idle<2>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, dt, L);
     }
+    if (D == 3) drift_idle<3>(x, v, bnd, b0, b1, steps, dt, L);
+    else drift_idle<2>(x, v, bnd, b0, b1, steps, dt, L);
   }
 }
 
@@ -287,19 +307,26 @@ void Engine::wake(std::int64_t step) {
   if (k == wake_) return;
   drift_buckets(wake_, k, step);
   wake_ = k;
-  make_chunks();
+  split_boundary();
 }
 
-// Task blocks over the awake particles: runs of consecutive (sorted) interior particles first (they overlap the
-// ghost refresh), then the boundary list.
-void Engine::make_chunks() {
-  chunks_.clear();
-  const std::size_t ie = in_start_[wake_], nb = bnd_start_[wake_];
-  const std::size_t target = std::max<std::size_t>(256, (ie - in_b_) / (8 * static_cast<std::size_t>(threads_)) + 1);
-  for (std::size_t b = in_b_; b < ie; b += target) chunks_.push_back({b, std::min(ie, b + target), false});
-  n_interior_ = chunks_.size();
-  for (std::size_t b = 0; b < nb; b += target) chunks_.push_back({b, std::min(nb, b + target), true});
-  chunk_stats_.assign(chunks_.size(), ForceStats{});
+// The threads' parts of the awake boundary list (bnd_split_), balanced by 1 + list entries per particle.
+void Engine::split_boundary() {
+  const std::size_t T = static_cast<std::size_t>(threads_), nb = bnd_start_[wake_];
+  const std::uint32_t* off = nl_.offset.data();
+  bnd_split_.assign(T + 1, 0);
+  if (nb > 0 && T > 1) {
+    std::size_t total = 0;
+    for (std::size_t q = 0; q < nb; ++q) total += 1 + off[bnd_[q] + 1] - off[bnd_[q]];
+    std::size_t acc = 0, t = 1;
+    for (std::size_t q = 0; q < nb && t < T; ++q) {
+      while (t < T && acc >= total * t / T) bnd_split_[t++] = q;
+      acc += 1 + off[bnd_[q] + 1] - off[bnd_[q]];
+    }
+    while (t < T) bnd_split_[t++] = nb;
+  }
+  bnd_split_[T] = nb;
+  thread_stats_.resize(T);
 }
 
 void Engine::rebuild(std::int64_t step) {
@@ -372,13 +399,34 @@ void Engine::rebuild(std::int64_t step) {
           gap[q] = gf;
           g = gq < g ? gq : g;
         }
-        wake_key_[i] = g < wake_h_ ? 0 : static_cast<std::uint8_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
+        wake_key_[i] = g < wake_h_ ? 0 : static_cast<std::uint16_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
       }
     }
     in_b_ = std::min(slab_.send_left_end(), n);
     in_e_ = std::max(in_b_, slab_.send_right_begin());
-    partition_by_key(p_, nl_, in_b_, in_e_, wake_key_.data(), kWakeBuckets + 1, in_start_.data(), sort_order_,
-                     sort_scratch_);
+    // One segment of consecutive interior particles (cell order) per thread, balanced by the work each particle is
+    // expected to need until the next rebuild: 1 + its list entries per step while awake, and bucket k is awake for
+    // about (K - k) / K of the interval (the displacement bound grows about linearly to K h); then each segment
+    // sorted by bucket: key (segment, bucket).
+    {
+      const std::uint32_t* off = nl_.offset.data();
+      auto work = [&](std::size_t i) {
+        return static_cast<std::uint64_t>(kWakeBuckets - wake_key_[i]) * (1u + off[i + 1] - off[i]);
+      };
+      std::uint64_t total = 0;
+      for (std::size_t i = in_b_; i < in_e_; ++i) total += work(i);
+      const std::uint64_t T = static_cast<std::uint64_t>(threads_);
+      std::uint64_t acc = 0;
+      std::uint16_t seg = 0;
+      for (std::size_t i = in_b_; i < in_e_; ++i) {
+        // the first particle whose work before reaches total * s / T starts segment s (by count if there is no work)
+        while (seg + 1u < T && (total > 0 ? acc * T >= total * (seg + 1u) : (i - in_b_) * T >= (in_e_ - in_b_) * (seg + 1u))) ++seg;
+        acc += work(i);
+        wake_key_[i] = static_cast<std::uint16_t>(wake_key_[i] + seg * (kWakeBuckets + 1));
+      }
+    }
+    partition_by_key(p_, nl_, in_b_, in_e_, wake_key_.data(), threads_ * (kWakeBuckets + 1), in_start_.data(),
+                     sort_order_, sort_scratch_);
     // The boundary particles (not permuted: wake_key_ still holds their keys) by bucket, as the list bnd_; and each
     // send range's particles by bucket, as positions in the range, for the ghost refresh of the awake buckets only.
     // by_bucket: a counting sort of the indices of [b0, e0) and [b1, e1), minus base, by wake key.
@@ -418,10 +466,12 @@ void Engine::rebuild(std::int64_t step) {
       if (!(s2 <= 1e300)) idle_finite_ = false;
       idle_step2_ = s2 > idle_step2_ ? s2 : idle_step2_;
     };
-    for (std::size_t i = in_start_[1]; i < in_e_; ++i) sleep(i);
+    for (int seg = 0; seg < threads_; ++seg)
+      for (std::size_t i = ist(seg, 1); i < ist(seg, kWakeBuckets + 1); ++i) sleep(i);
     for (std::size_t q = bnd_start_[1]; q < bnd_.size(); ++q) sleep(bnd_[q]);
+    std::vector<std::uint16_t>().swap(wake_key_);
     idle_step_ = step;
-    make_chunks();
+    split_boundary();
     ++rebuilds_;
   }
   Scoped c(tm_, kComm);
@@ -431,46 +481,42 @@ void Engine::rebuild(std::int64_t step) {
 template <int D, unsigned F>
 ForceStats Engine::forces(bool refresh) {
   double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  for (auto& c : chunk_stats_) c = ForceStats{};
+  for (auto& c : thread_stats_) c.f = ForceStats{};
   double t_post = MPI_Wtime();
   if (refresh) slab_.begin_update(p_, with_v_, wake_);
   const double t0 = MPI_Wtime();
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;
-  const std::size_t nc = chunks_.size(), ni = n_interior_;
   const auto bnd = bnd_at();
   const double M = moved_bound_;
-  auto block = [&](std::size_t c) {
-    const Chunk& ch = chunks_[c];
-    if (ch.boundary) compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, ch.b, ch.e, a, chunk_stats_[c], M);
-    else compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ch.b, ch.e, a, chunk_stats_[c], M);
-  };
-  // Owner computes over blocks of sorted cells: interior blocks while the ghost refresh is in flight, then the
-  // thread that posted it (the only one calling MPI: MPI_THREAD_SERIALIZED) waits, then the boundary blocks.
+  // Owner computes, each thread over its own part of the sorted awake particles: interior ones while the ghost
+  // refresh is in flight, then the master thread (the only one calling MPI: MPI_THREAD_SERIALIZED) waits for it,
+  // and after a barrier the boundary ones.
 #pragma omp parallel
-#pragma omp single
   {
-    for (std::size_t c = 0; c < ni; ++c) {
-#pragma omp task firstprivate(c)
-      block(c);
-    }
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    ForceStats& st = thread_stats_[t].f;
+    const auto [s0, s1] = segs(t, nt);
+    for (int seg = s0; seg < s1; ++seg)
+      compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M);
     if (refresh) {
-      wait_start = MPI_Wtime();
-      slab_.end_update(p_);
-      wait = MPI_Wtime() - wait_start;
+#pragma omp master
+      {
+        wait_start = MPI_Wtime();
+        slab_.end_update(p_);
+        wait = MPI_Wtime() - wait_start;
+      }
+#pragma omp barrier
     }
-    for (std::size_t c = ni; c < nc; ++c) {
-#pragma omp task firstprivate(c)
-      block(c);
-    }
-#pragma omp taskwait
+    const auto [bb, be] = bnd_part(t, nt);
+    compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, bb, be, a, st, M);
   }
   const double total = MPI_Wtime() - t0;
   tm_.add(kComm, wait);
   tm_.add(kForce, total - wait);
   if (refresh) tm_.comm_hidden += wait_start - t0;
   ForceStats st;
-  for (const auto& c : chunk_stats_) st.merge(c);
+  for (const auto& c : thread_stats_) st.merge(c.f);
   return st;
 }
 
@@ -483,13 +529,19 @@ DriftStats Engine::integrate_first() {
   DriftStats all;  // the idle particles' step is constant: their part was found at the rebuild
   all.step2 = idle_step2_;
   all.finite = idle_finite_;
-  const std::size_t ni = in_start_[wake_] - in_b_, nb = bnd_start_[wake_];
   const auto bnd = bnd_at();
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    DriftStats mine = kick_drift<D, Pending>(x, v, a, in_b_ + ni * t / nt, in_b_ + ni * (t + 1) / nt, sc_.dt, sc_.L);
-    const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, nb * t / nt, nb * (t + 1) / nt, sc_.dt, sc_.L);
+    const auto [s0, s1] = segs(t, nt);
+    const auto [bb, be] = bnd_part(t, nt);
+    DriftStats mine;
+    for (int seg = s0; seg < s1; ++seg) {
+      const DriftStats ms = kick_drift<D, Pending>(x, v, a, ist(seg, 0), ist(seg, wake_), sc_.dt, sc_.L);
+      mine.step2 = std::max(mine.step2, ms.step2);
+      mine.finite = mine.finite && ms.finite;
+    }
+    const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, bb, be, sc_.dt, sc_.L);
     mine.step2 = std::max(mine.step2, mb.step2);
     mine.finite = mine.finite && mb.finite;
 #pragma omp critical
@@ -506,13 +558,14 @@ void Engine::integrate_second() {
   Scoped s(tm_, kIntegrate);
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  const std::size_t ni = in_start_[wake_] - in_b_, nb = bnd_start_[wake_];  // sleeping particles have a = 0
-  const auto bnd = bnd_at();
+  const auto bnd = bnd_at();  // sleeping particles have a = 0: the awake parts only
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    kick<D>(v, a, in_b_ + ni * t / nt, in_b_ + ni * (t + 1) / nt, sc_.dt);
-    kick<D>(v, a, nb * t / nt, nb * (t + 1) / nt, sc_.dt, bnd);
+    const auto [s0, s1] = segs(t, nt);
+    const auto [bb, be] = bnd_part(t, nt);
+    for (int seg = s0; seg < s1; ++seg) kick<D>(v, a, ist(seg, 0), ist(seg, wake_), sc_.dt);
+    kick<D>(v, a, bb, be, sc_.dt, bnd);
   }
 }
 

@@ -304,7 +304,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   }
 }
 
-void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint8_t* key,
+void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
                       std::vector<double>& scratch) {
   const std::size_t n = p.nlocal, m = e - b;
@@ -318,7 +318,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   order.resize(std::max(order.size(), 2 * m));  // [0, m): new position - b -> old index
   std::uint32_t* where = order.data() + m;  // old index - b -> new index
   {
-    std::size_t fill[256];
+    std::vector<std::size_t> fill(static_cast<std::size_t>(nkeys));
     for (int k = 0; k < nkeys; ++k) fill[k] = starts[k] - b;
     for (std::size_t i = b; i < e; ++i) order[fill[key[i]]++] = static_cast<std::uint32_t>(i);
   }

@@ -61,11 +61,12 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
 // the sort), permuting id, x, v, a and renumbering the lists; starts[k] (k = 0..nkeys) receives where group k
-// begins (starts[nkeys] = e). The engine sorts the particles that are nobody's ghosts by when they can first touch
-// something, so the send ranges keep their order and the particles that need per-step work are one dense run.
+// begins (starts[nkeys] = e). The engine sorts the particles that are nobody's ghosts by (thread, when they can
+// first touch something), so the send ranges keep their order and the particles that need per-step work are one
+// dense run per thread.
 // Storage order changes no result: the lists stay sorted by id. cell_start/cell_count go stale.
 // scratch_order: 2 (e - b) indices (the engine passes the cell sort's, free by then).
-void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint8_t* key,
+void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& scratch_order,
                       std::vector<double>& scratch);
 

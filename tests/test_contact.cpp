@@ -266,9 +266,9 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
     // key: 2 for an empty list, 1 for one neighbour, 0 for more (so the groups are not in index order)
     auto key_of = [&](std::size_t i) {
       const std::uint32_t c = s.nl.offset[i + 1] - s.nl.offset[i];
-      return static_cast<std::uint8_t>(c == 0 ? 2 : (c == 1 ? 1 : 0));
+      return static_cast<std::uint16_t>(c == 0 ? 2 : (c == 1 ? 1 : 0));
     };
-    std::vector<std::uint8_t> key(s.n);
+    std::vector<std::uint16_t> key(s.n);
     std::vector<std::vector<std::uint64_t>> groups_before(3), groups_after(3);
     for (std::size_t i = 0; i < s.n; ++i) key[i] = key_of(i);
     for (std::size_t i = b; i < e; ++i) groups_before[key[i]].push_back(s.p.id[i]);

@@ -28,7 +28,7 @@ CellGrid make_grid(int dim, double L, double cutoff, std::int64_t particles) {
     }
   }
   if (particles > 0) {
-    const double per_layer = 2.0 * static_cast<double>(particles) / g.nc[0];
+    const double per_layer = 1.0 * static_cast<double>(particles) / g.nc[0];
     const int cap = std::max(3, static_cast<int>(std::floor(std::pow(per_layer, 1.0 / (dim - 1)))));
     for (int k = 1; k < dim; ++k)
       if (g.nc[k] > cap) {
@@ -82,9 +82,10 @@ void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m,
   for (std::size_t q = 0; q < m; ++q) std::memcpy(&ids[b + q], &sc[q], sizeof(double));
 }
 
+// cell of an owned particle, in storage order (owned layer 1 is slot 0)
 inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
-  const int lx = g.global_layer(p.x[0][i]) - g.cx0 + 1;
-  return lx * g.cells_per_layer() + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0);
+  const int slot = g.global_layer(p.x[0][i]) - g.cx0;
+  return slot * g.cells_per_layer() + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0);
 }
 }  // namespace
 
@@ -92,7 +93,7 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
                         std::vector<double>& scratch) {
   // Counting sort by cell, then by id inside each cell (cells hold a handful of particles: insertion sort).
   const std::size_t n = p.nlocal;
-  const int nc = g.ncells();
+  const int nc = g.nl * g.cells_per_layer();  // the owned cells
   // 32-bit cell offsets: a box can hold a few cells per particle, and these arrays are per cell. end[c] = where
   // cell c ends; the scatter (backwards, so each cell keeps index order) moves it down to where c begins. The cell
   // of a particle is computed twice rather than stored (memory per particle is the budget that limits N).
@@ -120,29 +121,18 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
 
 void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, NeighborLists& nl) {
   const int nc = g.ncells(), cpl = g.cells_per_layer();
-  std::vector<std::uint32_t>& count = nl.cell_count;  // counted in place: no second per-cell array
-  count.assign(nc, 0);
-  for (std::size_t i = 0; i < p.nlocal; ++i) ++count[owned_cell(p, g, i)];
+  // Cells are numbered in storage order (CellGrid::slot): owned layers 1..nl, then ghost layer 0, then ghost layer
+  // nl + 1, so one prefix sum of the counts gives every cell's start and cell c ends where c + 1 starts.
+  std::vector<std::uint32_t>& start = nl.cell_start;
+  start.assign(nc + 1, 0);
+  for (std::size_t i = 0; i < p.nlocal; ++i) ++start[owned_cell(p, g, i) + 1];
   const std::size_t ng = p.nghost;
   for (std::size_t j = 0; j < ng; ++j) {
     const std::size_t i = p.nlocal + j;
-    const int lx = j < n_left ? 0 : g.nl + 1;
-    ++count[lx * cpl + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0)];
+    const int slot = g.slot(j < n_left ? 0 : g.nl + 1);
+    ++start[slot * cpl + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0) + 1];
   }
-  // Storage order is: owned (layers 1..nl), then left ghosts (layer 0), then right ghosts (layer nl+1). Cell
-  // starts are therefore assigned in that order, not in layer order.
-  nl.cell_start.assign(nc + 1, 0);
-  std::size_t pos = 0;
-  auto assign_layer = [&](int lx) {
-    for (int c = lx * cpl; c < (lx + 1) * cpl; ++c) {
-      nl.cell_start[c] = static_cast<std::uint32_t>(pos);
-      pos += count[c];
-    }
-  };
-  for (int lx = 1; lx <= g.nl; ++lx) assign_layer(lx);
-  assign_layer(0);
-  assign_layer(g.nl + 1);
-  nl.cell_start[nc] = static_cast<std::uint32_t>(pos);
+  for (int c = 0; c < nc; ++c) start[c + 1] += start[c];
 }
 
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl) {
@@ -156,22 +146,23 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   const double L = g.L, hL = g.half_L;
   const int zr = D == 3 ? 1 : 0;
   const int owned_cells = g.nl * cpl;
+  const std::uint32_t* cs = nl.cell_start.data();
   nl.offset.assign(n + 1, 0);
   std::vector<std::uint32_t> counts(n, 0);
   // The stencil as index ranges: inside a layer the cells (cy, cz - 1..cz + 1) are consecutive in storage, so a
   // stencil row is one range (two at the z wrap): 9 ranges instead of 27 cells, and far fewer mispredicted
   // branches on the empty cells of a dilute gas.
   auto stencil = [&](int c, std::size_t* rb, std::size_t* re) {
-    const int lx = c / cpl, cy = (c % cpl) / nz, cz = c % nz;
+    const int lx = c / cpl + 1, cy = (c % cpl) / nz, cz = c % nz;  // c: an owned cell
     int m = 0;
     for (int dx = -1; dx <= 1; ++dx)
       for (int dy = -1; dy <= 1; ++dy) {
         int ay = cy + dy;
         ay = ay < 0 ? ay + ny : (ay >= ny ? ay - ny : ay);
-        const int row = (lx + dx) * cpl + ay * nz;
+        const int row = g.slot(lx + dx) * cpl + ay * nz;
         auto range = [&](int z0, int z1) {  // cells row + z0 .. row + z1, consecutive
-          rb[m] = nl.cell_start[row + z0];
-          re[m] = nl.cell_start[row + z1] + nl.cell_count[row + z1];
+          rb[m] = cs[row + z0];
+          re[m] = cs[row + z1 + 1];
           ++m;
         };
         if (zr == 0) range(0, 0);
@@ -188,19 +179,26 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       }
     return m;
   };
-  auto scan_cell = [&](int c, auto&& emit) {
-    if (nl.cell_count[c] == 0) return;  // a dilute gas leaves most cells empty
+  // Appends the list of every particle of cell c to out (at *len, growing out as needed; counts[i] = its length),
+  // candidates in stencil order.
+  auto scan_cell = [&](int c, std::vector<std::uint32_t>& out, std::size_t& len_io) {
+    const std::size_t b0 = cs[c], e0 = cs[c + 1];
+    if (b0 == e0) return;  // a dilute gas leaves most cells empty
     std::size_t rb[18], re[18];
     const int m = stencil(c, rb, re);
-    const std::size_t b0 = nl.cell_start[c], e0 = b0 + nl.cell_count[c];
+    std::size_t cand = 0, len = len_io;  // len in a register: the vector stores below may alias any memory
+    for (int q = 0; q < m; ++q) cand += re[q] - rb[q];
+    // room for every candidate of every particle of the cell, plus a vector's width of slack for full stores
+    if (out.size() < len + (e0 - b0) * cand + 16) out.resize(std::max(2 * out.size(), len + (e0 - b0) * cand + 16));
 #if defined(__AVX512F__) && defined(__AVX512VL__)
-    // Eight candidates at a time under a mask: a stencil range holds one or two particles in a dilute gas, so the
-    // scalar loop spends its time on mispredicted trip counts, which this loop does not have. Same operations in
-    // the same order as the scalar loop below (min_image, then d0 d0 + d1 d1 (+ d2 d2)), hence the same lists.
+    // Eight candidates at a time under a mask, the hits compressed into a register and stored whole (the slack
+    // absorbs the unused lanes): a stencil range holds one or two particles in a dilute gas, and this loop has no
+    // data-dependent branch for the common range of at most 8. Same operations in the same order as the scalar
+    // loop below (min_image, then d0 d0 + d1 d1 (+ d2 d2)), hence the same lists.
     {
       const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
                     rl2v = _mm512_set1_pd(rl2);
-      const __m512i iota = _mm512_set_epi64(7, 6, 5, 4, 3, 2, 1, 0);
+      const __m256i iota = _mm256_set_epi32(7, 6, 5, 4, 3, 2, 1, 0);
       auto mi = [&](__m512d d) {
         d = _mm512_mask_sub_pd(d, _mm512_cmp_pd_mask(d, hv, _CMP_GT_OQ), d, Lv);
         return _mm512_mask_add_pd(d, _mm512_cmp_pd_mask(d, nhv, _CMP_LT_OQ), d, Lv);
@@ -208,13 +206,17 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       const double* X0 = p.x[0].data();
       const double* X1 = p.x[1].data();
       const double* X2 = D == 3 ? p.x[2].data() : nullptr;
+      std::uint32_t* o = out.data();
       for (std::size_t i = b0; i < e0; ++i) {
         const __m512d xi0 = _mm512_set1_pd(X0[i]), xi1 = _mm512_set1_pd(X1[i]),
                       xi2 = _mm512_set1_pd(D == 3 ? X2[i] : 0.0);
-        const __m512i iv = _mm512_set1_epi64(static_cast<long long>(i));
+        const __m256i iv = _mm256_set1_epi32(static_cast<int>(i));
+        const std::size_t start = len;
         for (int q = 0; q < m; ++q) {
-          for (std::size_t j0 = rb[q]; j0 < re[q]; j0 += 8) {
-            const std::size_t cnt = re[q] - j0 < 8 ? re[q] - j0 : 8;
+          std::size_t j0 = rb[q];
+          do {
+            const std::size_t left = re[q] - j0;
+            const std::size_t cnt = left < 8 ? left : 8;
             const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
             const __m512d d0 = mi(_mm512_sub_pd(xi0, _mm512_maskz_loadu_pd(lanes, X0 + j0)));
             const __m512d d1 = mi(_mm512_sub_pd(xi1, _mm512_maskz_loadu_pd(lanes, X1 + j0)));
@@ -223,22 +225,23 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
               const __m512d d2 = mi(_mm512_sub_pd(xi2, _mm512_maskz_loadu_pd(lanes, X2 + j0)));
               r2 = _mm512_add_pd(r2, _mm512_mul_pd(d2, d2));
             }
-            const __m512i jv = _mm512_add_epi64(_mm512_set1_epi64(static_cast<long long>(j0)), iota);
+            const __m256i jv = _mm256_add_epi32(_mm256_set1_epi32(static_cast<int>(j0)), iota);
             __mmask8 hit = _mm512_mask_cmp_pd_mask(lanes, r2, rl2v, _CMP_LT_OQ);
-            hit = static_cast<__mmask8>(hit & ~_mm512_cmpeq_epi64_mask(jv, iv));
-            while (hit) {
-              const int lane = __builtin_ctz(hit);
-              emit(i, j0 + static_cast<std::size_t>(lane));
-              hit = static_cast<__mmask8>(hit & (hit - 1));
-            }
-          }
+            hit = static_cast<__mmask8>(hit & ~_mm256_cmpeq_epi32_mask(jv, iv));
+            _mm256_storeu_si256(reinterpret_cast<__m256i*>(o + len), _mm256_maskz_compress_epi32(hit, jv));
+            len += static_cast<std::size_t>(__builtin_popcount(hit));
+            j0 += 8;
+          } while (j0 < re[q]);
         }
+        counts[i] = static_cast<std::uint32_t>(len - start);
       }
+      len_io = len;
       return;
     }
 #endif
     for (std::size_t i = b0; i < e0; ++i) {
       const double xi0 = p.x[0][i], xi1 = p.x[1][i], xi2 = D == 3 ? p.x[2][i] : 0.0;
+      const std::size_t start = len;
       for (int q = 0; q < m; ++q) {
         for (std::size_t j = rb[q]; j < re[q]; ++j) {
           if (j == i) continue;
@@ -248,15 +251,17 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
             const double d2 = min_image(xi2 - p.x[2][j], L, hL);
             r2 += d2 * d2;
           }
-          if (r2 < rl2) emit(i, j);
+          if (r2 < rl2) out[len++] = static_cast<std::uint32_t>(j);
         }
       }
+      counts[i] = static_cast<std::uint32_t>(len - start);
     }
+    len_io = len;
   };
   // One pass: each thread scans a contiguous run of owned cells (split by particle count), so its particles are
   // a contiguous index range and its lists, appended to a thread-local buffer, land in order. Owned cells are
-  // local cells [cpl, (nl + 1) cpl): the layers after ghost layer 0.
-  const int c_begin = cpl, c_end = cpl + owned_cells;
+  // local cells [0, nl cpl) (slots 0..nl-1).
+  const int c_begin = 0, c_end = owned_cells;
   std::vector<std::vector<std::uint32_t>>& bufs = nl.thread_buffers;
 #pragma omp parallel
   {
@@ -276,15 +281,14 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     };
     const int cb = t == 0 ? c_begin : first_cell_at(lo), ce = t == nt - 1 ? c_end : first_cell_at(hi);
     std::vector<std::uint32_t>& out = bufs[t];
-    out.clear();
+    std::size_t len = 0;
+    // first guess of the size: the previous lists' share (the buffer grows by doubling if it is too small)
+    if (n > 0) out.resize((hi - lo) * (nl.index.size() / n + 2) + 64);
     for (int c = cb; c < ce; ++c) {
-      const std::size_t b0 = nl.cell_start[c], e0 = b0 + nl.cell_count[c];
-      scan_cell(c, [&](std::size_t i, std::size_t j) {
-        out.push_back(static_cast<std::uint32_t>(j));
-        ++counts[i];
-      });
+      const std::size_t b0 = cs[c], e0 = cs[c + 1];
+      scan_cell(c, out, len);
       // sort each particle's list (its entries are the last counts[i] of the buffer, in particle order)
-      std::size_t end = out.size();
+      std::size_t end = len;
       for (std::size_t i = e0; i-- > b0;) {
         const std::size_t beg = end - counts[i];
         if (counts[i] > 1)
@@ -293,6 +297,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
         end = beg;
       }
     }
+    out.resize(len);
   }
   for (std::size_t i = 0; i < n; ++i) nl.offset[i + 1] = nl.offset[i] + counts[i];
   nl.index.resize(nl.offset[n]);

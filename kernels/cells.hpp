@@ -22,6 +22,9 @@ struct CellGrid {
   int cx0 = 0, nl = 0;  // first owned global x-layer, owned layer count
   int layers() const { return nl + 2; }
   int cells_per_layer() const { return nc[1] * nc[2]; }
+  // Local cells are numbered in storage order: layer lx's cells are slot(lx) * cells_per_layer() + yz, with the
+  // owned layers 1..nl in slots 0..nl-1, ghost layer 0 in slot nl and ghost layer nl + 1 in slot nl + 1.
+  int slot(int lx) const { return lx == 0 ? nl : (lx == nl + 1 ? nl + 1 : lx - 1); }
   int ncells() const { return layers() * cells_per_layer(); }
   int cell_yz(double y, double z) const;  // index inside a layer of the cell holding (y, z)
   int global_layer(double x) const;
@@ -29,14 +32,16 @@ struct CellGrid {
 
 // Chooses the cells: nc = floor(L / cutoff) per side (at least 3 required; checked by the caller). Given the
 // particle count, the cells across the slabs (y, z) are made larger where a very dilute box would otherwise hold
-// far more cells than particles (alpha = 1e-5: 7.8e8 cells for 32768 particles): at most about 2 cells per
-// particle overall, never fewer than 3 per side. Larger cells only add candidates to the stencil scan.
+// far more cells than particles (alpha = 1e-5: 7.8e8 cells for 32768 particles): at most about 1 cell per
+// particle overall, never fewer than 3 per side. Larger cells add candidates to the stencil scan but fewer,
+// fuller stencil ranges and smaller cell arrays: at alpha = 0.074 (64000 particles) 1 cell per particle built the
+// lists 12% faster than 2 (and 0.25 per particle 13% slower).
 CellGrid make_grid(int dim, double L, double cutoff, std::int64_t particles = 0);
 
 struct NeighborLists {
-  std::vector<std::uint32_t> cell_start;  // per local cell, into the particle arrays (storage order: owned
-                                        // layers 1..nl, then ghost layer 0, then ghost layer nl+1)
-  std::vector<std::uint32_t> cell_count;  // particles per local cell
+  // per local cell in storage order (CellGrid::slot), plus one: cell c holds particles [cell_start[c],
+  // cell_start[c + 1]) (owned layers 1..nl, then ghost layer 0, then ghost layer nl+1)
+  std::vector<std::uint32_t> cell_start;
   std::vector<std::uint32_t> offset;    // per owned particle i: neighbours in index[offset[i], offset[i+1])
   std::vector<std::uint32_t> index;     // local particle indices (owned or ghost), sorted by global id
   // Optional, per entry (filled by the engine at a rebuild): a lower bound on half the entry's gap, (r - 2R) / 2 at
@@ -64,7 +69,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
 // begins (starts[nkeys] = e). The engine sorts the particles that are nobody's ghosts by (thread, when they can
 // first touch something), so the send ranges keep their order and the particles that need per-step work are one
 // dense run per thread.
-// Storage order changes no result: the lists stay sorted by id. cell_start/cell_count go stale.
+// Storage order changes no result: the lists stay sorted by id. cell_start goes stale.
 // scratch_order: 2 (e - b) indices (the engine passes the cell sort's, free by then).
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& scratch_order,

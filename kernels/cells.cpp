@@ -94,14 +94,18 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   // Counting sort by cell, then by id inside each cell (cells hold a handful of particles: insertion sort).
   const std::size_t n = p.nlocal;
   const int nc = g.nl * g.cells_per_layer();  // the owned cells
-  // 32-bit cell offsets: a box can hold a few cells per particle, and these arrays are per cell. end[c] = where
-  // cell c ends; the scatter (backwards, so each cell keeps index order) moves it down to where c begins. The cell
-  // of a particle is computed twice rather than stored (memory per particle is the budget that limits N).
+  // 32-bit cell offsets: a box can hold a cell per particle, and these arrays are per cell. end[c] = where cell c
+  // ends; the scatter (backwards, so each cell keeps index order) moves it down to where c begins. The particles'
+  // cells (the divisions, on the threads) go into the second half of order, which the wake partition sizes to 2 n
+  // anyway: no extra memory at the peak.
   std::vector<std::uint32_t> end(static_cast<std::size_t>(nc), 0);
-  for (std::size_t i = 0; i < n; ++i) ++end[owned_cell(p, g, i)];
+  order.resize(std::max(order.size(), 2 * n));
+  std::uint32_t* cell = order.data() + n;
+#pragma omp parallel for schedule(static)
+  for (std::size_t i = 0; i < n; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
+  for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];
   for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
-  order.resize(std::max(order.size(), n));
-  for (std::size_t i = n; i-- > 0;) order[--end[owned_cell(p, g, i)]] = static_cast<std::uint32_t>(i);
+  for (std::size_t i = n; i-- > 0;) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
   // now end[c] is where cell c begins
 #pragma omp parallel for schedule(static)
   for (int c = 0; c < nc; ++c) {

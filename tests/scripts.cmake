@@ -25,6 +25,7 @@ set(GRANULAR_SHELL_SCRIPTS
     tests/bad_inputs.sh
     tests/signal_restart.sh
     tests/vs_lammps_state.sh
+    tests/balance_thinned.sh
     scripts/mpirun
     scripts/quickstart.sh
     scripts/test.sh
@@ -49,7 +50,7 @@ endif()
 # --- Python: compile, then run the plotting and scaling scripts on synthetic outputs --------------------------
 if(GRANULAR_PYTHON)
   add_test(NAME scripts.py_compile
-           COMMAND ${GRANULAR_PYTHON} -m py_compile scripts/plot_figures.py scripts/scaling_report.py
+           COMMAND ${GRANULAR_PYTHON} -m py_compile scripts/plot_figures.py scripts/scaling_report.py scripts/thin_state.py
                    scripts/scaling_model.py tests/make_fake_outdir.py
            WORKING_DIRECTORY ${_gr_src})
 
@@ -100,6 +101,14 @@ if(LAMMPS_EXECUTABLE)
                          ENVIRONMENT "LMP=${LAMMPS_EXECUTABLE};GRANULAR_BIN=$<TARGET_FILE:granular>;${GRANULAR_MPI_ENV}"
                          LABELS "scripts;lammps" TIMEOUT 300)
   endif()
+endif()
+
+# --- the load balancer on a thinned state (scripts/thin_state.py): boundaries move, the bits do not -------------
+if(TARGET granular AND GRANULAR_PYTHON)
+  add_test(NAME balance.thinned_state COMMAND ${_gr_src}/tests/balance_thinned.sh)
+  set_tests_properties(balance.thinned_state PROPERTIES
+                       ENVIRONMENT "GRANULAR_PYTHON=${GRANULAR_PYTHON};GRANULAR_BIN=$<TARGET_FILE:granular>;${GRANULAR_MPI_ENV}"
+                       LABELS "scripts" TIMEOUT 120)
 endif()
 
 # --- the job scripts end to end, here without a scheduler (needs the granular target) --------------------------

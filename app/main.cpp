@@ -42,9 +42,10 @@ int finish_error(int code, const std::string& msg, bool print_anyway) {
 int main(int argc, char** argv) {
   // A rebuild frees and reallocates its scratch (the partition's list copies, the build's per-thread buffers) every
   // few dozen steps; with glibc's defaults those large blocks go back to the kernel and each reuse pays its page
-  // faults again, which threads of one process take in turn. Keeping freed memory in the heap (the peak is the
-  // same; RSS stays at it): neighbour phase 14% faster on 1 x 2 threads at 262144 particles, page faults 21800 ->
-  // 11200; at 1e6 particles in a melted gas the peak RSS grows 167 -> 176 B/particle (fragmentation).
+  // faults again, which threads of one process take in turn. Keeping freed memory in the heap: neighbour phase 14%
+  // faster on 1 x 2 threads at 262144 particles (page faults 21800 -> 11200). At 1e6 particles in a melted gas the
+  // peak RSS is 156 B/particle with it, 160 without (glibc's dynamic threshold then keeps most blocks anyway); the
+  // live data peak at 142 (measured with every large block mmapped: 29% slower).
   mallopt(M_MMAP_THRESHOLD, 1 << 30);
   mallopt(M_TRIM_THRESHOLD, 1 << 30);
   int provided = 0;

@@ -352,11 +352,20 @@ void Engine::rebuild(std::int64_t step) {
       if (imbalance_first_ < 0) imbalance_first_ = before;
       imbalance_last_ = after;
     }
+    // The old lists are dead from here on (migration and the sort renumber the particles): freed before the sort,
+    // so that they and its scratch are never held together (peak memory).
+    nl_.entries_hint = nl_.index.size();
+    std::vector<std::uint32_t>().swap(nl_.offset);
+    std::vector<std::uint32_t>().swap(nl_.index);
+    std::vector<float>().swap(nl_.gap);
     slab_.migrate(p_);
   }
   {
     Scoped s(tm_, kNeighbor);
     sort_owned_by_cell(p_, slab_.grid(), sort_order_, sort_scratch_);
+    // and the sort's scratch goes before the lists are built: the partition allocates it again once it has let the
+    // old copy of the lists go (with glibc keeping freed memory, from the heap: no page faults)
+    std::vector<double>().swap(sort_scratch_);
   }
   {
     Scoped s(tm_, kComm);
@@ -367,6 +376,7 @@ void Engine::rebuild(std::int64_t step) {
     Scoped s(tm_, kNeighbor);
     index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
     build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
+    std::vector<std::uint32_t>().swap(nl_.cell_start);  // the partition below reorders the particles: not needed
     moved_bound_ = 0;
     // Gap bounds of the list entries and wake buckets from each particle's nearest one (a margin of 1e-9 R covers the
     // rounding of r and M; the float is rounded down).

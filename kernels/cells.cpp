@@ -151,8 +151,13 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   const int zr = D == 3 ? 1 : 0;
   const int owned_cells = g.nl * cpl;
   const std::uint32_t* cs = nl.cell_start.data();
+  // the previous lists' entries per particle: the first guess of the buffers' size (below)
+  const double per_particle =
+      n > 0 ? static_cast<double>(std::max(nl.index.size(), nl.entries_hint)) / static_cast<double>(n) : 0.0;
+  // offset[i + 1] first holds the length of particle i's list (no separate count array), then the prefix sum
   nl.offset.assign(n + 1, 0);
-  std::vector<std::uint32_t> counts(n, 0);
+  std::vector<float>().swap(nl.gap);  // the old lists' gaps mean nothing now: not held through the build
+  std::uint32_t* counts = nl.offset.data() + 1;
   // The stencil as index ranges: inside a layer the cells (cy, cz - 1..cz + 1) are consecutive in storage, so a
   // stencil row is one range (two at the z wrap): 9 ranges instead of 27 cells, and far fewer mispredicted
   // branches on the empty cells of a dilute gas.
@@ -286,8 +291,8 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     const int cb = t == 0 ? c_begin : first_cell_at(lo), ce = t == nt - 1 ? c_end : first_cell_at(hi);
     std::vector<std::uint32_t>& out = bufs[t];
     std::size_t len = 0;
-    // first guess of the size: the previous lists' share (the buffer grows by doubling if it is too small)
-    if (n > 0) out.resize((hi - lo) * (nl.index.size() / n + 2) + 64);
+    // first guess of the size: the previous lists' share and 10% (the buffer grows by doubling if it is too small)
+    out.resize(static_cast<std::size_t>(1.1 * per_particle * static_cast<double>(hi - lo)) + 64);
     for (int c = cb; c < ce; ++c) {
       const std::size_t b0 = cs[c], e0 = cs[c + 1];
       scan_cell(c, out, len);
@@ -303,7 +308,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     }
     out.resize(len);
   }
-  for (std::size_t i = 0; i < n; ++i) nl.offset[i + 1] = nl.offset[i] + counts[i];
+  for (std::size_t i = 0; i < n; ++i) nl.offset[i + 1] += nl.offset[i];
   nl.index.resize(nl.offset[n]);
   std::size_t at = 0;
   for (auto& bfr : bufs) {

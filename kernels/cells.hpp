@@ -47,6 +47,7 @@ struct NeighborLists {
   // Optional, per entry (filled by the engine at a rebuild): a lower bound on half the entry's gap, (r - 2R) / 2 at
   // the rebuild. While the displacement bound M is below it the pair cannot touch, so the force loop skips it.
   std::vector<float> gap;
+  std::size_t entries_hint = 0;  // entries of the previous lists (a caller that frees them early sets it)
   std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
   std::vector<std::uint32_t> offset_scratch, index_scratch;  // reused by partition_by_key
   std::vector<float> gap_scratch;
@@ -62,6 +63,7 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left_ghost
 
 // Builds full neighbour lists (each pair in both particles' lists) of pairs closer than rlist, each list
 // sorted by global id: the canonical summation order that makes the forces independent of the decomposition.
+// Clears gap (it described the old lists).
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before

@@ -340,36 +340,44 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   // lists in the new order, their entries renumbered
   const std::uint32_t* off = nl.offset.data();
   std::vector<std::uint32_t>& o2 = nl.offset_scratch;
-  std::vector<std::uint32_t>& i2 = nl.index_scratch;
   o2.resize(n + 1);
-  i2.resize(nl.index.size());
-  const bool gaps = !nl.gap.empty();  // the gaps follow their entries
-  std::vector<float>& g2 = nl.gap_scratch;
-  if (gaps) g2.resize(nl.gap.size());
   o2[0] = 0;
   for (std::size_t i = 0; i < n; ++i) {
     const std::size_t old = i >= b && i < e ? order[i - b] : i;
     o2[i + 1] = o2[i] + (off[old + 1] - off[old]);
   }
-  const std::uint32_t* idx = nl.index.data();
-  const float* gp = nl.gap.data();
+  // The entries first, then the gaps (which follow their entries), each old array freed as soon as it is copied:
+  // at most one array of the lists exists twice (peak memory), for one more pass over the offsets.
+  {
+    const std::uint32_t* idx = nl.index.data();
+    std::vector<std::uint32_t>& i2 = nl.index_scratch;
+    i2.resize(nl.index.size());
 #pragma omp parallel for schedule(static)
-  for (std::size_t i = 0; i < n; ++i) {
-    const std::size_t old = i >= b && i < e ? order[i - b] : i;
-    std::uint32_t at = o2[i];
-    for (std::uint32_t q = off[old]; q < off[old + 1]; ++q, ++at) {
-      const std::uint32_t j = idx[q];
-      if (gaps) g2[at] = gp[q];
-      i2[at] = j >= b && j < e ? where[j - b] : j;
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::size_t old = i >= b && i < e ? order[i - b] : i;
+      std::uint32_t at = o2[i];
+      for (std::uint32_t q = off[old]; q < off[old + 1]; ++q, ++at) {
+        const std::uint32_t j = idx[q];
+        i2[at] = j >= b && j < e ? where[j - b] : j;
+      }
     }
+    nl.index.swap(i2);
+    std::vector<std::uint32_t>().swap(i2);
+  }
+  if (!nl.gap.empty()) {
+    const float* gp = nl.gap.data();
+    std::vector<float>& g2 = nl.gap_scratch;
+    g2.resize(nl.gap.size());
+#pragma omp parallel for schedule(static)
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::size_t old = i >= b && i < e ? order[i - b] : i;
+      std::copy(gp + off[old], gp + off[old + 1], g2.data() + o2[i]);
+    }
+    nl.gap.swap(g2);
+    std::vector<float>().swap(g2);
   }
   nl.offset.swap(o2);
-  nl.index.swap(i2);
-  if (gaps) nl.gap.swap(g2);
-  // the old lists are not needed again: give their memory back (a second copy of the lists would otherwise stay)
   std::vector<std::uint32_t>().swap(o2);
-  std::vector<std::uint32_t>().swap(i2);
-  std::vector<float>().swap(g2);
   permute_owned(p, order.data(), b, m, scratch);
 }
 

@@ -358,7 +358,7 @@ void Engine::rebuild(std::int64_t step) {
     std::vector<std::uint32_t>().swap(nl_.offset);
     std::vector<std::uint32_t>().swap(nl_.index);
     std::vector<float>().swap(nl_.gap);
-    slab_.migrate(p_);
+    slab_.migrate(p_, moved_bound_);  // moved_bound_: every particle's displacement since the last build
   }
   {
     Scoped s(tm_, kNeighbor);

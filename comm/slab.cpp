@@ -34,6 +34,7 @@ Slab::Slab(MPI_Comm comm, int dim, double L, double cutoff, std::int64_t particl
 }
 
 void Slab::set_layer_start(const std::vector<int>& ls) {
+  if (ls != layer_start_) edges_known_ = false;
   layer_start_ = ls;
   grid_.cx0 = ls[rank_];
   grid_.nl = ls[rank_ + 1] - ls[rank_];
@@ -88,9 +89,20 @@ bool Slab::rebalance(const Particles& p, double threshold, double* before, doubl
   return true;
 }
 
-void Slab::migrate(Particles& p) {
+void Slab::migrate(Particles& p, double moved) {
   const int d = p.dim;
   const std::size_t rl = 1 + 3 * static_cast<std::size_t>(d);
+  if (size_ == 1) {  // every particle is this rank's
+    p.nghost = 0;
+    return;
+  }
+  const bool edges = edges_known_ && moved < grid_.w[0] && send_left_end_ <= send_right_begin_ &&
+                     send_right_begin_ <= p.nlocal;
+  edges_known_ = false;  // until build_ghosts finds the layers again
+  if (edges) {
+    migrate_edges(p);
+    return;
+  }
   std::vector<int> scount(size_, 0), rcount(size_, 0);
   std::size_t leaving = 0;
   // the owner is found twice (count, then pack) instead of stored: no per-particle array
@@ -155,6 +167,83 @@ void Slab::migrate(Particles& p) {
   counters_.migrate_bytes += leaving * rl * sizeof(double);
 }
 
+void Slab::migrate_edges(Particles& p) {
+  const int d = p.dim;
+  const std::size_t rl = 1 + 3 * static_cast<std::size_t>(d);
+  std::vector<int> scount(size_, 0), rcount(size_, 0);
+  std::vector<std::size_t> out;  // leavers, ascending
+  std::vector<int> dest;
+  auto scan = [&](std::size_t b, std::size_t e) {
+    for (std::size_t i = b; i < e; ++i) {
+      const int o = owner_of_x(p.x[0][i]);
+      if (o != rank_) {
+        out.push_back(i);
+        dest.push_back(o);
+        scount[o] += static_cast<int>(rl);
+      }
+    }
+  };
+  scan(0, send_left_end_);
+  scan(send_right_begin_, p.nlocal);
+  check_mpi(MPI_Alltoall(scount.data(), 1, MPI_INT, rcount.data(), 1, MPI_INT, comm_), "migrate counts");
+  std::vector<int> sdisp(size_, 0), rdisp(size_, 0);
+  for (int r = 1; r < size_; ++r) {
+    sdisp[r] = sdisp[r - 1] + scount[r - 1];
+    rdisp[r] = rdisp[r - 1] + rcount[r - 1];
+  }
+  mig_send_.resize(out.size() * rl);
+  mig_recv_.resize(static_cast<std::size_t>(rdisp[size_ - 1] + rcount[size_ - 1]));
+  std::vector<int> fill(sdisp);
+  for (std::size_t q = 0; q < out.size(); ++q) {
+    const std::size_t i = out[q];
+    double* r = &mig_send_[fill[dest[q]]];
+    fill[dest[q]] += static_cast<int>(rl);
+    std::memcpy(&r[0], &p.id[i], sizeof(double));
+    for (int k = 0; k < d; ++k) {
+      r[1 + k] = p.x[k][i];
+      r[1 + d + k] = p.v[k][i];
+      r[1 + 2 * d + k] = p.a[k][i];
+    }
+  }
+  // fill the holes with the last particles that stay (leavers at the end just shorten the array)
+  std::size_t lo = 0, hi = out.size(), tail = p.nlocal;
+  while (lo < hi) {
+    if (out[hi - 1] == tail - 1) {
+      --hi;
+      --tail;
+      continue;
+    }
+    const std::size_t from = tail - 1, to = out[lo++];
+    --tail;
+    p.id[to] = p.id[from];
+    for (int k = 0; k < d; ++k) {
+      p.x[k][to] = p.x[k][from];
+      p.v[k][to] = p.v[k][from];
+      p.a[k][to] = p.a[k][from];
+    }
+  }
+  const std::size_t keep = tail;
+  check_mpi(MPI_Alltoallv(mig_send_.data(), scount.data(), sdisp.data(), MPI_DOUBLE, mig_recv_.data(),
+                          rcount.data(), rdisp.data(), MPI_DOUBLE, comm_),
+            "migrate");
+  const std::size_t nin = mig_recv_.size() / rl;
+  p.nghost = 0;
+  p.reserve_total(keep + nin);
+  for (std::size_t q = 0; q < nin; ++q) {
+    const double* r = &mig_recv_[q * rl];
+    const std::size_t i = keep + q;
+    std::memcpy(&p.id[i], &r[0], sizeof(double));
+    for (int k = 0; k < d; ++k) {
+      p.x[k][i] = r[1 + k];
+      p.v[k][i] = r[1 + d + k];
+      p.a[k][i] = r[1 + 2 * d + k];
+    }
+  }
+  p.nlocal = keep + nin;
+  counters_.migrated += out.size();
+  counters_.migrate_bytes += out.size() * rl * sizeof(double);
+}
+
 void Slab::pack(const Particles& p, std::size_t b, std::size_t e, bool with_v, bool with_id,
                 std::vector<double>& buf) {
   const int d = p.dim;
@@ -193,6 +282,7 @@ void Slab::build_ghosts(Particles& p, bool with_v) {
   send_left_end_ = e1;
   send_right_begin_ = bl;
   send_right_n_ = p.nlocal - bl;
+  edges_known_ = true;
   ordered_ = false;
   long to_left = static_cast<long>(e1), to_right = static_cast<long>(p.nlocal - bl), from_left = 0, from_right = 0;
   check_mpi(MPI_Sendrecv(&to_left, 1, MPI_LONG, left_, kTagCount, &from_right, 1, MPI_LONG, right_, kTagCount, comm_,

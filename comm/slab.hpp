@@ -5,10 +5,11 @@
 // packs those ranges, or (set_refresh_order) only their particles of the levels asked for, in an order both sides
 // agreed at the rebuild: the engine refreshes only the awake particles. The refresh is non-blocking (begin_update / end_update) so the force on
 // interior particles is computed while it is in flight. With one rank both neighbours are this rank itself and
-// the same code runs: there is no special case.
+// the same code runs: there is no special case (migrate returns at once: nothing can leave).
 #pragma once
 #include <mpi.h>
 
+#include <cmath>
 #include <vector>
 
 #include "kernels/cells.hpp"
@@ -45,8 +46,11 @@ class Slab {
   bool rebalance(const Particles& p, double threshold, double* imbalance_before, double* imbalance_after,
                  const std::uint32_t* weight = nullptr);
 
-  // Sends owned particles outside this rank's layers to their owners (general: any distance).
-  void migrate(Particles& p);
+  // Sends owned particles outside this rank's layers to their owners (general: any distance). With moved (a bound
+  // on every owned particle's x displacement since the last build_ghosts) below the layer width, and the slab
+  // boundaries unchanged since then, only the particles that were in the first or last owned layer can have left:
+  // only the two send ranges are scanned. The owned particles' order changes either way (the cell sort follows).
+  void migrate(Particles& p, double moved = INFINITY);
   // After the owned particles are sorted by cell: exchanges the boundary layers (id, x and, when asked, v) and
   // appends them as ghosts: layer 0 first (n_left_ghosts of them), then layer nl + 1.
   void build_ghosts(Particles& p, bool with_velocity);
@@ -79,6 +83,8 @@ class Slab {
   std::vector<int> layer_start_;  // size + 1 global layer boundaries
   std::vector<int> layer_owner_;  // per global layer, its rank
   std::size_t n_left_ = 0, n_right_ = 0, send_left_end_ = 0, send_right_begin_ = 0, send_right_n_ = 0;
+  bool edges_known_ = false;  // the send ranges hold the first and last owned layers of the current slab
+  void migrate_edges(Particles& p);
   std::vector<double> sbuf_l_, sbuf_r_, rbuf_l_, rbuf_r_;
   MPI_Request req_[4];
   // refresh by level (set_refresh_order): what this rank sends (positions in its send ranges) and receives

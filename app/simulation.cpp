@@ -584,28 +584,44 @@ void Engine::integrate_second() {
 double Engine::elastic_energy() {
   comm::ExactAccumulator acc;
   const double hL = 0.5 * sc_.L;
-  for (std::size_t i = 0; i < p_.nlocal; ++i)
-    for (std::uint32_t q = nl_.offset[i]; q < nl_.offset[i + 1]; ++q) {
-      const std::uint32_t j = nl_.index[q];
-      double r2 = 0;
-      for (int k = 0; k < sc_.dim; ++k) {
-        const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
-        r2 += d * d;
+  const std::size_t n = p_.nlocal;
+#pragma omp parallel
+  {
+    comm::ExactAccumulator mine;  // per thread, merged exactly
+#pragma omp for schedule(static)
+    for (std::size_t i = 0; i < n; ++i)
+      for (std::uint32_t q = nl_.offset[i]; q < nl_.offset[i + 1]; ++q) {
+        const std::uint32_t j = nl_.index[q];
+        double r2 = 0;
+        for (int k = 0; k < sc_.dim; ++k) {
+          const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
+          r2 += d * d;
+        }
+        if (r2 < law_.two_r_sq) {
+          const double xi = law_.two_r - std::sqrt(r2);
+          mine.add(0.25 * law_.k * xi * xi);
+        }
       }
-      if (r2 < law_.two_r_sq) {
-        const double xi = law_.two_r - std::sqrt(r2);
-        acc.add(0.25 * law_.k * xi * xi);
-      }
-    }
+#pragma omp critical
+    acc.merge(mine);
+  }
   return sc_.mass * acc.global(comm_);
 }
 
 double Engine::kinetic_energy() {
   comm::ExactAccumulator acc;
-  for (std::size_t i = 0; i < p_.nlocal; ++i) {
-    double v2 = 0;
-    for (int k = 0; k < sc_.dim; ++k) v2 += p_.v[k][i] * p_.v[k][i];
-    acc.add(v2);
+  const std::size_t n = p_.nlocal;
+#pragma omp parallel
+  {
+    comm::ExactAccumulator mine;
+#pragma omp for schedule(static)
+    for (std::size_t i = 0; i < n; ++i) {
+      double v2 = 0;
+      for (int k = 0; k < sc_.dim; ++k) v2 += p_.v[k][i] * p_.v[k][i];
+      mine.add(v2);
+    }
+#pragma omp critical
+    acc.merge(mine);
   }
   return 0.5 * sc_.mass * acc.global(comm_);
 }

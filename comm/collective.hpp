@@ -32,6 +32,11 @@ struct ExactAccumulator {
   int128 acc = 0;
   bool overflow = false;
   void add(double x);
+  // another partial sum (a thread's): integer addition, so the total does not depend on how terms were split
+  void merge(const ExactAccumulator& o) {
+    acc += o.acc;
+    overflow = overflow || o.overflow;
+  }
   double global(MPI_Comm comm) const;  // collective
 };
 

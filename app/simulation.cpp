@@ -465,20 +465,34 @@ void Engine::rebuild(std::int64_t step) {
     // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
     idle_step2_ = 0;
     idle_finite_ = true;
-    auto sleep = [&](std::size_t i) {
-      double s2 = 0;
-      for (int k = 0; k < sc_.dim; ++k) {
-        p_.a[k][i] = 0.0;
-        p_.v[k][i] += 0.0;
-        const double st = p_.v[k][i] * sc_.dt;
-        s2 += st * st;
+    // each thread its own segments and a share of the boundary list; the largest step and the finite flag reduced
+#pragma omp parallel
+    {
+      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+      double top = 0;
+      bool finite = true;
+      auto sleep = [&](std::size_t i) {
+        double s2 = 0;
+        for (int k = 0; k < sc_.dim; ++k) {
+          p_.a[k][i] = 0.0;
+          p_.v[k][i] += 0.0;
+          const double st = p_.v[k][i] * sc_.dt;
+          s2 += st * st;
+        }
+        if (!(s2 <= 1e300)) finite = false;
+        top = s2 > top ? s2 : top;
+      };
+      const auto [s0, s1] = segs(t, nt);
+      for (int seg = s0; seg < s1; ++seg)
+        for (std::size_t i = ist(seg, 1); i < ist(seg, kWakeBuckets + 1); ++i) sleep(i);
+      const std::size_t bb = bnd_start_[1], nb = bnd_.size() - bb;
+      for (std::size_t q = bb + nb * t / nt; q < bb + nb * (t + 1) / nt; ++q) sleep(bnd_[q]);
+#pragma omp critical
+      {
+        idle_step2_ = top > idle_step2_ ? top : idle_step2_;
+        idle_finite_ = idle_finite_ && finite;
       }
-      if (!(s2 <= 1e300)) idle_finite_ = false;
-      idle_step2_ = s2 > idle_step2_ ? s2 : idle_step2_;
-    };
-    for (int seg = 0; seg < threads_; ++seg)
-      for (std::size_t i = ist(seg, 1); i < ist(seg, kWakeBuckets + 1); ++i) sleep(i);
-    for (std::size_t q = bnd_start_[1]; q < bnd_.size(); ++q) sleep(bnd_[q]);
+    }
     std::vector<std::uint16_t>().swap(wake_key_);
     idle_step_ = step;
     split_boundary();

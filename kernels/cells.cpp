@@ -310,11 +310,13 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   }
   for (std::size_t i = 0; i < n; ++i) nl.offset[i + 1] += nl.offset[i];
   nl.index.resize(nl.offset[n]);
-  std::size_t at = 0;
-  for (auto& bfr : bufs) {
-    std::copy(bfr.begin(), bfr.end(), nl.index.begin() + static_cast<std::ptrdiff_t>(at));
-    at += bfr.size();
-    std::vector<std::uint32_t>().swap(bfr);  // copied: not kept as a second copy of the lists
+  std::vector<std::size_t> at(bufs.size() + 1, 0);
+  for (std::size_t t = 0; t < bufs.size(); ++t) at[t + 1] = at[t] + bufs[t].size();
+  // each buffer lands at its offset (thread t's cells come after thread t - 1's), copied on the threads
+#pragma omp parallel for schedule(static, 1)
+  for (std::size_t t = 0; t < bufs.size(); ++t) {
+    std::copy(bufs[t].begin(), bufs[t].end(), nl.index.begin() + static_cast<std::ptrdiff_t>(at[t]));
+    std::vector<std::uint32_t>().swap(bufs[t]);  // copied: not kept as a second copy of the lists
   }
 }
 

@@ -92,86 +92,14 @@ bool Slab::rebalance(const Particles& p, double threshold, double* before, doubl
 void Slab::migrate(Particles& p, double moved) {
   const int d = p.dim;
   const std::size_t rl = 1 + 3 * static_cast<std::size_t>(d);
-  if (size_ == 1) {  // every particle is this rank's
-    p.nghost = 0;
-    return;
-  }
+  p.nghost = 0;
+  if (size_ == 1) return;  // every particle is this rank's
   const bool edges = edges_known_ && moved < grid_.w[0] && send_left_end_ <= send_right_begin_ &&
                      send_right_begin_ <= p.nlocal;
   edges_known_ = false;  // until build_ghosts finds the layers again
-  if (edges) {
-    migrate_edges(p);
-    return;
-  }
+  // the leavers (ascending) and their owners: from the two send ranges when only those can have left, else all
   std::vector<int> scount(size_, 0), rcount(size_, 0);
-  std::size_t leaving = 0;
-  // the owner is found twice (count, then pack) instead of stored: no per-particle array
-  for (std::size_t i = 0; i < p.nlocal; ++i) {
-    const int o = owner_of_x(p.x[0][i]);
-    if (o != rank_) {
-      scount[o] += static_cast<int>(rl);
-      ++leaving;
-    }
-  }
-  check_mpi(MPI_Alltoall(scount.data(), 1, MPI_INT, rcount.data(), 1, MPI_INT, comm_), "migrate counts");
-  std::vector<int> sdisp(size_, 0), rdisp(size_, 0);
-  for (int r = 1; r < size_; ++r) {
-    sdisp[r] = sdisp[r - 1] + scount[r - 1];
-    rdisp[r] = rdisp[r - 1] + rcount[r - 1];
-  }
-  mig_send_.resize(leaving * rl);
-  mig_recv_.resize(static_cast<std::size_t>(rdisp[size_ - 1] + rcount[size_ - 1]));
-  std::vector<int> fill(sdisp);
-  std::size_t keep = 0;
-  for (std::size_t i = 0; i < p.nlocal; ++i) {
-    const int o = owner_of_x(p.x[0][i]);
-    if (o != rank_) {
-      double* r = &mig_send_[fill[o]];
-      fill[o] += static_cast<int>(rl);
-      std::memcpy(&r[0], &p.id[i], sizeof(double));
-      for (int k = 0; k < d; ++k) {
-        r[1 + k] = p.x[k][i];
-        r[1 + d + k] = p.v[k][i];
-        r[1 + 2 * d + k] = p.a[k][i];
-      }
-    } else {
-      if (keep != i) {
-        p.id[keep] = p.id[i];
-        for (int k = 0; k < d; ++k) {
-          p.x[k][keep] = p.x[k][i];
-          p.v[k][keep] = p.v[k][i];
-          p.a[k][keep] = p.a[k][i];
-        }
-      }
-      ++keep;
-    }
-  }
-  check_mpi(MPI_Alltoallv(mig_send_.data(), scount.data(), sdisp.data(), MPI_DOUBLE, mig_recv_.data(),
-                          rcount.data(), rdisp.data(), MPI_DOUBLE, comm_),
-            "migrate");
-  const std::size_t nin = mig_recv_.size() / rl;
-  p.nghost = 0;
-  p.reserve_total(keep + nin);
-  for (std::size_t q = 0; q < nin; ++q) {
-    const double* r = &mig_recv_[q * rl];
-    const std::size_t i = keep + q;
-    std::memcpy(&p.id[i], &r[0], sizeof(double));
-    for (int k = 0; k < d; ++k) {
-      p.x[k][i] = r[1 + k];
-      p.v[k][i] = r[1 + d + k];
-      p.a[k][i] = r[1 + 2 * d + k];
-    }
-  }
-  p.nlocal = keep + nin;
-  counters_.migrated += leaving;
-  counters_.migrate_bytes += leaving * rl * sizeof(double);
-}
-
-void Slab::migrate_edges(Particles& p) {
-  const int d = p.dim;
-  const std::size_t rl = 1 + 3 * static_cast<std::size_t>(d);
-  std::vector<int> scount(size_, 0), rcount(size_, 0);
-  std::vector<std::size_t> out;  // leavers, ascending
+  std::vector<std::size_t> out;
   std::vector<int> dest;
   auto scan = [&](std::size_t b, std::size_t e) {
     for (std::size_t i = b; i < e; ++i) {
@@ -183,8 +111,12 @@ void Slab::migrate_edges(Particles& p) {
       }
     }
   };
-  scan(0, send_left_end_);
-  scan(send_right_begin_, p.nlocal);
+  if (edges) {
+    scan(0, send_left_end_);
+    scan(send_right_begin_, p.nlocal);
+  } else {
+    scan(0, p.nlocal);
+  }
   check_mpi(MPI_Alltoall(scount.data(), 1, MPI_INT, rcount.data(), 1, MPI_INT, comm_), "migrate counts");
   std::vector<int> sdisp(size_, 0), rdisp(size_, 0);
   for (int r = 1; r < size_; ++r) {
@@ -205,7 +137,8 @@ void Slab::migrate_edges(Particles& p) {
       r[1 + 2 * d + k] = p.a[k][i];
     }
   }
-  // fill the holes with the last particles that stay (leavers at the end just shorten the array)
+  // fill the holes with the last particles that stay (leavers at the end just shorten the array); the order of the
+  // owned particles does not matter, the cell sort follows
   std::size_t lo = 0, hi = out.size(), tail = p.nlocal;
   while (lo < hi) {
     if (out[hi - 1] == tail - 1) {
@@ -227,7 +160,6 @@ void Slab::migrate_edges(Particles& p) {
                           rcount.data(), rdisp.data(), MPI_DOUBLE, comm_),
             "migrate");
   const std::size_t nin = mig_recv_.size() / rl;
-  p.nghost = 0;
   p.reserve_total(keep + nin);
   for (std::size_t q = 0; q < nin; ++q) {
     const double* r = &mig_recv_[q * rl];

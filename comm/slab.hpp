@@ -84,7 +84,6 @@ class Slab {
   std::vector<int> layer_owner_;  // per global layer, its rank
   std::size_t n_left_ = 0, n_right_ = 0, send_left_end_ = 0, send_right_begin_ = 0, send_right_n_ = 0;
   bool edges_known_ = false;  // the send ranges hold the first and last owned layers of the current slab
-  void migrate_edges(Particles& p);
   std::vector<double> sbuf_l_, sbuf_r_, rbuf_l_, rbuf_r_;
   MPI_Request req_[4];
   // refresh by level (set_refresh_order): what this rank sends (positions in its send ranges) and receives

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The checkpoint layout as a user sees it, with h5py and no knowledge of the code.
+"""The checkpoint layout as a user sees it, with h5py and no knowledge of the code (but scripts/thin_state.py's checksum).
 
 Runs tests/write_test_checkpoint (on 1 and 2 ranks, 3D and 2D), then checks with h5py: the root attributes and
 their types, dataset names, dtypes and shapes, ids 0..N-1 in order, the values the writer put there (a formula of
@@ -17,46 +17,17 @@ import h5py
 import numpy as np
 
 ARGS = None
-M64 = (1 << 64) - 1
-GOLDEN = 0x9E3779B97F4A7C15
-
-
-def mix_int(z):
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & M64
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & M64
-    return z ^ (z >> 31)
-
-
-def mix_np(z):
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
-
-
-def bits(x):
-    return int(np.array(x, dtype="<f8").view("<u8"))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "scripts"))
+import thin_state  # noqa: E402  (scripts/thin_state.py: the checksum recipe of io/checkpoint.hpp, in numpy)
 
 
 def checksum(f):
-    """The checksum of io/checkpoint.hpp, from the file alone."""
-    a = f.attrs
-    ids = f["particles/id"][...].astype(np.uint64)
-    h = mix_np(ids + np.uint64(GOLDEN))
-    for name in ("position", "velocity", "acceleration"):
-        data = np.ascontiguousarray(f["particles/" + name][...], dtype="<f8").view("<u8")
-        for k in range(data.shape[1]):
-            h = mix_np(h ^ data[:, k])
-    s = int(h.sum(dtype=np.uint64))  # wraps mod 2^64, like the C++
-    m = GOLDEN
-    words = [int(a["format_version"]), int(a["step"]) & M64, bits(a["time"]), bits(a["box"]), int(a["dimension"]),
-             int(a["particles"]), int(a["seed"]), int(a["rebuilds"]) & M64]
-    scene = bytes(a["scene"]).rstrip(b"\0")
-    for i in range(0, len(scene), 8):
-        words.append(int.from_bytes(scene[i:i + 8].ljust(8, b"\0"), "little"))
-    words.append(len(scene))
-    for w in words:
-        m = mix_int(m ^ w)
-    return mix_int(s ^ m)
+    """The checksum of io/checkpoint.hpp, from the file alone (scripts/thin_state.py's implementation, which
+    this test thereby checks against the C++ writer)."""
+    a = {k: f.attrs[k] for k in f.attrs}
+    a["scene"] = bytes(a["scene"]).rstrip(b"\0")
+    fields = [f["particles/" + name][...] for name in ("position", "velocity", "acceleration")]
+    return thin_state.checksum(a, f["particles/id"][...], fields)
 
 
 def expected_value(ids, field, k, box):

@@ -41,8 +41,9 @@ check() {
 }
 
 # the unbroken run, same ranks and threads. In signal mode it also sizes the timer: its step loop must last at
-# least 2 s (more steps on a fast machine), and the timer fires after the start-up time plus half the loop, so the
-# first link is cut near the middle and there are two or three links.
+# least 4 s (more steps on a fast machine), and the timer fires after the start-up time plus half the loop, so the
+# first link is cut near the middle and there are two or three links. (With 2 s, the timer's rounding up to whole
+# seconds and a link that started faster than the unbroken run let the first link finish before the signal.)
 while :; do
   sets=()
   for s in $kv; do sets+=(--set "$s"); done
@@ -55,7 +56,7 @@ while :; do
   }
   elapsed=$(awk -v a="$t0" -v b="$(date +%s%N)" 'BEGIN { print (b - a) / 1e9 }')
   loop=$(sed -n 's/.*"wall_seconds": \([0-9.e+-]*\).*/\1/p' "$work/full/report.json")
-  [[ $mode == signal && $(awk -v l="$loop" 'BEGIN { print (l < 2) }') == 1 && $steps -lt 200000 ]] || break
+  [[ $mode == signal && $(awk -v l="$loop" 'BEGIN { print (l < 4) }') == 1 && $steps -lt 200000 ]] || break
   steps=$((steps * 3))
   kv="system.particles=4096 run.steps=$steps analysis.samples=6 output.checkpoint_at_end=true"
 done

@@ -83,6 +83,23 @@ std::vector<std::int64_t> sample_steps(const Scene& sc) {
   return s;
 }
 
+// Cuts positions [0, n) into T consecutive parts of about equal total weight(q): cuts[t] is the first position whose
+// weight before it reaches total * t / T (by count when every weight is 0); cuts[0] = 0, cuts[T] = n.
+template <class Weight>
+std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t T) {
+  std::uint64_t total = 0;
+  for (std::size_t q = 0; q < n; ++q) total += weight(q);
+  std::vector<std::size_t> cuts(T + 1, n);
+  cuts[0] = 0;
+  std::uint64_t acc = 0;
+  std::size_t t = 1;
+  for (std::size_t q = 0; q < n && t < T; ++q) {
+    while (t < T && (total > 0 ? acc * T >= total * t : q * T >= n * t)) cuts[t++] = q;
+    acc += weight(q);
+  }
+  return cuts;
+}
+
 // Force statistics of one thread, on its own cache line.
 struct alignas(64) ThreadStats {
   ForceStats f;
@@ -102,6 +119,7 @@ class Engine {
     MPI_Comm_size(comm_, &size_);
     threads_ = omp_get_max_threads();
     in_start_.assign(static_cast<std::size_t>(threads_) * (kWakeBuckets + 1) + 1, 0);
+    thread_stats_.resize(static_cast<std::size_t>(threads_));
     p_.dim = sc_.dim;
     with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
     dissipative_ = with_v_;
@@ -172,8 +190,6 @@ class Engine {
   std::array<std::size_t, kWakeBuckets + 2> bnd_start_{};
   std::size_t ist(int seg, int k) const { return in_start_[static_cast<std::size_t>(seg) * (kWakeBuckets + 1) + k]; }
   std::vector<std::uint32_t> bnd_;
-  std::vector<std::uint16_t> wake_key_;  // during a rebuild: (segment, bucket) of the interior, bucket of the rest
-  std::vector<std::uint32_t> load_;  // per particle, for the work balance
   int wake_ = 0;                // buckets [0, wake_) are awake
   double wake_h_ = 0;           // bucket width in units of moved_bound_
   std::int64_t idle_step_ = 0;  // the step the sleeping particles' stored positions belong to
@@ -312,21 +328,10 @@ void Engine::wake(std::int64_t step) {
 
 // The threads' parts of the awake boundary list (bnd_split_), balanced by 1 + list entries per particle.
 void Engine::split_boundary() {
-  const std::size_t T = static_cast<std::size_t>(threads_), nb = bnd_start_[wake_];
   const std::uint32_t* off = nl_.offset.data();
-  bnd_split_.assign(T + 1, 0);
-  if (nb > 0 && T > 1) {
-    std::size_t total = 0;
-    for (std::size_t q = 0; q < nb; ++q) total += 1 + off[bnd_[q] + 1] - off[bnd_[q]];
-    std::size_t acc = 0, t = 1;
-    for (std::size_t q = 0; q < nb && t < T; ++q) {
-      while (t < T && acc >= total * t / T) bnd_split_[t++] = q;
-      acc += 1 + off[bnd_[q] + 1] - off[bnd_[q]];
-    }
-    while (t < T) bnd_split_[t++] = nb;
-  }
-  bnd_split_[T] = nb;
-  thread_stats_.resize(T);
+  bnd_split_ = weighted_cuts(
+      bnd_start_[wake_], [&](std::size_t q) { return std::uint64_t{1} + off[bnd_[q] + 1] - off[bnd_[q]]; },
+      static_cast<std::size_t>(threads_));
 }
 
 void Engine::rebuild(std::int64_t step) {
@@ -336,14 +341,13 @@ void Engine::rebuild(std::int64_t step) {
     if (sc_.balance && size_ > 1 && rebuilds_ % sc_.balance_every == 0) {
       double before = 1, after = 1;
       // load per particle: 1 + its list entries at the last build (the lists are in the current storage order)
-      const std::uint32_t* w = nullptr;
+      std::vector<std::uint32_t> load;
       if (sc_.balance_by_work && nl_.offset.size() == p_.nlocal + 1) {
-        load_.resize(p_.nlocal);
-        for (std::size_t i = 0; i < p_.nlocal; ++i) load_[i] = 1 + nl_.offset[i + 1] - nl_.offset[i];
-        w = load_.data();
+        load.resize(p_.nlocal);
+        for (std::size_t i = 0; i < p_.nlocal; ++i) load[i] = 1 + nl_.offset[i + 1] - nl_.offset[i];
       }
+      const std::uint32_t* w = load.empty() ? nullptr : load.data();
       const bool moved = slab_.rebalance(p_, sc_.balance_threshold, &before, &after, w);
-      std::vector<std::uint32_t>().swap(load_);
       if (moved) {
         ++rebalances_;
         if (rank_ == 0 && !opt_.quiet && std::getenv("GRANULAR_VERBOSE_BALANCE"))
@@ -382,7 +386,8 @@ void Engine::rebuild(std::int64_t step) {
     // rounding of r and M; the float is rounded down).
     const std::size_t n = p_.nlocal;
     wake_h_ = 0.5 * sc_.skin / kWakeBuckets;
-    wake_key_.resize(n);
+    // per particle during this rebuild: (segment, bucket) of the interior ones, bucket of the boundary ones
+    std::vector<std::uint16_t> wake_key(n);
     {
       const double hL = 0.5 * sc_.L, two_r = 2.0 * sc_.R, margin = 1e-9 * sc_.R;
       const std::uint32_t* off = nl_.offset.data();
@@ -392,7 +397,7 @@ void Engine::rebuild(std::int64_t step) {
   #pragma omp parallel for schedule(static)
       for (std::size_t i = 0; i < n; ++i) {
         if (off[i + 1] == off[i]) {
-          wake_key_[i] = kWakeBuckets;
+          wake_key[i] = kWakeBuckets;
           continue;
         }
         double g = INFINITY;
@@ -409,7 +414,7 @@ void Engine::rebuild(std::int64_t step) {
           gap[q] = gf;
           g = gq < g ? gq : g;
         }
-        wake_key_[i] = g < wake_h_ ? 0 : static_cast<std::uint16_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
+        wake_key[i] = g < wake_h_ ? 0 : static_cast<std::uint16_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
       }
     }
     in_b_ = std::min(slab_.send_left_end(), n);
@@ -420,37 +425,33 @@ void Engine::rebuild(std::int64_t step) {
     // sorted by bucket: key (segment, bucket).
     {
       const std::uint32_t* off = nl_.offset.data();
-      auto work = [&](std::size_t i) {
-        return static_cast<std::uint64_t>(kWakeBuckets - wake_key_[i]) * (1u + off[i + 1] - off[i]);
-      };
-      std::uint64_t total = 0;
-      for (std::size_t i = in_b_; i < in_e_; ++i) total += work(i);
-      const std::uint64_t T = static_cast<std::uint64_t>(threads_);
-      std::uint64_t acc = 0;
-      std::uint16_t seg = 0;
-      for (std::size_t i = in_b_; i < in_e_; ++i) {
-        // the first particle whose work before reaches total * s / T starts segment s (by count if there is no work)
-        while (seg + 1u < T && (total > 0 ? acc * T >= total * (seg + 1u) : (i - in_b_) * T >= (in_e_ - in_b_) * (seg + 1u))) ++seg;
-        acc += work(i);
-        wake_key_[i] = static_cast<std::uint16_t>(wake_key_[i] + seg * (kWakeBuckets + 1));
-      }
+      const auto cuts = weighted_cuts(
+          in_e_ - in_b_,
+          [&](std::size_t q) {
+            const std::size_t i = in_b_ + q;
+            return static_cast<std::uint64_t>(kWakeBuckets - wake_key[i]) * (1u + off[i + 1] - off[i]);
+          },
+          static_cast<std::size_t>(threads_));
+      for (int seg = 0; seg < threads_; ++seg)
+        for (std::size_t i = in_b_ + cuts[seg]; i < in_b_ + cuts[seg + 1]; ++i)
+          wake_key[i] = static_cast<std::uint16_t>(wake_key[i] + seg * (kWakeBuckets + 1));
     }
-    partition_by_key(p_, nl_, in_b_, in_e_, wake_key_.data(), threads_ * (kWakeBuckets + 1), in_start_.data(),
+    partition_by_key(p_, nl_, in_b_, in_e_, wake_key.data(), threads_ * (kWakeBuckets + 1), in_start_.data(),
                      sort_order_, sort_scratch_);
-    // The boundary particles (not permuted: wake_key_ still holds their keys) by bucket, as the list bnd_; and each
+    // The boundary particles (not permuted: wake_key still holds their keys) by bucket, as the list bnd_; and each
     // send range's particles by bucket, as positions in the range, for the ghost refresh of the awake buckets only.
     // by_bucket: a counting sort of the indices of [b0, e0) and [b1, e1), minus base, by wake key.
     auto by_bucket = [&](std::size_t b0, std::size_t e0, std::size_t b1, std::size_t e1, std::size_t base,
                          std::vector<std::uint32_t>& ord, std::uint32_t* starts) {
       std::fill(starts, starts + kWakeBuckets + 2, 0u);
       for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
-        for (std::size_t i = b; i < e; ++i) ++starts[wake_key_[i] + 1u];
+        for (std::size_t i = b; i < e; ++i) ++starts[wake_key[i] + 1u];
       for (int k = 0; k <= kWakeBuckets; ++k) starts[k + 1] += starts[k];
       ord.resize(starts[kWakeBuckets + 1]);
       std::array<std::uint32_t, kWakeBuckets + 2> fill;
       std::copy(starts, starts + kWakeBuckets + 2, fill.begin());
       for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
-        for (std::size_t i = b; i < e; ++i) ord[fill[wake_key_[i]]++] = static_cast<std::uint32_t>(i - base);
+        for (std::size_t i = b; i < e; ++i) ord[fill[wake_key[i]]++] = static_cast<std::uint32_t>(i - base);
     };
     {
       std::array<std::uint32_t, kWakeBuckets + 2> st;
@@ -460,6 +461,7 @@ void Engine::rebuild(std::int64_t step) {
     const std::size_t srb = std::min(slab_.send_right_begin(), n);
     by_bucket(0, std::min(slab_.send_left_end(), n), 0, 0, 0, lo, ls.data());
     by_bucket(srb, n, 0, 0, srb, ro, rs.data());
+    std::vector<std::uint16_t>().swap(wake_key);  // its last use: not held through the rest of the rebuild
     wake_ = 1;
     // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
     // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
@@ -493,7 +495,6 @@ void Engine::rebuild(std::int64_t step) {
         idle_finite_ = idle_finite_ && finite;
       }
     }
-    std::vector<std::uint16_t>().swap(wake_key_);
     idle_step_ = step;
     split_boundary();
     ++rebuilds_;

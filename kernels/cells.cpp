@@ -341,11 +341,12 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   for (std::size_t q = 0; q < m; ++q) where[order[q] - b] = static_cast<std::uint32_t>(b + q);
   // lists in the new order, their entries renumbered
   const std::uint32_t* off = nl.offset.data();
+  auto old_of = [&](std::size_t i) -> std::size_t { return i >= b && i < e ? order[i - b] : i; };  // new -> old
   std::vector<std::uint32_t>& o2 = nl.offset_scratch;
   o2.resize(n + 1);
   o2[0] = 0;
   for (std::size_t i = 0; i < n; ++i) {
-    const std::size_t old = i >= b && i < e ? order[i - b] : i;
+    const std::size_t old = old_of(i);
     o2[i + 1] = o2[i] + (off[old + 1] - off[old]);
   }
   // The entries first, then the gaps (which follow their entries), each old array freed as soon as it is copied:
@@ -356,7 +357,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     i2.resize(nl.index.size());
 #pragma omp parallel for schedule(static)
     for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t old = i >= b && i < e ? order[i - b] : i;
+      const std::size_t old = old_of(i);
       std::uint32_t at = o2[i];
       for (std::uint32_t q = off[old]; q < off[old + 1]; ++q, ++at) {
         const std::uint32_t j = idx[q];
@@ -372,7 +373,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     g2.resize(nl.gap.size());
 #pragma omp parallel for schedule(static)
     for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t old = i >= b && i < e ? order[i - b] : i;
+      const std::size_t old = old_of(i);
       std::copy(gp + off[old], gp + off[old + 1], g2.data() + o2[i]);
     }
     nl.gap.swap(g2);

@@ -130,7 +130,10 @@ class Engine {
  private:
   void init_lattice();
   void init_restart(const CheckpointMeta& meta);
-  void rebuild(std::int64_t step);
+  // accel_live: a must survive (the restart's first rebuild, whose a comes from the checkpoint). Otherwise a is
+  // dead (every rebuild in the loop comes between the kick-drift and the force evaluation, which writes the awake
+  // particles' a; the rebuild zeroes the sleepers'), so the sorts skip it and use its storage as their scratch.
+  void rebuild(std::int64_t step, bool accel_live);
   // Brings the idle particles' positions to `step` (see drift_idle); idempotent, changes no bit of the trajectory.
   void catch_up(std::int64_t step);
   void drift_buckets(int k0, int k1, std::int64_t step);
@@ -334,7 +337,7 @@ void Engine::split_boundary() {
       static_cast<std::size_t>(threads_));
 }
 
-void Engine::rebuild(std::int64_t step) {
+void Engine::rebuild(std::int64_t step, bool accel_live) {
   catch_up(step);
   {
     Scoped s(tm_, kComm);
@@ -366,9 +369,9 @@ void Engine::rebuild(std::int64_t step) {
   }
   {
     Scoped s(tm_, kNeighbor);
-    sort_owned_by_cell(p_, slab_.grid(), sort_order_, sort_scratch_);
-    // and the sort's scratch goes before the lists are built: the partition allocates it again once it has let the
-    // old copy of the lists go (with glibc keeping freed memory, from the heap: no page faults)
+    sort_owned_by_cell(p_, slab_.grid(), sort_order_, sort_scratch_, accel_live);
+    // and the sort's scratch (if a was live) goes before the lists are built: the partition allocates it again once
+    // it has let the old copy of the lists go (with glibc keeping freed memory, from the heap: no page faults)
     std::vector<double>().swap(sort_scratch_);
   }
   {
@@ -437,7 +440,8 @@ void Engine::rebuild(std::int64_t step) {
           wake_key[i] = static_cast<std::uint16_t>(wake_key[i] + seg * (kWakeBuckets + 1));
     }
     partition_by_key(p_, nl_, in_b_, in_e_, wake_key.data(), threads_ * (kWakeBuckets + 1), in_start_.data(),
-                     sort_order_, sort_scratch_);
+                     sort_order_, sort_scratch_, accel_live);
+    std::vector<double>().swap(sort_scratch_);
     // The boundary particles (not permuted: wake_key still holds their keys) by bucket, as the list bnd_; and each
     // send range's particles by bucket, as positions in the range, for the ghost refresh of the awake buckets only.
     // by_bucket: a counting sort of the indices of [b0, e0) and [b1, e1), minus base, by wake key.
@@ -804,7 +808,7 @@ int Engine::loop() {
     // lists stay complete while no particle can have moved more than half the skin since they were built
     moved_bound_ += std::sqrt(glob[1]);
     const bool rb = moved_bound_ > 0.5 * sc_.skin;
-    if (rb) rebuild(step);
+    if (rb) rebuild(step, false);
     else wake(step);
     active_count_ += static_cast<double>(awake());
     owned_count_ += static_cast<double>(p_.nlocal);
@@ -1096,7 +1100,7 @@ int Engine::run() {
     if (std::isnan(Eel_initial_)) Eel_initial_ = r[static_cast<std::size_t>(el)];
   }
   if (rank_ == 0) series_.open(out_ + "/series.csv", columns_, keep_rows);
-  rebuild(step0_);
+  rebuild(step0_, restarted_);
   samples_ = sample_steps(sc_);
   next_sample_ = 0;
   while (next_sample_ < samples_.size() && samples_[next_sample_] <= step0_ && restarted_) ++next_sample_;

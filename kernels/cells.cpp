@@ -58,12 +58,19 @@ int CellGrid::cell_yz(double y, double z) const {
 }
 
 namespace {
-// Particle b + q takes the id, x, v, a of particle order[q], q < m (order: indices into the particles), through one
-// scratch array of m doubles (the ids as bit copies).
+// Particle b + q takes the id, x, v (and a, when accel_live) of particle order[q], q < m (order: indices into the
+// particles), through one scratch array of m doubles (the ids as bit copies): `scratch`, or a[0]'s storage when the
+// accelerations are dead (it holds at least nlocal + nghost + 8 doubles).
 template <class Ord>
-void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m, std::vector<double>& scratch) {
-  scratch.resize(std::max(scratch.size(), m));
-  double* sc = scratch.data();
+void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m, std::vector<double>& scratch,
+                   bool accel_live) {
+  double* sc;
+  if (accel_live) {
+    scratch.resize(std::max(scratch.size(), m));
+    sc = scratch.data();
+  } else {
+    sc = p.a[0].data();
+  }
   auto permute = [&](double* arr) {
 #pragma omp parallel for schedule(static)
     for (std::size_t q = 0; q < m; ++q) sc[q] = arr[order[q]];
@@ -73,7 +80,7 @@ void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m,
   for (int k = 0; k < p.dim; ++k) {
     permute(p.x[k].data());
     permute(p.v[k].data());
-    permute(p.a[k].data());
+    if (accel_live) permute(p.a[k].data());
   }
   std::uint64_t* ids = p.id.data();
 #pragma omp parallel for schedule(static)
@@ -90,7 +97,7 @@ inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
 }  // namespace
 
 void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32_t>& order,
-                        std::vector<double>& scratch) {
+                        std::vector<double>& scratch, bool accel_live) {
   // Counting sort by cell, then by id inside each cell (cells hold a handful of particles: insertion sort).
   const std::size_t n = p.nlocal;
   const int nc = g.nl * g.cells_per_layer();  // the owned cells
@@ -120,7 +127,7 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
       order[b] = v;
     }
   }
-  permute_owned(p, order.data(), 0, n, scratch);
+  permute_owned(p, order.data(), 0, n, scratch, accel_live);
 }
 
 void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, NeighborLists& nl) {
@@ -322,7 +329,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
 
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
-                      std::vector<double>& scratch) {
+                      std::vector<double>& scratch, bool accel_live) {
   const std::size_t n = p.nlocal, m = e - b;
   for (int k = 0; k <= nkeys; ++k) starts[k] = 0;
   for (std::size_t i = b; i < e; ++i) ++starts[key[i] + 1];
@@ -381,7 +388,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   }
   nl.offset.swap(o2);
   std::vector<std::uint32_t>().swap(o2);
-  permute_owned(p, order.data(), b, m, scratch);
+  permute_owned(p, order.data(), b, m, scratch, accel_live);
 }
 
 }  // namespace granular

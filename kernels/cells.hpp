@@ -54,8 +54,11 @@ struct NeighborLists {
 };
 
 // Sorts the owned particles [0, nlocal) by (cell, id), permuting id, x, v, a. scratch is reused.
+// accel_live = false: the accelerations are dead (about to be recomputed): a is left unpermuted and its storage
+// serves as the scratch (scratch is not touched), which saves 8 bytes per particle at the rebuild's peak and the
+// permutation of D arrays. a then holds garbage for the caller to overwrite.
 void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32_t>& scratch_order,
-                        std::vector<double>& scratch);
+                        std::vector<double>& scratch, bool accel_live = true);
 
 // Fills cell_start for owned (layers 1..nl, already sorted) and ghosts: ghosts [nlocal, nlocal + n_left) are
 // layer 0, the rest layer nl + 1, each already in cell order (their senders sorted them the same way).
@@ -72,9 +75,9 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
 // first touch something), so the send ranges keep their order and the particles that need per-step work are one
 // dense run per thread.
 // Storage order changes no result: the lists stay sorted by id. cell_start goes stale.
-// scratch_order: 2 (e - b) indices (the engine passes the cell sort's, free by then).
+// scratch_order: 2 (e - b) indices (the engine passes the cell sort's, free by then). accel_live as for the sort.
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& scratch_order,
-                      std::vector<double>& scratch);
+                      std::vector<double>& scratch, bool accel_live = true);
 
 }  // namespace granular

@@ -293,6 +293,53 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
   }
 }
 
+// With the accelerations dead (every rebuild inside the run), the sort and the partition leave a unpermuted and use
+// its storage as their scratch: the ids, positions, velocities and lists come out bit for bit as with a live, and the
+// caller's scratch array is never allocated.
+TEST(Neighbors, DeadAccelerationsServeAsScratch) {
+  for (int dim : {3, 2}) {
+    const double L = dim == 3 ? 40.0 : 60.0, rl = 2.6;
+    ListState live = make_list_state(dim, L, rl, dim == 3 ? 400 : 300, 11), dead = live;
+    const std::size_t b = live.n_first, e = live.n - live.n_last;
+    std::vector<std::uint16_t> key(live.n);
+    for (std::size_t i = 0; i < live.n; ++i)
+      key[i] = static_cast<std::uint16_t>((live.nl.offset[i + 1] - live.nl.offset[i]) % 3);
+    std::size_t s_live[4], s_dead[4];
+    std::vector<std::uint32_t> o_live, o_dead;
+    std::vector<double> sc_live, sc_dead;
+    partition_by_key(live.p, live.nl, b, e, key.data(), 3, s_live, o_live, sc_live, true);
+    partition_by_key(dead.p, dead.nl, b, e, key.data(), 3, s_dead, o_dead, sc_dead, false);
+    EXPECT_TRUE(sc_dead.empty());
+    EXPECT_FALSE(sc_live.empty());
+    EXPECT_TRUE(std::equal(s_live, s_live + 4, s_dead));
+    auto same = [&](const ListState& x, const ListState& y) {
+      for (std::size_t i = 0; i < x.n; ++i) {
+        if (x.p.id[i] != y.p.id[i]) return false;
+        for (int k = 0; k < dim; ++k)
+          if (std::memcmp(&x.p.x[k][i], &y.p.x[k][i], 8) != 0 || std::memcmp(&x.p.v[k][i], &y.p.v[k][i], 8) != 0)
+            return false;
+      }
+      return x.nl.offset == y.nl.offset && x.nl.index == y.nl.index;
+    };
+    EXPECT_TRUE(same(live, dead)) << "partition, dim " << dim;
+    // the cell sort of a shuffled copy
+    for (auto* t : {&live, &dead})
+      for (std::size_t i = 0; i + 1 < t->n; i += 2) {
+        std::swap(t->p.id[i], t->p.id[i + 1]);
+        for (int k = 0; k < dim; ++k) {
+          std::swap(t->p.x[k][i], t->p.x[k][i + 1]);
+          std::swap(t->p.v[k][i], t->p.v[k][i + 1]);
+        }
+      }
+    sc_live.clear();
+    sc_dead.clear();
+    sort_owned_by_cell(live.p, live.g, o_live, sc_live, true);
+    sort_owned_by_cell(dead.p, dead.g, o_dead, sc_dead, false);
+    EXPECT_TRUE(sc_dead.empty());
+    EXPECT_TRUE(same(live, dead)) << "sort, dim " << dim;
+  }
+}
+
 // Catching up the particles with no neighbours (drift_idle, n drifts at once) is bit for bit what n steps of the
 // integrator do to them (a = 0), wraps across the periodic boundary included.
 TEST(Integrator, IdleDriftEqualsSteppedDrift) {

@@ -369,7 +369,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
   }
   {
     Scoped s(tm_, kNeighbor);
-    sort_owned_by_cell(p_, slab_.grid(), sort_order_, sort_scratch_, accel_live);
+    sort_owned_by_cell(p_, slab_.grid(), sort_order_, sort_scratch_, accel_live, &nl_.cell_start);
     // and the sort's scratch (if a was live) goes before the lists are built: the partition allocates it again once
     // it has let the old copy of the lists go (with glibc keeping freed memory, from the heap: no page faults)
     std::vector<double>().swap(sort_scratch_);
@@ -381,7 +381,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
   std::vector<std::uint32_t> lo, ls(kWakeBuckets + 2), ro, rs(kWakeBuckets + 2);  // the refresh order (below)
   {
     Scoped s(tm_, kNeighbor);
-    index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_);
+    index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_, true);
     build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
     std::vector<std::uint32_t>().swap(nl_.cell_start);  // the partition below reorders the particles: not needed
     moved_bound_ = 0;

@@ -59,34 +59,60 @@ int CellGrid::cell_yz(double y, double z) const {
 
 namespace {
 // Particle b + q takes the id, x, v (and a, when accel_live) of particle order[q], q < m (order: indices into the
-// particles), through one scratch array of m doubles (the ids as bit copies): `scratch`, or a[0]'s storage when the
-// accelerations are dead (it holds at least nlocal + nghost + 8 doubles).
+// particles); the others keep theirs. With a live, each array goes through one scratch array of m doubles (the ids
+// as bit copies) and back. With a dead, x and v are each gathered straight into a[0]'s storage (the untouched
+// [0, b) and [b + m, total) copied along), which then trades places with the array: one pass per array instead of
+// two, and no scratch; the ids still go through a[0] and back (it holds at least nlocal + nghost + 8 doubles).
 template <class Ord>
 void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m, std::vector<double>& scratch,
                    bool accel_live) {
+  const std::size_t total = p.total();
   double* sc;
   if (accel_live) {
     scratch.resize(std::max(scratch.size(), m));
     sc = scratch.data();
+    auto permute = [&](double* arr) {
+#pragma omp parallel
+      {
+#pragma omp for schedule(static)
+        for (std::size_t q = 0; q < m; ++q) sc[q] = arr[order[q]];
+#pragma omp for schedule(static)
+        for (std::size_t q = 0; q < m; ++q) arr[b + q] = sc[q];
+      }
+    };
+    for (int k = 0; k < p.dim; ++k) {
+      permute(p.x[k].data());
+      permute(p.v[k].data());
+      permute(p.a[k].data());
+    }
   } else {
+    std::vector<double>& spare = p.a[0];
+    for (int k = 0; k < p.dim; ++k)
+      for (std::vector<double>* arr : {&p.x[k], &p.v[k]}) {
+        const double* src = arr->data();
+        double* dst = spare.data();
+#pragma omp parallel
+        {
+#pragma omp for schedule(static) nowait
+          for (std::size_t q = 0; q < m; ++q) dst[b + q] = src[order[q]];
+#pragma omp single nowait
+          {
+            std::copy(src, src + b, dst);
+            std::copy(src + b + m, src + total, dst + b + m);
+          }
+        }
+        arr->swap(spare);
+      }
     sc = p.a[0].data();
   }
-  auto permute = [&](double* arr) {
-#pragma omp parallel for schedule(static)
-    for (std::size_t q = 0; q < m; ++q) sc[q] = arr[order[q]];
-#pragma omp parallel for schedule(static)
-    for (std::size_t q = 0; q < m; ++q) arr[b + q] = sc[q];
-  };
-  for (int k = 0; k < p.dim; ++k) {
-    permute(p.x[k].data());
-    permute(p.v[k].data());
-    if (accel_live) permute(p.a[k].data());
-  }
   std::uint64_t* ids = p.id.data();
-#pragma omp parallel for schedule(static)
-  for (std::size_t q = 0; q < m; ++q) std::memcpy(&sc[q], &ids[order[q]], sizeof(double));
-#pragma omp parallel for schedule(static)
-  for (std::size_t q = 0; q < m; ++q) std::memcpy(&ids[b + q], &sc[q], sizeof(double));
+#pragma omp parallel
+  {
+#pragma omp for schedule(static)
+    for (std::size_t q = 0; q < m; ++q) std::memcpy(&sc[q], &ids[order[q]], sizeof(double));
+#pragma omp for schedule(static)
+    for (std::size_t q = 0; q < m; ++q) std::memcpy(&ids[b + q], &sc[q], sizeof(double));
+  }
 }
 
 // cell of an owned particle, in storage order (owned layer 1 is slot 0)
@@ -97,7 +123,7 @@ inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
 }  // namespace
 
 void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32_t>& order,
-                        std::vector<double>& scratch, bool accel_live) {
+                        std::vector<double>& scratch, bool accel_live, std::vector<std::uint32_t>* cell_start) {
   // Counting sort by cell, then by id inside each cell (cells hold a handful of particles: insertion sort).
   const std::size_t n = p.nlocal;
   const int nc = g.nl * g.cells_per_layer();  // the owned cells
@@ -105,7 +131,10 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   // ends; the scatter (backwards, so each cell keeps index order) moves it down to where c begins. The particles'
   // cells (the divisions, on the threads) go into the second half of order, which the wake partition sizes to 2 n
   // anyway: no extra memory at the peak.
-  std::vector<std::uint32_t> end(static_cast<std::size_t>(nc), 0);
+  std::vector<std::uint32_t> own_end;
+  if (cell_start) cell_start->assign(static_cast<std::size_t>(g.ncells()) + 1, 0);
+  else own_end.assign(static_cast<std::size_t>(nc), 0);
+  std::uint32_t* end = cell_start ? cell_start->data() : own_end.data();
   order.resize(std::max(order.size(), 2 * n));
   std::uint32_t* cell = order.data() + n;
 #pragma omp parallel for schedule(static)
@@ -113,7 +142,8 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];
   for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
   for (std::size_t i = n; i-- > 0;) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
-  // now end[c] is where cell c begins
+  // now end[c] is where cell c begins (the owned part of index_cells' cell_start, when asked for)
+  if (cell_start) end[nc] = static_cast<std::uint32_t>(n);
 #pragma omp parallel for schedule(static)
   for (int c = 0; c < nc; ++c) {
     const std::size_t b0 = end[c], e0 = c + 1 < nc ? end[c + 1] : n;
@@ -130,26 +160,32 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   permute_owned(p, order.data(), 0, n, scratch, accel_live);
 }
 
-void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, NeighborLists& nl) {
-  const int nc = g.ncells(), cpl = g.cells_per_layer();
+void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, NeighborLists& nl, bool owned_known) {
+  const int nc = g.ncells(), cpl = g.cells_per_layer(), owned = g.nl * cpl;
   // Cells are numbered in storage order (CellGrid::slot): owned layers 1..nl, then ghost layer 0, then ghost layer
   // nl + 1, so one prefix sum of the counts gives every cell's start and cell c ends where c + 1 starts.
   std::vector<std::uint32_t>& start = nl.cell_start;
-  start.assign(nc + 1, 0);
-  for (std::size_t i = 0; i < p.nlocal; ++i) ++start[owned_cell(p, g, i) + 1];
+  int from = 0;  // the prefix sum starts here
+  if (owned_known) {  // the sort left the owned starts and start[owned] = nlocal: count the ghosts only
+    std::fill(start.begin() + owned + 1, start.end(), 0u);
+    from = owned;
+  } else {
+    start.assign(nc + 1, 0);
+    for (std::size_t i = 0; i < p.nlocal; ++i) ++start[owned_cell(p, g, i) + 1];
+  }
   const std::size_t ng = p.nghost;
   for (std::size_t j = 0; j < ng; ++j) {
     const std::size_t i = p.nlocal + j;
     const int slot = g.slot(j < n_left ? 0 : g.nl + 1);
     ++start[slot * cpl + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0) + 1];
   }
-  for (int c = 0; c < nc; ++c) start[c + 1] += start[c];
+  for (int c = from; c < nc; ++c) start[c + 1] += start[c];
 }
 
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl) {
   // Cell-centric: the (up to) 27 neighbour cells are found once per owned cell, with wrap-around by a compare
-  // instead of an integer modulo, then every particle of the cell scans them. Two passes (count, fill) so the lists
-  // land in one array without per-thread buffers.
+  // instead of an integer modulo, then every particle of the cell scans them. One pass: each thread appends its
+  // lists to a buffer of its own, copied into the one array at the end.
   const int cpl = g.cells_per_layer(), ny = g.nc[1], nz = g.nc[2];
   const std::size_t n = p.nlocal;
   const double rl2 = rlist * rlist;
@@ -279,11 +315,15 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   // local cells [0, nl cpl) (slots 0..nl-1).
   const int c_begin = 0, c_end = owned_cells;
   std::vector<std::vector<std::uint32_t>>& bufs = nl.thread_buffers;
+  std::vector<std::pair<std::size_t, std::size_t>> range;  // the particles whose lists are in bufs[t]
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
 #pragma omp single
-    bufs.resize(nt);
+    {
+      bufs.resize(nt);
+      range.resize(nt);
+    }
     // this thread's cells: those whose first particle index falls in its share of [0, n)
     const std::size_t lo = n * t / nt, hi = n * (t + 1) / nt;
     auto first_cell_at = [&](std::size_t idx) {
@@ -296,6 +336,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       return l;
     };
     const int cb = t == 0 ? c_begin : first_cell_at(lo), ce = t == nt - 1 ? c_end : first_cell_at(hi);
+    range[t] = {cs[cb], cs[ce]};
     std::vector<std::uint32_t>& out = bufs[t];
     std::size_t len = 0;
     // first guess of the size: the previous lists' share and 10% (the buffer grows by doubling if it is too small)
@@ -315,13 +356,15 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     }
     out.resize(len);
   }
-  for (std::size_t i = 0; i < n; ++i) nl.offset[i + 1] += nl.offset[i];
-  nl.index.resize(nl.offset[n]);
   std::vector<std::size_t> at(bufs.size() + 1, 0);
   for (std::size_t t = 0; t < bufs.size(); ++t) at[t + 1] = at[t] + bufs[t].size();
-  // each buffer lands at its offset (thread t's cells come after thread t - 1's), copied on the threads
+  nl.index.resize(at.back());
+  // each buffer lands at its offset (thread t's cells come after thread t - 1's), copied on the threads, and its
+  // particles' lengths become offsets (a prefix sum from at[t], on the same thread)
 #pragma omp parallel for schedule(static, 1)
   for (std::size_t t = 0; t < bufs.size(); ++t) {
+    std::uint32_t run = static_cast<std::uint32_t>(at[t]);
+    for (std::size_t i = range[t].first; i < range[t].second; ++i) nl.offset[i + 1] = run += nl.offset[i + 1];
     std::copy(bufs[t].begin(), bufs[t].end(), nl.index.begin() + static_cast<std::ptrdiff_t>(at[t]));
     std::vector<std::uint32_t>().swap(bufs[t]);  // copied: not kept as a second copy of the lists
   }
@@ -331,30 +374,78 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
                       std::vector<double>& scratch, bool accel_live) {
   const std::size_t n = p.nlocal, m = e - b;
-  for (int k = 0; k <= nkeys; ++k) starts[k] = 0;
-  for (std::size_t i = b; i < e; ++i) ++starts[key[i] + 1];
-  starts[0] = b;
-  for (int k = 0; k < nkeys; ++k) starts[k + 1] += starts[k];
+  // A stable counting sort on the threads: [b, e) in C chunks (fixed, so the two passes below agree whichever thread
+  // runs which chunk), counted per chunk; chunk c's particles of key k land after those of the earlier chunks.
+  const std::size_t C = static_cast<std::size_t>(std::max(1, omp_get_max_threads()));
+  const std::size_t K = static_cast<std::size_t>(nkeys);
+  std::vector<std::size_t> pos(C * K, 0);  // counts per (chunk, key), then where each chunk's group begins
+  auto chunk = [&](std::size_t c) { return std::pair{b + m * c / C, b + m * (c + 1) / C}; };
   bool sorted = true;
-  for (std::size_t i = b + 1; i < e && sorted; ++i) sorted = key[i - 1] <= key[i];
+#pragma omp parallel for schedule(static) reduction(&& : sorted)
+  for (std::size_t c = 0; c < C; ++c) {
+    const auto [lo, hi] = chunk(c);
+    std::size_t* cnt = pos.data() + c * K;
+    for (std::size_t i = lo; i < hi; ++i) {
+      ++cnt[key[i]];
+      if (i > b && key[i - 1] > key[i]) sorted = false;
+    }
+  }
+  starts[0] = b;
+  for (std::size_t k = 0; k < K; ++k) {
+    std::size_t at = starts[k];
+    for (std::size_t c = 0; c < C; ++c) {
+      const std::size_t here = pos[c * K + k];
+      pos[c * K + k] = at - b;
+      at += here;
+    }
+    starts[k + 1] = at;
+  }
   if (sorted) return;  // nothing moves
   order.resize(std::max(order.size(), 2 * m));  // [0, m): new position - b -> old index
   std::uint32_t* where = order.data() + m;  // old index - b -> new index
-  {
-    std::vector<std::size_t> fill(static_cast<std::size_t>(nkeys));
-    for (int k = 0; k < nkeys; ++k) fill[k] = starts[k] - b;
-    for (std::size_t i = b; i < e; ++i) order[fill[key[i]]++] = static_cast<std::uint32_t>(i);
-  }
-  for (std::size_t q = 0; q < m; ++q) where[order[q] - b] = static_cast<std::uint32_t>(b + q);
-  // lists in the new order, their entries renumbered
+  std::uint32_t* ord = order.data();
+  // the lists in the new order, their entries renumbered: new offsets o2 by a prefix sum over the same chunks
   const std::uint32_t* off = nl.offset.data();
-  auto old_of = [&](std::size_t i) -> std::size_t { return i >= b && i < e ? order[i - b] : i; };  // new -> old
+  auto old_of = [&](std::size_t i) -> std::size_t { return i >= b && i < e ? ord[i - b] : i; };  // new -> old
   std::vector<std::uint32_t>& o2 = nl.offset_scratch;
   o2.resize(n + 1);
   o2[0] = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    const std::size_t old = old_of(i);
-    o2[i + 1] = o2[i] + (off[old + 1] - off[old]);
+  std::vector<std::uint32_t> part(C + 1, 0);  // entries in each chunk of [0, n), then the chunk's first offset
+  auto nchunk = [&](std::size_t c) { return std::pair{n * c / C, n * (c + 1) / C}; };
+#pragma omp parallel
+  {
+#pragma omp for schedule(static)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = chunk(c);
+      std::size_t* fill = pos.data() + c * K;
+      for (std::size_t i = lo; i < hi; ++i) ord[fill[key[i]]++] = static_cast<std::uint32_t>(i);
+    }
+#pragma omp for schedule(static)
+    for (std::size_t q = 0; q < m; ++q) where[ord[q] - b] = static_cast<std::uint32_t>(b + q);
+    if (C > 1) {  // (one chunk needs no chunk sums: part[0] = 0 is its start)
+#pragma omp for schedule(static)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = nchunk(c);
+      std::uint32_t sum = 0;
+      for (std::size_t i = lo; i < hi; ++i) {
+        const std::size_t old = old_of(i);
+        sum += off[old + 1] - off[old];
+      }
+      part[c + 1] = sum;
+    }
+#pragma omp single
+    for (std::size_t c = 0; c < C; ++c) part[c + 1] += part[c];
+    }
+#pragma omp for schedule(static)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = nchunk(c);
+      std::uint32_t at = part[c];
+      for (std::size_t i = lo; i < hi; ++i) {
+        const std::size_t old = old_of(i);
+        at += off[old + 1] - off[old];
+        o2[i + 1] = at;
+      }
+    }
   }
   // The entries first, then the gaps (which follow their entries), each old array freed as soon as it is copied:
   // at most one array of the lists exists twice (peak memory), for one more pass over the offsets.

@@ -183,7 +183,7 @@ ListState make_list_state(int dim, double L, double rl, std::size_t n, std::uint
   }
   std::vector<std::uint32_t> order;
   std::vector<double> scratch;
-  sort_owned_by_cell(p, s.g, order, scratch);
+  sort_owned_by_cell(p, s.g, order, scratch, true, &s.nl.cell_start);  // the owned cell starts, from the sort
   std::vector<std::size_t> left, right;
   for (std::size_t i = 0; i < n; ++i) {
     if (s.g.global_layer(p.x[0][i]) == s.g.nc[0] - 1) left.push_back(i);
@@ -202,7 +202,12 @@ ListState make_list_state(int dim, double L, double rl, std::size_t n, std::uint
       ++at;
     }
   p.nghost = at - n;
-  index_cells(p, s.g, left.size(), s.nl);
+  // the sort's owned starts completed with the ghosts equal a count from scratch
+  NeighborLists fresh;
+  index_cells(p, s.g, left.size(), fresh);
+  index_cells(p, s.g, left.size(), s.nl, true);
+  EXPECT_EQ(s.nl.cell_start, fresh.cell_start);
+  EXPECT_EQ(s.nl.cell_start.back(), p.total());
   build_neighbor_lists(p, s.g, rl, s.nl);
   return s;
 }

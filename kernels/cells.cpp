@@ -4,6 +4,7 @@
 #include <cstring>
 #include <cmath>
 #include <numeric>
+#include <type_traits>
 #include <omp.h>
 #if defined(__AVX512F__)
 #include <immintrin.h>
@@ -204,8 +205,14 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   // The stencil as index ranges: inside a layer the cells (cy, cz - 1..cz + 1) are consecutive in storage, so a
   // stencil row is one range (two at the z wrap): 9 ranges instead of 27 cells, and far fewer mispredicted
   // branches on the empty cells of a dilute gas.
-  auto stencil = [&](int c, std::size_t* rb, std::size_t* re) {
+  // A cell whose stencil crosses no periodic boundary (in x: its global layer is not the first or last; in y, z:
+  // it is not in the first or last row) has all its candidates within two cell widths, and with at least 5 cells
+  // per side two widths are less than L / 2: min_image is the identity there, and is skipped (the same bits).
+  const bool wide = g.nc[0] >= 5 && g.nc[1] >= 5 && (D == 2 || g.nc[2] >= 5);
+  auto stencil = [&](int c, std::size_t* rb, std::size_t* re, bool& wraps) {
     const int lx = c / cpl + 1, cy = (c % cpl) / nz, cz = c % nz;  // c: an owned cell
+    const int gx = g.cx0 + lx - 1;
+    wraps = !wide || gx == 0 || gx == g.nc[0] - 1 || cy == 0 || cy == ny - 1 || (zr == 1 && (cz == 0 || cz == nz - 1));
     int m = 0;
     for (int dx = -1; dx <= 1; ++dx)
       for (int dy = -1; dy <= 1; ++dy) {
@@ -237,7 +244,8 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     const std::size_t b0 = cs[c], e0 = cs[c + 1];
     if (b0 == e0) return;  // a dilute gas leaves most cells empty
     std::size_t rb[18], re[18];
-    const int m = stencil(c, rb, re);
+    [[maybe_unused]] bool wraps = true;
+    const int m = stencil(c, rb, re, wraps);
     std::size_t cand = 0, len = len_io;  // len in a register: the vector stores below may alias any memory
     for (int q = 0; q < m; ++q) cand += re[q] - rb[q];
     // room for every candidate of every particle of the cell, plus a vector's width of slack for full stores
@@ -247,21 +255,27 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     // absorbs the unused lanes): a stencil range holds one or two particles in a dilute gas, and this loop has no
     // data-dependent branch for the common range of at most 8. Same operations in the same order as the scalar
     // loop below (min_image, then d0 d0 + d1 d1 (+ d2 d2)), hence the same lists.
-    {
+    // W: the stencil wraps (min_image needed); D3: three dimensions. Both known at compile time in the loop.
+    auto scan_simd = [&](auto wrap_c, auto d3_c) {
+      constexpr bool W = decltype(wrap_c)::value, D3 = decltype(d3_c)::value;
       const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
                     rl2v = _mm512_set1_pd(rl2);
       const __m256i iota = _mm256_set_epi32(7, 6, 5, 4, 3, 2, 1, 0);
-      auto mi = [&](__m512d d) {
-        d = _mm512_mask_sub_pd(d, _mm512_cmp_pd_mask(d, hv, _CMP_GT_OQ), d, Lv);
-        return _mm512_mask_add_pd(d, _mm512_cmp_pd_mask(d, nhv, _CMP_LT_OQ), d, Lv);
+      auto dif = [&](__m512d a, __m512d b) {  // min_image(a - b), or a - b where that is the same
+        __m512d d = _mm512_sub_pd(a, b);
+        if constexpr (W) {
+          d = _mm512_mask_sub_pd(d, _mm512_cmp_pd_mask(d, hv, _CMP_GT_OQ), d, Lv);
+          d = _mm512_mask_add_pd(d, _mm512_cmp_pd_mask(d, nhv, _CMP_LT_OQ), d, Lv);
+        }
+        return d;
       };
       const double* X0 = p.x[0].data();
       const double* X1 = p.x[1].data();
-      const double* X2 = D == 3 ? p.x[2].data() : nullptr;
+      const double* X2 = D3 ? p.x[2].data() : nullptr;
       std::uint32_t* o = out.data();
       for (std::size_t i = b0; i < e0; ++i) {
         const __m512d xi0 = _mm512_set1_pd(X0[i]), xi1 = _mm512_set1_pd(X1[i]),
-                      xi2 = _mm512_set1_pd(D == 3 ? X2[i] : 0.0);
+                      xi2 = _mm512_set1_pd(D3 ? X2[i] : 0.0);
         const __m256i iv = _mm256_set1_epi32(static_cast<int>(i));
         const std::size_t start = len;
         for (int q = 0; q < m; ++q) {
@@ -270,11 +284,11 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
             const std::size_t left = re[q] - j0;
             const std::size_t cnt = left < 8 ? left : 8;
             const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
-            const __m512d d0 = mi(_mm512_sub_pd(xi0, _mm512_maskz_loadu_pd(lanes, X0 + j0)));
-            const __m512d d1 = mi(_mm512_sub_pd(xi1, _mm512_maskz_loadu_pd(lanes, X1 + j0)));
+            const __m512d d0 = dif(xi0, _mm512_maskz_loadu_pd(lanes, X0 + j0));
+            const __m512d d1 = dif(xi1, _mm512_maskz_loadu_pd(lanes, X1 + j0));
             __m512d r2 = _mm512_add_pd(_mm512_mul_pd(d0, d0), _mm512_mul_pd(d1, d1));
-            if (D == 3) {
-              const __m512d d2 = mi(_mm512_sub_pd(xi2, _mm512_maskz_loadu_pd(lanes, X2 + j0)));
+            if constexpr (D3) {
+              const __m512d d2 = dif(xi2, _mm512_maskz_loadu_pd(lanes, X2 + j0));
               r2 = _mm512_add_pd(r2, _mm512_mul_pd(d2, d2));
             }
             const __m256i jv = _mm256_add_epi32(_mm256_set1_epi32(static_cast<int>(j0)), iota);
@@ -287,6 +301,12 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
         }
         counts[i] = static_cast<std::uint32_t>(len - start);
       }
+    };
+    {
+      using T = std::true_type;
+      using F = std::false_type;
+      if (D == 3) wraps ? scan_simd(T{}, T{}) : scan_simd(F{}, T{});
+      else wraps ? scan_simd(T{}, F{}) : scan_simd(F{}, F{});
       len_io = len;
       return;
     }

@@ -119,6 +119,7 @@ class Engine {
     MPI_Comm_size(comm_, &size_);
     threads_ = omp_get_max_threads();
     in_start_.assign(static_cast<std::size_t>(threads_) * (kWakeBuckets + 1) + 1, 0);
+    bnd_start_.assign(static_cast<std::size_t>(threads_) * (kWakeBuckets + 1) + 1, 0);
     thread_stats_.resize(static_cast<std::size_t>(threads_));
     p_.dim = sc_.dim;
     with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
@@ -183,14 +184,21 @@ class Engine {
   // straight line, caught up by catch_up() when positions are needed or when they wake (see kWakeBuckets). The
   // interior particles (in no send range, [in_b_, in_e_)) are cut at the rebuild into one segment of consecutive
   // cells per thread, and each segment is sorted by wake bucket, so the awake ones of segment s are the dense run
-  // [ist(s, 0), ist(s, wake_)); the boundary ones are the list bnd_, sorted by bucket. Thread s works on segment s
+  // [ist(s, 0), ist(s, wake_)); the boundary ones are the lists of group s of bnd_ (below), sorted by bucket. Thread
+  // s works on segment s and boundary group s
   // in every per-step phase (kick-drift, force, kick), so a particle and most of its neighbours stay in one core's
   // cache from step to step: with one run for all threads, sorted by bucket only, every thread's particles were
   // spread over the whole box and each step moved their neighbours' lines between cores (threads then ran the force
   // loop at half the speed of ranks).
   std::size_t in_b_ = 0, in_e_ = 0;
   std::vector<std::size_t> in_start_;  // ist(s, k) = in_start_[s (K + 1) + k]; ist(s, K + 1) = ist(s + 1, 0)
-  std::array<std::size_t, kWakeBuckets + 2> bnd_start_{};
+  // The boundary particles (those in a send range, [0, in_b_) and [in_e_, n), not permuted) in threads_ groups of
+  // consecutive indices, each group sorted by bucket: group g's awake ones are bnd_[bst(g, 0), bst(g, wake_)), and
+  // thread t works on the groups of its share. A split by position in one bucket-sorted list instead had both
+  // threads writing x, v and a of neighbouring indices, the same cache lines, every step (false sharing: with
+  // threads the kick-drift of a clustered state ran at half the speed of ranks).
+  std::vector<std::size_t> bnd_start_;  // bst(g, k) = bnd_start_[g (K + 1) + k]
+  std::size_t bst(int g, int k) const { return bnd_start_[static_cast<std::size_t>(g) * (kWakeBuckets + 1) + k]; }
   std::size_t ist(int seg, int k) const { return in_start_[static_cast<std::size_t>(seg) * (kWakeBuckets + 1) + k]; }
   std::vector<std::uint32_t> bnd_;
   int wake_ = 0;                // buckets [0, wake_) are awake
@@ -200,8 +208,8 @@ class Engine {
   bool idle_finite_ = true;
   double active_count_ = 0, owned_count_ = 0;  // sums over steps of awake and owned particles (report.json)
   std::size_t awake() const {
-    std::size_t n = bnd_start_[wake_];
-    for (int seg = 0; seg < threads_; ++seg) n += ist(seg, wake_) - ist(seg, 0);
+    std::size_t n = 0;
+    for (int seg = 0; seg < threads_; ++seg) n += ist(seg, wake_) - ist(seg, 0) + bst(seg, wake_) - bst(seg, 0);
     return n;
   }
   // position in bnd_ -> particle index, for the kernels' Idx parameter
@@ -210,16 +218,9 @@ class Engine {
     return [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
   }
   void wake(std::int64_t step);
-  void split_boundary();
-  // The awake boundary list positions [bnd_split_[t], bnd_split_[t + 1]) go to thread t, balanced by 1 + list
-  // entries per particle.
-  std::vector<std::size_t> bnd_split_;
-  // the segments and the boundary part of thread t of a team of nt (nt <= threads_: a smaller team merges
+  // the segments and the boundary groups of thread t of a team of nt (nt <= threads_: a smaller team merges
   // neighbouring parts)
   std::pair<int, int> segs(int t, int nt) const { return {threads_ * t / nt, threads_ * (t + 1) / nt}; }
-  std::pair<std::size_t, std::size_t> bnd_part(int t, int nt) const {
-    return {bnd_split_[static_cast<std::size_t>(threads_) * t / nt], bnd_split_[static_cast<std::size_t>(threads_) * (t + 1) / nt]};
-  }
 
   std::vector<std::uint32_t> sort_order_;  // the cell sort's order, then the wake partition's
   std::vector<double> sort_scratch_;
@@ -285,13 +286,13 @@ void Engine::init_lattice() {
   }
 }
 
-// Drifts the sleeping particles of buckets [k0, k1) from idle_step_ to step (each segment's part of those buckets,
-// on its thread, and the boundary list part, split over the threads).
+// Drifts the sleeping particles of buckets [k0, k1) from idle_step_ to step (each segment's and boundary group's
+// part of those buckets, on its thread).
 void Engine::drift_buckets(int k0, int k1, std::int64_t step) {
   const std::int64_t steps = step - idle_step_;
   if (steps <= 0) return;
-  std::size_t count = bnd_start_[k1] - bnd_start_[k0];
-  for (int seg = 0; seg < threads_; ++seg) count += ist(seg, k1) - ist(seg, k0);
+  std::size_t count = 0;
+  for (int seg = 0; seg < threads_; ++seg) count += ist(seg, k1) - ist(seg, k0) + bst(seg, k1) - bst(seg, k0);
   if (count == 0) return;
   Scoped s(tm_, kIntegrate);
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
@@ -299,18 +300,19 @@ void Engine::drift_buckets(int k0, int k1, std::int64_t step) {
   const auto bnd = bnd_at();
   const double dt = sc_.dt, L = sc_.L;
   const int D = sc_.dim;
-  const std::size_t bb = bnd_start_[k0], nb = bnd_start_[k1] - bb;
 #pragma omp parallel if (count > 2048)
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const std::size_t b0 = bb + nb * t / nt, b1 = bb + nb * (t + 1) / nt;
     const auto [s0, s1] = segs(t, nt);
     for (int seg = s0; seg < s1; ++seg) {
-      if (D == 3) drift_idle<3>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, dt, L);
-      else drift_idle<2>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, dt, L);
+      if (D == 3) {
+        drift_idle<3>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, dt, L);
+        drift_idle<3>(x, v, bnd, bst(seg, k0), bst(seg, k1), steps, dt, L);
+      } else {
+        drift_idle<2>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, dt, L);
+        drift_idle<2>(x, v, bnd, bst(seg, k0), bst(seg, k1), steps, dt, L);
+      }
     }
-    if (D == 3) drift_idle<3>(x, v, bnd, b0, b1, steps, dt, L);
-    else drift_idle<2>(x, v, bnd, b0, b1, steps, dt, L);
   }
 }
 
@@ -326,15 +328,6 @@ void Engine::wake(std::int64_t step) {
   if (k == wake_) return;
   drift_buckets(wake_, k, step);
   wake_ = k;
-  split_boundary();
-}
-
-// The threads' parts of the awake boundary list (bnd_split_), balanced by 1 + list entries per particle.
-void Engine::split_boundary() {
-  const std::uint32_t* off = nl_.offset.data();
-  bnd_split_ = weighted_cuts(
-      bnd_start_[wake_], [&](std::size_t q) { return std::uint64_t{1} + off[bnd_[q] + 1] - off[bnd_[q]]; },
-      static_cast<std::size_t>(threads_));
 }
 
 void Engine::rebuild(std::int64_t step, bool accel_live) {
@@ -442,7 +435,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     partition_by_key(p_, nl_, in_b_, in_e_, wake_key.data(), threads_ * (kWakeBuckets + 1), in_start_.data(),
                      sort_order_, sort_scratch_, accel_live);
     std::vector<double>().swap(sort_scratch_);
-    // The boundary particles (not permuted: wake_key still holds their keys) by bucket, as the list bnd_; and each
+    // The boundary particles (not permuted: wake_key still holds their keys) by (group, bucket), as bnd_; and each
     // send range's particles by bucket, as positions in the range, for the ghost refresh of the awake buckets only.
     // by_bucket: a counting sort of the indices of [b0, e0) and [b1, e1), minus base, by wake key.
     auto by_bucket = [&](std::size_t b0, std::size_t e0, std::size_t b1, std::size_t e1, std::size_t base,
@@ -458,9 +451,20 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
         for (std::size_t i = b; i < e; ++i) ord[fill[wake_key[i]]++] = static_cast<std::uint32_t>(i - base);
     };
     {
-      std::array<std::uint32_t, kWakeBuckets + 2> st;
-      by_bucket(0, in_b_, in_e_, n, 0, bnd_, st.data());
-      std::copy(st.begin(), st.end(), bnd_start_.begin());
+      // key (group, bucket): the boundary indices in order, [0, in_b_) then [in_e_, n), cut into threads_ groups of
+      // equal count
+      const std::size_t nb = in_b_ + (n - in_e_), K1 = kWakeBuckets + 1;
+      auto key = [&](std::size_t pos, std::size_t i) { return pos * threads_ / std::max<std::size_t>(nb, 1) * K1 + wake_key[i]; };
+      std::fill(bnd_start_.begin(), bnd_start_.end(), 0);
+      std::size_t pos = 0;
+      for (auto [b, e] : {std::pair{std::size_t{0}, in_b_}, std::pair{in_e_, n}})
+        for (std::size_t i = b; i < e; ++i, ++pos) ++bnd_start_[key(pos, i) + 1];
+      for (std::size_t k = 0; k + 1 < bnd_start_.size(); ++k) bnd_start_[k + 1] += bnd_start_[k];
+      bnd_.resize(nb);
+      std::vector<std::size_t> fill(bnd_start_.begin(), bnd_start_.end() - 1);
+      pos = 0;
+      for (auto [b, e] : {std::pair{std::size_t{0}, in_b_}, std::pair{in_e_, n}})
+        for (std::size_t i = b; i < e; ++i, ++pos) bnd_[fill[key(pos, i)]++] = static_cast<std::uint32_t>(i);
     }
     const std::size_t srb = std::min(slab_.send_right_begin(), n);
     by_bucket(0, std::min(slab_.send_left_end(), n), 0, 0, 0, lo, ls.data());
@@ -489,10 +493,10 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
         top = s2 > top ? s2 : top;
       };
       const auto [s0, s1] = segs(t, nt);
-      for (int seg = s0; seg < s1; ++seg)
+      for (int seg = s0; seg < s1; ++seg) {
         for (std::size_t i = ist(seg, 1); i < ist(seg, kWakeBuckets + 1); ++i) sleep(i);
-      const std::size_t bb = bnd_start_[1], nb = bnd_.size() - bb;
-      for (std::size_t q = bb + nb * t / nt; q < bb + nb * (t + 1) / nt; ++q) sleep(bnd_[q]);
+        for (std::size_t q = bst(seg, 1); q < bst(seg, kWakeBuckets + 1); ++q) sleep(bnd_[q]);
+      }
 #pragma omp critical
       {
         idle_step2_ = top > idle_step2_ ? top : idle_step2_;
@@ -500,7 +504,6 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       }
     }
     idle_step_ = step;
-    split_boundary();
     ++rebuilds_;
   }
   Scoped c(tm_, kComm);
@@ -537,8 +540,8 @@ ForceStats Engine::forces(bool refresh) {
       }
 #pragma omp barrier
     }
-    const auto [bb, be] = bnd_part(t, nt);
-    compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, bb, be, a, st, M);
+    for (int seg = s0; seg < s1; ++seg)
+      compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, bst(seg, 0), bst(seg, wake_), a, st, M);
   }
   const double total = MPI_Wtime() - t0;
   tm_.add(kComm, wait);
@@ -563,16 +566,13 @@ DriftStats Engine::integrate_first() {
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     const auto [s0, s1] = segs(t, nt);
-    const auto [bb, be] = bnd_part(t, nt);
     DriftStats mine;
     for (int seg = s0; seg < s1; ++seg) {
       const DriftStats ms = kick_drift<D, Pending>(x, v, a, ist(seg, 0), ist(seg, wake_), sc_.dt, sc_.L);
-      mine.step2 = std::max(mine.step2, ms.step2);
-      mine.finite = mine.finite && ms.finite;
+      const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, bst(seg, 0), bst(seg, wake_), sc_.dt, sc_.L);
+      mine.step2 = std::max({mine.step2, ms.step2, mb.step2});
+      mine.finite = mine.finite && ms.finite && mb.finite;
     }
-    const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, bb, be, sc_.dt, sc_.L);
-    mine.step2 = std::max(mine.step2, mb.step2);
-    mine.finite = mine.finite && mb.finite;
 #pragma omp critical
     {
       all.step2 = std::max(all.step2, mine.step2);
@@ -592,9 +592,10 @@ void Engine::integrate_second() {
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     const auto [s0, s1] = segs(t, nt);
-    const auto [bb, be] = bnd_part(t, nt);
-    for (int seg = s0; seg < s1; ++seg) kick<D>(v, a, ist(seg, 0), ist(seg, wake_), sc_.dt);
-    kick<D>(v, a, bb, be, sc_.dt, bnd);
+    for (int seg = s0; seg < s1; ++seg) {
+      kick<D>(v, a, ist(seg, 0), ist(seg, wake_), sc_.dt);
+      kick<D>(v, a, bst(seg, 0), bst(seg, wake_), sc_.dt, bnd);
+    }
   }
 }
 

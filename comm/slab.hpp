@@ -92,6 +92,7 @@ class Slab {
   std::vector<std::uint32_t> so_l_, ss_l_, so_r_, ss_r_, ro_l_, rs_l_, ro_r_, rs_r_;
   std::size_t upd_n_l_ = 0, upd_n_r_ = 0;  // ghosts received by the refresh in flight (ordered)
   bool in_flight_ = false, upd_with_v_ = false;
+  std::size_t self_level_ = 0;  // one rank: the level of the refresh end_update copies
   std::vector<double> mig_send_, mig_recv_;
   CommCounters counters_;
 };

@@ -516,6 +516,7 @@ ForceStats Engine::forces(bool refresh) {
   for (auto& c : thread_stats_) c.f = ForceStats{};
   double t_post = MPI_Wtime();
   if (refresh) slab_.begin_update(p_, with_v_, wake_);
+  const bool overlap = refresh && slab_.in_flight();  // (one rank refreshes at once: no wait, no barrier)
   const double t0 = MPI_Wtime();
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;
@@ -531,7 +532,7 @@ ForceStats Engine::forces(bool refresh) {
     const auto [s0, s1] = segs(t, nt);
     for (int seg = s0; seg < s1; ++seg)
       compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M);
-    if (refresh) {
+    if (overlap) {
 #pragma omp master
       {
         wait_start = MPI_Wtime();
@@ -546,7 +547,7 @@ ForceStats Engine::forces(bool refresh) {
   const double total = MPI_Wtime() - t0;
   tm_.add(kComm, wait);
   tm_.add(kForce, total - wait);
-  if (refresh) tm_.comm_hidden += wait_start - t0;
+  if (overlap) tm_.comm_hidden += wait_start - t0;
   ForceStats st;
   for (const auto& c : thread_stats_) st.merge(c.f);
   return st;

@@ -273,24 +273,6 @@ void Slab::begin_update(const Particles& p, bool with_v) {
 
 void Slab::end_update(Particles& p) {
   if (!in_flight_) return;
-  if (ordered_ && size_ == 1) {
-    // what I send to the left arrives as my right ghosts: left send range position so_l_[q] is right ghost
-    // ro_r_[q] (= so_l_[q]), and the other way round (the same values the messages would carry)
-    in_flight_ = false;
-    const int d = p.dim;
-    auto copy = [&](const std::vector<std::uint32_t>& so, const std::vector<std::uint32_t>& ro, std::size_t n,
-                    std::size_t src_base, std::size_t dst_base) {
-      for (std::size_t q = 0; q < n; ++q) {
-        const std::size_t i = src_base + so[q], g = dst_base + ro[q];
-        for (int k = 0; k < d; ++k) p.x[k][g] = p.x[k][i];
-        if (upd_with_v_)
-          for (int k = 0; k < d; ++k) p.v[k][g] = p.v[k][i];
-      }
-    };
-    copy(so_l_, ro_r_, ss_l_[self_level_], 0, p.nlocal + n_left_);
-    copy(so_r_, ro_l_, ss_r_[self_level_], send_right_begin_, p.nlocal);
-    return;
-  }
   check_mpi(MPI_Waitall(4, req_, MPI_STATUSES_IGNORE), "ghost update wait");
   in_flight_ = false;
   if (!ordered_) {
@@ -344,7 +326,7 @@ void Slab::set_refresh_order(std::vector<std::uint32_t> left_order, std::vector<
   ordered_ = true;
 }
 
-void Slab::begin_update(const Particles& p, bool with_v, int level) {
+void Slab::begin_update(Particles& p, bool with_v, int level) {
   if (!ordered_) {
     begin_update(p, with_v);
     return;
@@ -353,9 +335,22 @@ void Slab::begin_update(const Particles& p, bool with_v, int level) {
   const std::size_t rl = static_cast<std::size_t>(d) * (with_v ? 2 : 1);
   const auto lv = static_cast<std::size_t>(level);
   upd_with_v_ = with_v;
-  if (size_ == 1) {  // my own neighbour: end_update copies the particles into their ghosts, no messages
-    self_level_ = lv;
-    in_flight_ = true;
+  if (size_ == 1) {
+    // my own neighbour: the particles are copied into their ghosts now (no messages, nothing in flight: the
+    // caller needs no wait). What I send to the left arrives as my right ghosts: left send range position so_l_[q]
+    // is right ghost ro_r_[q] (= so_l_[q]), and the other way round (the values the messages would carry).
+    const int d = p.dim;
+    auto copy = [&](const std::vector<std::uint32_t>& so, const std::vector<std::uint32_t>& ro, std::size_t n,
+                    std::size_t src_base, std::size_t dst_base) {
+      for (std::size_t r = 0; r < n; ++r) {
+        const std::size_t i = src_base + so[r], g = dst_base + ro[r];
+        for (int k = 0; k < d; ++k) p.x[k][g] = p.x[k][i];
+        if (with_v)
+          for (int k = 0; k < d; ++k) p.v[k][g] = p.v[k][i];
+      }
+    };
+    copy(so_l_, ro_r_, ss_l_[lv], 0, p.nlocal + n_left_);
+    copy(so_r_, ro_l_, ss_r_[lv], send_right_begin_, p.nlocal);
     return;
   }
   auto gather = [&](std::vector<double>& buf, const std::vector<std::uint32_t>& so, std::size_t n, std::size_t base) {

@@ -67,10 +67,12 @@ class Slab {
   // for [send_right_begin, nlocal)) with where each level begins (starts, nlevels + 1 entries). The neighbours
   // learn the receiving side. From then until the next build_ghosts, begin_update(p, v, level) refreshes only the
   // particles of levels [0, level): the others' ghost copies keep the values they had (the engine's sleeping
-  // particles, which nobody reads closer than 2R).
+  // particles, which nobody reads closer than 2R). On one rank (its own neighbour) the refresh is a copy, done at
+  // once: nothing is in flight afterwards, and end_update has nothing to wait for.
   void set_refresh_order(std::vector<std::uint32_t> left_order, std::vector<std::uint32_t> left_starts,
                          std::vector<std::uint32_t> right_order, std::vector<std::uint32_t> right_starts);
-  void begin_update(const Particles& p, bool with_velocity, int level);
+  void begin_update(Particles& p, bool with_velocity, int level);
+  bool in_flight() const { return in_flight_; }
 
   const CommCounters& counters() const { return counters_; }
 
@@ -92,7 +94,6 @@ class Slab {
   std::vector<std::uint32_t> so_l_, ss_l_, so_r_, ss_r_, ro_l_, rs_l_, ro_r_, rs_r_;
   std::size_t upd_n_l_ = 0, upd_n_r_ = 0;  // ghosts received by the refresh in flight (ordered)
   bool in_flight_ = false, upd_with_v_ = false;
-  std::size_t self_level_ = 0;  // one rank: the level of the refresh end_update copies
   std::vector<double> mig_send_, mig_recv_;
   CommCounters counters_;
 };

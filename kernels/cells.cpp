@@ -1,9 +1,11 @@
 #include "kernels/cells.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <cstring>
 #include <cmath>
 #include <numeric>
+#include <stdexcept>
 #include <type_traits>
 #include <omp.h>
 #if defined(__AVX512F__)
@@ -184,9 +186,12 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, Neig
 }
 
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl) {
-  // Cell-centric: the (up to) 27 neighbour cells are found once per owned cell, with wrap-around by a compare
-  // instead of an integer modulo, then every particle of the cell scans them. One pass: each thread appends its
-  // lists to a buffer of its own, copied into the one array at the end.
+  // Cell-centric: the neighbour cells are found once per owned cell, with wrap-around by a compare instead of an
+  // integer modulo, then every particle of the cell scans them. Each thread appends its particles' hits to a buffer
+  // of its own. Only the half stencil is scanned, each pair found once, and the lists are assembled from the hits
+  // (both ends of an owned pair) and sorted by id: 262144 particles, one thread, -15% on the neighbour phase
+  // against the full stencil (scanned by every particle, each pair found from both sides). Needs at least 3 cells
+  // per side across the slab, which make_grid gives every box the slab accepts.
   const int cpl = g.cells_per_layer(), ny = g.nc[1], nz = g.nc[2];
   const std::size_t n = p.nlocal;
   const double rl2 = rlist * rlist;
@@ -202,50 +207,72 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   nl.offset.assign(n + 1, 0);
   std::vector<float>().swap(nl.gap);  // the old lists' gaps mean nothing now: not held through the build
   std::uint32_t* counts = nl.offset.data() + 1;
-  // The stencil as index ranges: inside a layer the cells (cy, cz - 1..cz + 1) are consecutive in storage, so a
-  // stencil row is one range (two at the z wrap): 9 ranges instead of 27 cells, and far fewer mispredicted
-  // branches on the empty cells of a dilute gas.
   // A cell whose stencil crosses no periodic boundary (in x: its global layer is not the first or last; in y, z:
   // it is not in the first or last row) has all its candidates within two cell widths, and with at least 5 cells
   // per side two widths are less than L / 2: min_image is the identity there, and is skipped (the same bits).
   const bool wide = g.nc[0] >= 5 && g.nc[1] >= 5 && (D == 2 || g.nc[2] >= 5);
-  auto stencil = [&](int c, std::size_t* rb, std::size_t* re, bool& wraps) {
-    const int lx = c / cpl + 1, cy = (c % cpl) / nz, cz = c % nz;  // c: an owned cell
+  // The stencil as index ranges: inside a layer the cells (cy, cz - 1..cz + 1) are consecutive in storage, so a
+  // stencil row is one range (two at the z wrap), and far fewer mispredicted branches on the empty cells of a
+  // dilute gas. The half stencil (each pair found once, from the cell that comes first in (dx, dy, dz) order):
+  // range 0 is the own row from the own cell on (each particle starts it after itself), then the rest of
+  // (dx 0, dy 0, dz +1) at the z wrap, (dx 0, dy +1), and the three rows of dx +1; owned layer 1 also scans the
+  // three rows of ghost layer 0 (ghosts scan nothing). Needs at least 3 cells across the slab in y (and z), so that
+  // +1 and -1 differ.
+  if (!(ny >= 3 && (zr == 0 || nz >= 3))) throw std::logic_error("build_neighbor_lists: fewer than 3 cells across the slab");
+  auto half_stencil = [&](int c, std::size_t* rb, std::size_t* re, bool& wraps) {
+    const int lx = c / cpl + 1, cy = (c % cpl) / nz, cz = c % nz;
     const int gx = g.cx0 + lx - 1;
     wraps = !wide || gx == 0 || gx == g.nc[0] - 1 || cy == 0 || cy == ny - 1 || (zr == 1 && (cz == 0 || cz == nz - 1));
     int m = 0;
-    for (int dx = -1; dx <= 1; ++dx)
-      for (int dy = -1; dy <= 1; ++dy) {
-        int ay = cy + dy;
-        ay = ay < 0 ? ay + ny : (ay >= ny ? ay - ny : ay);
-        const int row = g.slot(lx + dx) * cpl + ay * nz;
-        auto range = [&](int z0, int z1) {  // cells row + z0 .. row + z1, consecutive
-          rb[m] = cs[row + z0];
-          re[m] = cs[row + z1 + 1];
-          ++m;
-        };
-        if (zr == 0) range(0, 0);
-        else if (nz < 3) range(0, nz - 1);
-        else if (cz == 0) {
-          range(0, 1);
-          range(nz - 1, nz - 1);
-        } else if (cz == nz - 1) {
-          range(nz - 2, nz - 1);
-          range(0, 0);
-        } else {
-          range(cz - 1, cz + 1);
-        }
+    const int row0 = g.slot(lx) * cpl + cy * nz;
+    if (zr == 0 || cz == nz - 1) {
+      rb[m] = cs[c];
+      re[m] = cs[c + 1];
+      ++m;
+      if (zr == 1) {  // dz = +1 wraps to the row's first cell
+        rb[m] = cs[row0];
+        re[m] = cs[row0 + 1];
+        ++m;
       }
+    } else {
+      rb[m] = cs[c];
+      re[m] = cs[c + 2];
+      ++m;
+    }
+    auto row = [&](int dx, int dy) {
+      int ay = cy + dy;
+      ay = ay < 0 ? ay + ny : (ay >= ny ? ay - ny : ay);
+      const int r = g.slot(lx + dx) * cpl + ay * nz;
+      auto range = [&](int z0, int z1) {
+        rb[m] = cs[r + z0];
+        re[m] = cs[r + z1 + 1];
+        ++m;
+      };
+      if (zr == 0) range(0, 0);
+      else if (cz == 0) {
+        range(0, 1);
+        range(nz - 1, nz - 1);
+      } else if (cz == nz - 1) {
+        range(nz - 2, nz - 1);
+        range(0, 0);
+      } else {
+        range(cz - 1, cz + 1);
+      }
+    };
+    row(0, 1);
+    for (int dy = -1; dy <= 1; ++dy) row(1, dy);
+    if (lx == 1)
+      for (int dy = -1; dy <= 1; ++dy) row(-1, dy);
     return m;
   };
-  // Appends the list of every particle of cell c to out (at *len, growing out as needed; counts[i] = its length),
-  // candidates in stencil order.
+  // Appends the list (the half stencil's forward hits) of every particle of cell c to out (at *len, growing out as
+  // needed; counts[i] = its length), candidates in stencil order.
   auto scan_cell = [&](int c, std::vector<std::uint32_t>& out, std::size_t& len_io) {
     const std::size_t b0 = cs[c], e0 = cs[c + 1];
     if (b0 == e0) return;  // a dilute gas leaves most cells empty
     std::size_t rb[18], re[18];
     [[maybe_unused]] bool wraps = true;
-    const int m = stencil(c, rb, re, wraps);
+    const int m = half_stencil(c, rb, re, wraps);
     std::size_t cand = 0, len = len_io;  // len in a register: the vector stores below may alias any memory
     for (int q = 0; q < m; ++q) cand += re[q] - rb[q];
     // room for every candidate of every particle of the cell, plus a vector's width of slack for full stores
@@ -279,7 +306,8 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
         const __m256i iv = _mm256_set1_epi32(static_cast<int>(i));
         const std::size_t start = len;
         for (int q = 0; q < m; ++q) {
-          std::size_t j0 = rb[q];
+          std::size_t j0 = q == 0 ? i + 1 : rb[q];
+          if (j0 >= re[q]) continue;
           do {
             const std::size_t left = re[q] - j0;
             const std::size_t cnt = left < 8 ? left : 8;
@@ -315,7 +343,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       const double xi0 = p.x[0][i], xi1 = p.x[1][i], xi2 = D == 3 ? p.x[2][i] : 0.0;
       const std::size_t start = len;
       for (int q = 0; q < m; ++q) {
-        for (std::size_t j = rb[q]; j < re[q]; ++j) {
+        for (std::size_t j = q == 0 ? i + 1 : rb[q]; j < re[q]; ++j) {
           if (j == i) continue;
           const double d0 = min_image(xi0 - p.x[0][j], L, hL), d1 = min_image(xi1 - p.x[1][j], L, hL);
           double r2 = d0 * d0 + d1 * d1;
@@ -361,32 +389,74 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     std::size_t len = 0;
     // first guess of the size: the previous lists' share and 10% (the buffer grows by doubling if it is too small)
     out.resize(static_cast<std::size_t>(1.1 * per_particle * static_cast<double>(hi - lo)) + 64);
-    for (int c = cb; c < ce; ++c) {
-      const std::size_t b0 = cs[c], e0 = cs[c + 1];
-      scan_cell(c, out, len);
-      // sort each particle's list (its entries are the last counts[i] of the buffer, in particle order)
-      std::size_t end = len;
-      for (std::size_t i = e0; i-- > b0;) {
-        const std::size_t beg = end - counts[i];
-        if (counts[i] > 1)
-          std::sort(out.begin() + static_cast<std::ptrdiff_t>(beg), out.begin() + static_cast<std::ptrdiff_t>(end),
-                    [&](std::uint32_t x, std::uint32_t y) { return p.id[x] < p.id[y]; });
-        end = beg;
-      }
-    }
+    for (int c = cb; c < ce; ++c) scan_cell(c, out, len);
     out.resize(len);
   }
   std::vector<std::size_t> at(bufs.size() + 1, 0);
   for (std::size_t t = 0; t < bufs.size(); ++t) at[t + 1] = at[t] + bufs[t].size();
-  nl.index.resize(at.back());
-  // each buffer lands at its offset (thread t's cells come after thread t - 1's), copied on the threads, and its
-  // particles' lengths become offsets (a prefix sum from at[t], on the same thread)
+  // bufs[t] holds the forward hits of thread t's particles, counts[i] of them for particle i. An owned
+  // hit j of i is also an entry of j's list: count those (back[j]), lay the lists out, copy each particle's forward
+  // hits to the front of its list and fill the backward ones from its end (atomically: another thread's particle
+  // may name it), then sort every list by id. The lists come out the same as the full stencil's.
+  std::vector<std::uint32_t> back(n, 0), fwd(counts, counts + n);
+  const int nbuf = static_cast<int>(bufs.size());
 #pragma omp parallel for schedule(static, 1)
-  for (std::size_t t = 0; t < bufs.size(); ++t) {
-    std::uint32_t run = static_cast<std::uint32_t>(at[t]);
-    for (std::size_t i = range[t].first; i < range[t].second; ++i) nl.offset[i + 1] = run += nl.offset[i + 1];
-    std::copy(bufs[t].begin(), bufs[t].end(), nl.index.begin() + static_cast<std::ptrdiff_t>(at[t]));
-    std::vector<std::uint32_t>().swap(bufs[t]);  // copied: not kept as a second copy of the lists
+  for (int t = 0; t < nbuf; ++t)
+    for (const std::uint32_t j : bufs[static_cast<std::size_t>(t)])
+      if (j < n) {
+        if (nbuf > 1) std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed);
+        else ++back[j];
+      }
+  // offsets (a prefix sum per thread range, then across them), then back[j] := where j's backward entries begin
+  // (after its forward ones)
+  std::vector<std::size_t> part(static_cast<std::size_t>(nbuf) + 1, 0);
+#pragma omp parallel for schedule(static, 1)
+  for (int t = 0; t < nbuf; ++t) {
+    std::size_t sum = 0;
+    for (std::size_t i = range[static_cast<std::size_t>(t)].first; i < range[static_cast<std::size_t>(t)].second; ++i)
+      sum += fwd[i] + back[i];
+    part[static_cast<std::size_t>(t) + 1] = sum;
+  }
+  for (int t = 0; t < nbuf; ++t) part[static_cast<std::size_t>(t) + 1] += part[static_cast<std::size_t>(t)];
+#pragma omp parallel for schedule(static, 1)
+  for (int t = 0; t < nbuf; ++t) {
+    std::uint32_t run = static_cast<std::uint32_t>(part[static_cast<std::size_t>(t)]);
+    for (std::size_t i = range[static_cast<std::size_t>(t)].first; i < range[static_cast<std::size_t>(t)].second; ++i) {
+      nl.offset[i] = run;
+      run += fwd[i] + back[i];
+      back[i] = nl.offset[i] + fwd[i];
+    }
+  }
+  nl.offset[n] = static_cast<std::uint32_t>(part.back());
+  nl.index.resize(nl.offset[n]);
+  std::uint32_t* idx = nl.index.data();
+  const std::uint32_t* off = nl.offset.data();
+#pragma omp parallel
+  {
+#pragma omp for schedule(static, 1)
+    for (int t = 0; t < nbuf; ++t) {  // forward hits to the front of each list
+      const std::uint32_t* h = bufs[static_cast<std::size_t>(t)].data();
+      for (std::size_t i = range[static_cast<std::size_t>(t)].first; i < range[static_cast<std::size_t>(t)].second; ++i)
+        for (std::uint32_t q = 0; q < fwd[i]; ++q) idx[off[i] + q] = *h++;
+    }
+#pragma omp for schedule(static, 1)
+    for (int t = 0; t < nbuf; ++t) {  // each owned forward hit j of i: i into j's list
+      const std::uint32_t* h = bufs[static_cast<std::size_t>(t)].data();
+      for (std::size_t i = range[static_cast<std::size_t>(t)].first; i < range[static_cast<std::size_t>(t)].second; ++i)
+        for (std::uint32_t q = 0; q < fwd[i]; ++q) {
+          const std::uint32_t j = *h++;
+          if (j >= n) continue;
+          const std::uint32_t at = nbuf > 1 ? std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed)
+                                            : back[j]++;
+          idx[at] = static_cast<std::uint32_t>(i);
+        }
+    }
+#pragma omp for schedule(static, 1)
+    for (int t = 0; t < nbuf; ++t) std::vector<std::uint32_t>().swap(bufs[static_cast<std::size_t>(t)]);
+#pragma omp for schedule(dynamic, 1024)
+    for (std::size_t i = 0; i < n; ++i)  // every list by id
+      if (off[i + 1] - off[i] > 1)
+        std::sort(idx + off[i], idx + off[i + 1], [&](std::uint32_t x, std::uint32_t y) { return p.id[x] < p.id[y]; });
   }
 }
 

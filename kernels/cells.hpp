@@ -72,7 +72,8 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left_ghost
 
 // Builds full neighbour lists (each pair in both particles' lists) of pairs closer than rlist, each list
 // sorted by global id: the canonical summation order that makes the forces independent of the decomposition.
-// Clears gap (it described the old lists).
+// Pairs are found once (a half stencil) where the grid has at least 3 cells across the slab, and both particles'
+// lists get them; the lists do not depend on which way they were found. Clears gap (it described the old lists).
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before

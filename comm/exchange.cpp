@@ -1,21 +1,14 @@
 #include "comm/exchange.hpp"
 
-#include <cstring>
 
 #include "comm/collective.hpp"
 
 namespace granular::comm {
 
-namespace {
-// One particle travels as a packed record of doubles: id (bit-cast), then x, v, a for each used dimension.
-inline std::size_t record_len(int dim) { return 1 + 3 * static_cast<std::size_t>(dim); }
-}  // namespace
-
 void redistribute(MPI_Comm comm, Particles& p, const std::vector<int>& dest) {
   int size = 1;
   MPI_Comm_size(comm, &size);
-  const int d = p.dim;
-  const std::size_t rl = record_len(d);
+  const std::size_t rl = record_len(p.dim);
   std::vector<int> scount(size, 0), rcount(size, 0);
   for (std::size_t i = 0; i < p.nlocal; ++i) scount[dest[i]] += static_cast<int>(rl);
   check_mpi(MPI_Alltoall(scount.data(), 1, MPI_INT, rcount.data(), 1, MPI_INT, comm), "redistribute counts");
@@ -29,14 +22,8 @@ void redistribute(MPI_Comm comm, Particles& p, const std::vector<int>& dest) {
   std::vector<double> sbuf(stotal), rbuf(rtotal);
   std::vector<int> fill(sdisp);
   for (std::size_t i = 0; i < p.nlocal; ++i) {
-    double* r = &sbuf[fill[dest[i]]];
+    pack_record(p, i, &sbuf[fill[dest[i]]]);
     fill[dest[i]] += static_cast<int>(rl);
-    std::memcpy(&r[0], &p.id[i], sizeof(double));
-    for (int k = 0; k < d; ++k) {
-      r[1 + k] = p.x[k][i];
-      r[1 + d + k] = p.v[k][i];
-      r[1 + 2 * d + k] = p.a[k][i];
-    }
   }
   check_mpi(MPI_Alltoallv(sbuf.data(), scount.data(), sdisp.data(), MPI_DOUBLE, rbuf.data(), rcount.data(),
                           rdisp.data(), MPI_DOUBLE, comm),
@@ -45,15 +32,7 @@ void redistribute(MPI_Comm comm, Particles& p, const std::vector<int>& dest) {
   p.nghost = 0;
   p.nlocal = 0;
   p.reserve_total(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    const double* r = &rbuf[i * rl];
-    std::memcpy(&p.id[i], &r[0], sizeof(double));
-    for (int k = 0; k < d; ++k) {
-      p.x[k][i] = r[1 + k];
-      p.v[k][i] = r[1 + d + k];
-      p.a[k][i] = r[1 + 2 * d + k];
-    }
-  }
+  for (std::size_t i = 0; i < n; ++i) unpack_record(p, i, &rbuf[i * rl]);
   p.nlocal = n;
 }
 

@@ -6,6 +6,7 @@
 #include <string>
 
 #include "comm/collective.hpp"
+#include "comm/exchange.hpp"
 #include "kernels/errors.hpp"
 
 namespace granular::comm {
@@ -91,7 +92,7 @@ bool Slab::rebalance(const Particles& p, double threshold, double* before, doubl
 
 void Slab::migrate(Particles& p, double moved) {
   const int d = p.dim;
-  const std::size_t rl = 1 + 3 * static_cast<std::size_t>(d);
+  const std::size_t rl = record_len(d);
   p.nghost = 0;
   if (size_ == 1) return;  // every particle is this rank's
   const bool edges = edges_known_ && moved < grid_.w[0] && send_left_end_ <= send_right_begin_ &&
@@ -127,15 +128,8 @@ void Slab::migrate(Particles& p, double moved) {
   mig_recv_.resize(static_cast<std::size_t>(rdisp[size_ - 1] + rcount[size_ - 1]));
   std::vector<int> fill(sdisp);
   for (std::size_t q = 0; q < out.size(); ++q) {
-    const std::size_t i = out[q];
-    double* r = &mig_send_[fill[dest[q]]];
+    pack_record(p, out[q], &mig_send_[fill[dest[q]]]);
     fill[dest[q]] += static_cast<int>(rl);
-    std::memcpy(&r[0], &p.id[i], sizeof(double));
-    for (int k = 0; k < d; ++k) {
-      r[1 + k] = p.x[k][i];
-      r[1 + d + k] = p.v[k][i];
-      r[1 + 2 * d + k] = p.a[k][i];
-    }
   }
   // fill the holes with the last particles that stay (leavers at the end just shorten the array); the order of the
   // owned particles does not matter, the cell sort follows
@@ -161,16 +155,7 @@ void Slab::migrate(Particles& p, double moved) {
             "migrate");
   const std::size_t nin = mig_recv_.size() / rl;
   p.reserve_total(keep + nin);
-  for (std::size_t q = 0; q < nin; ++q) {
-    const double* r = &mig_recv_[q * rl];
-    const std::size_t i = keep + q;
-    std::memcpy(&p.id[i], &r[0], sizeof(double));
-    for (int k = 0; k < d; ++k) {
-      p.x[k][i] = r[1 + k];
-      p.v[k][i] = r[1 + d + k];
-      p.a[k][i] = r[1 + 2 * d + k];
-    }
-  }
+  for (std::size_t q = 0; q < nin; ++q) unpack_record(p, keep + q, &mig_recv_[q * rl]);
   p.nlocal = keep + nin;
   counters_.migrated += out.size();
   counters_.migrate_bytes += out.size() * rl * sizeof(double);

@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fmt/core.h>
 #include <memory>
+#include <type_traits>
 #include <nlohmann/json.hpp>
 
 #include "app/analysis.hpp"
@@ -437,45 +438,42 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     std::vector<double>().swap(sort_scratch_);
     // The boundary particles (not permuted: wake_key still holds their keys) by (group, bucket), as bnd_; and each
     // send range's particles by bucket, as positions in the range, for the ghost refresh of the awake buckets only.
-    // by_bucket: a counting sort of the indices of [b0, e0) and [b1, e1), minus base, by wake key.
-    auto by_bucket = [&](std::size_t b0, std::size_t e0, std::size_t b1, std::size_t e1, std::size_t base,
-                         std::vector<std::uint32_t>& ord, std::uint32_t* starts) {
-      std::fill(starts, starts + kWakeBuckets + 2, 0u);
-      for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
-        for (std::size_t i = b; i < e; ++i) ++starts[wake_key[i] + 1u];
-      for (int k = 0; k <= kWakeBuckets; ++k) starts[k + 1] += starts[k];
-      ord.resize(starts[kWakeBuckets + 1]);
-      std::array<std::uint32_t, kWakeBuckets + 2> fill;
-      std::copy(starts, starts + kWakeBuckets + 2, fill.begin());
-      for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
-        for (std::size_t i = b; i < e; ++i) ord[fill[wake_key[i]]++] = static_cast<std::uint32_t>(i - base);
-    };
-    {
-      // key (group, bucket): the boundary indices in order, [0, in_b_) then [in_e_, n), cut into threads_ groups of
-      // equal count
-      const std::size_t nb = in_b_ + (n - in_e_), K1 = kWakeBuckets + 1;
-      auto key = [&](std::size_t pos, std::size_t i) { return pos * threads_ / std::max<std::size_t>(nb, 1) * K1 + wake_key[i]; };
-      std::fill(bnd_start_.begin(), bnd_start_.end(), 0);
+    // by_key: a stable counting sort of the indices of [b0, e0) then [b1, e1), minus base, by key(pos, i) < nkeys
+    // (pos: the index's place in that sequence) into ord; starts (nkeys + 1 entries) receives where each key begins.
+    auto by_key = [&](std::size_t b0, std::size_t e0, std::size_t b1, std::size_t e1, std::size_t base,
+                      std::size_t nkeys, auto key, std::vector<std::uint32_t>& ord, auto* starts) {
+      using S = std::remove_pointer_t<decltype(starts)>;
+      std::fill(starts, starts + nkeys + 1, S{0});
       std::size_t pos = 0;
-      for (auto [b, e] : {std::pair{std::size_t{0}, in_b_}, std::pair{in_e_, n}})
-        for (std::size_t i = b; i < e; ++i, ++pos) ++bnd_start_[key(pos, i) + 1];
-      for (std::size_t k = 0; k + 1 < bnd_start_.size(); ++k) bnd_start_[k + 1] += bnd_start_[k];
-      bnd_.resize(nb);
-      std::vector<std::size_t> fill(bnd_start_.begin(), bnd_start_.end() - 1);
+      for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
+        for (std::size_t i = b; i < e; ++i, ++pos) ++starts[key(pos, i) + 1];
+      for (std::size_t k = 0; k < nkeys; ++k) starts[k + 1] += starts[k];
+      ord.resize(starts[nkeys]);
+      std::vector<S> fill(starts, starts + nkeys);
       pos = 0;
-      for (auto [b, e] : {std::pair{std::size_t{0}, in_b_}, std::pair{in_e_, n}})
-        for (std::size_t i = b; i < e; ++i, ++pos) bnd_[fill[key(pos, i)]++] = static_cast<std::uint32_t>(i);
+      for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
+        for (std::size_t i = b; i < e; ++i, ++pos) ord[fill[key(pos, i)]++] = static_cast<std::uint32_t>(i - base);
+    };
+    const std::size_t K1 = kWakeBuckets + 1;
+    auto bucket = [&](std::size_t, std::size_t i) { return static_cast<std::size_t>(wake_key[i]); };
+    {
+      // the boundary indices in order, [0, in_b_) then [in_e_, n), cut into threads_ groups of equal count
+      const std::size_t nb = std::max<std::size_t>(in_b_ + (n - in_e_), 1);
+      by_key(
+          0, in_b_, in_e_, n, 0, threads_ * K1,
+          [&](std::size_t pos, std::size_t i) { return pos * threads_ / nb * K1 + wake_key[i]; }, bnd_,
+          bnd_start_.data());
     }
     const std::size_t srb = std::min(slab_.send_right_begin(), n);
-    by_bucket(0, std::min(slab_.send_left_end(), n), 0, 0, 0, lo, ls.data());
-    by_bucket(srb, n, 0, 0, srb, ro, rs.data());
+    by_key(0, std::min(slab_.send_left_end(), n), 0, 0, 0, K1, bucket, lo, ls.data());
+    by_key(srb, n, 0, 0, srb, K1, bucket, ro, rs.data());
     std::vector<std::uint16_t>().swap(wake_key);  // its last use: not held through the rest of the rebuild
     wake_ = 1;
     // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
     // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
     idle_step2_ = 0;
     idle_finite_ = true;
-    // each thread its own segments and a share of the boundary list; the largest step and the finite flag reduced
+    // each thread its own segments and boundary groups; the largest step and the finite flag reduced
 #pragma omp parallel
     {
       const int t = omp_get_thread_num(), nt = omp_get_num_threads();

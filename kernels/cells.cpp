@@ -203,7 +203,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   // the previous lists' entries per particle: the first guess of the buffers' size (below)
   const double per_particle =
       n > 0 ? static_cast<double>(std::max(nl.index.size(), nl.entries_hint)) / static_cast<double>(n) : 0.0;
-  // offset[i + 1] first holds the length of particle i's list (no separate count array), then the prefix sum
+  // offset[i + 1] first holds the number of particle i's forward hits (no separate count array), then the offsets
   nl.offset.assign(n + 1, 0);
   std::vector<float>().swap(nl.gap);  // the old lists' gaps mean nothing now: not held through the build
   std::uint32_t* counts = nl.offset.data() + 1;
@@ -303,7 +303,6 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       for (std::size_t i = b0; i < e0; ++i) {
         const __m512d xi0 = _mm512_set1_pd(X0[i]), xi1 = _mm512_set1_pd(X1[i]),
                       xi2 = _mm512_set1_pd(D3 ? X2[i] : 0.0);
-        const __m256i iv = _mm256_set1_epi32(static_cast<int>(i));
         const std::size_t start = len;
         for (int q = 0; q < m; ++q) {
           std::size_t j0 = q == 0 ? i + 1 : rb[q];
@@ -320,8 +319,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
               r2 = _mm512_add_pd(r2, _mm512_mul_pd(d2, d2));
             }
             const __m256i jv = _mm256_add_epi32(_mm256_set1_epi32(static_cast<int>(j0)), iota);
-            __mmask8 hit = _mm512_mask_cmp_pd_mask(lanes, r2, rl2v, _CMP_LT_OQ);
-            hit = static_cast<__mmask8>(hit & ~_mm256_cmpeq_epi32_mask(jv, iv));
+            const __mmask8 hit = _mm512_mask_cmp_pd_mask(lanes, r2, rl2v, _CMP_LT_OQ);
             _mm256_storeu_si256(reinterpret_cast<__m256i*>(o + len), _mm256_maskz_compress_epi32(hit, jv));
             len += static_cast<std::size_t>(__builtin_popcount(hit));
             j0 += 8;
@@ -344,7 +342,6 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       const std::size_t start = len;
       for (int q = 0; q < m; ++q) {
         for (std::size_t j = q == 0 ? i + 1 : rb[q]; j < re[q]; ++j) {
-          if (j == i) continue;
           const double d0 = min_image(xi0 - p.x[0][j], L, hL), d1 = min_image(xi1 - p.x[1][j], L, hL);
           double r2 = d0 * d0 + d1 * d1;
           if (D == 3) {
@@ -359,8 +356,9 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     len_io = len;
   };
   // One pass: each thread scans a contiguous run of owned cells (split by particle count), so its particles are
-  // a contiguous index range and its lists, appended to a thread-local buffer, land in order. Owned cells are
-  // local cells [0, nl cpl) (slots 0..nl-1).
+  // a contiguous index range and their forward hits, appended to a thread-local buffer, lie in particle order.
+  // Owned cells are local cells [0, nl cpl) (slots 0..nl-1). (A particle never meets itself: only range 0 holds
+  // its own cell, and it starts after the particle.)
   const int c_begin = 0, c_end = owned_cells;
   std::vector<std::vector<std::uint32_t>>& bufs = nl.thread_buffers;
   std::vector<std::pair<std::size_t, std::size_t>> range;  // the particles whose lists are in bufs[t]
@@ -392,8 +390,6 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     for (int c = cb; c < ce; ++c) scan_cell(c, out, len);
     out.resize(len);
   }
-  std::vector<std::size_t> at(bufs.size() + 1, 0);
-  for (std::size_t t = 0; t < bufs.size(); ++t) at[t + 1] = at[t] + bufs[t].size();
   // bufs[t] holds the forward hits of thread t's particles, counts[i] of them for particle i. An owned
   // hit j of i is also an entry of j's list: count those (back[j]), lay the lists out, copy each particle's forward
   // hits to the front of its list and fill the backward ones from its end (atomically: another thread's particle

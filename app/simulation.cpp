@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <csignal>
 #include <cstdio>
@@ -12,6 +13,7 @@
 #include <filesystem>
 #include <fmt/core.h>
 #include <memory>
+#include <thread>
 #include <type_traits>
 #include <nlohmann/json.hpp>
 
@@ -513,8 +515,17 @@ ForceStats Engine::forces(bool refresh) {
   double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
   for (auto& c : thread_stats_) c.f = ForceStats{};
   double t_post = MPI_Wtime();
-  if (refresh) slab_.begin_update(p_, with_v_, wake_);
-  const bool overlap = refresh && slab_.in_flight();  // (one rank refreshes at once: no wait, no barrier)
+  // One rank copies its ghosts itself, inside the parallel region below (its time counts as force time): each side
+  // by the thread whose boundary group holds (most of) its send range, the first for the left and the last for the
+  // right, so the copy reads what that thread has just moved, and no other core holds those particles' lines when
+  // that thread's next kick-drift writes them (1 x 2, 262144: with the master copying both sides, the last thread's
+  // boundary kick-drift ran 5x slower than the first's). Only the boundary forces read ghosts: they wait for the
+  // copies, with a flag per side rather than a barrier, which would also hold every thread until the slowest had
+  // done its interior forces.
+  const bool copy = refresh && slab_.refresh_is_copy();
+  if (refresh && !copy) slab_.begin_update(p_, with_v_, wake_);
+  const bool overlap = refresh && !copy && slab_.in_flight();
+  std::atomic<int> copied[2] = {0, 0};
   const double t0 = MPI_Wtime();
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;
@@ -528,9 +539,20 @@ ForceStats Engine::forces(bool refresh) {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     ForceStats& st = thread_stats_[t].f;
     const auto [s0, s1] = segs(t, nt);
+    if (copy) {
+      for (int side = 0; side < 2; ++side)
+        if (t == (side == 0 ? 0 : nt - 1)) {
+          slab_.copy_refresh(p_, with_v_, wake_, side);
+          copied[side].store(1, std::memory_order_release);
+        }
+    }
     for (int seg = s0; seg < s1; ++seg)
       compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M);
-    if (overlap) {
+    if (copy) {  // both sides copied (long done, as a rule: they were each thread's first work)
+      for (int side = 0; side < 2; ++side)
+        for (int spin = 0; copied[side].load(std::memory_order_acquire) == 0; ++spin)
+          if (spin > 1000) std::this_thread::yield();  // (oversubscribed: the copying thread may not be running)
+    } else if (overlap) {
 #pragma omp master
       {
         wait_start = MPI_Wtime();

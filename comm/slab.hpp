@@ -73,6 +73,11 @@ class Slab {
                          std::vector<std::uint32_t> right_order, std::vector<std::uint32_t> right_starts);
   void begin_update(Particles& p, bool with_velocity, int level);
   bool in_flight() const { return in_flight_; }
+  // One rank with a refresh order: the copy begin_update(p, v, level) makes, one side at a time, so that threads can
+  // share it (side 0: the left send range into the right ghosts, side 1: the right send range into the left
+  // ghosts; the two write disjoint ghosts). The engine has each side copied by the thread that moved its particles.
+  bool refresh_is_copy() const { return size_ == 1 && ordered_; }
+  void copy_refresh(Particles& p, bool with_velocity, int level, int side) const;
 
   const CommCounters& counters() const { return counters_; }
 

@@ -522,10 +522,19 @@ ForceStats Engine::forces(bool refresh) {
   // boundary kick-drift ran 5x slower than the first's). Only the boundary forces read ghosts: they wait for the
   // copies, with a flag per side rather than a barrier, which would also hold every thread until the slowest had
   // done its interior forces.
+  // Several ranks and threads: the same split for the packing of the messages (the first thread packs the left
+  // side, the last the right; the master posts them once both are packed), instead of the master packing both
+  // before the region while the other threads wait.
   const bool copy = refresh && slab_.refresh_is_copy();
-  if (refresh && !copy) slab_.begin_update(p_, with_v_, wake_);
-  const bool overlap = refresh && !copy && slab_.in_flight();
+  const bool split = refresh && !copy && threads_ > 1 && slab_.refresh_gathers();
+  if (refresh && !copy && !split) slab_.begin_update(p_, with_v_, wake_);
+  const bool overlap = refresh && !copy && (split || slab_.in_flight());
   std::atomic<int> copied[2] = {0, 0};
+  std::atomic<int> packed{0};
+  auto await = [](const std::atomic<int>& flag) {
+    for (int spin = 0; flag.load(std::memory_order_acquire) == 0; ++spin)
+      if (spin > 1000) std::this_thread::yield();  // (oversubscribed: the thread it waits for may not be running)
+  };
   const double t0 = MPI_Wtime();
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;
@@ -545,13 +554,22 @@ ForceStats Engine::forces(bool refresh) {
           slab_.copy_refresh(p_, with_v_, wake_, side);
           copied[side].store(1, std::memory_order_release);
         }
+    } else if (split) {
+      if (t == nt - 1) {
+        slab_.gather_refresh(p_, with_v_, wake_, 1);
+        packed.store(1, std::memory_order_release);
+      }
+      if (t == 0) {  // the master: MPI is called from it only
+        slab_.gather_refresh(p_, with_v_, wake_, 0);
+        await(packed);
+        slab_.post_refresh(p_.dim, with_v_, wake_);
+      }
     }
     for (int seg = s0; seg < s1; ++seg)
       compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M);
     if (copy) {  // both sides copied (long done, as a rule: they were each thread's first work)
-      for (int side = 0; side < 2; ++side)
-        for (int spin = 0; copied[side].load(std::memory_order_acquire) == 0; ++spin)
-          if (spin > 1000) std::this_thread::yield();  // (oversubscribed: the copying thread may not be running)
+      await(copied[0]);
+      await(copied[1]);
     } else if (overlap) {
 #pragma omp master
       {

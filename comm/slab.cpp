@@ -335,27 +335,40 @@ void Slab::begin_update(Particles& p, bool with_v, int level) {
     begin_update(p, with_v);
     return;
   }
-  const int d = p.dim;
-  const std::size_t rl = static_cast<std::size_t>(d) * (with_v ? 2 : 1);
-  const auto lv = static_cast<std::size_t>(level);
   upd_with_v_ = with_v;
   if (size_ == 1) {  // my own neighbour: the particles are copied into their ghosts now (nothing in flight)
     copy_refresh(p, with_v, level, 0);
     copy_refresh(p, with_v, level, 1);
     return;
   }
-  auto gather = [&](std::vector<double>& buf, const std::vector<std::uint32_t>& so, std::size_t n, std::size_t base) {
-    buf.resize(n * rl);
-    double* out = buf.data();
-    for (std::size_t q = 0; q < n; ++q) {
-      const std::size_t i = base + so[q];
-      for (int k = 0; k < d; ++k) *out++ = p.x[k][i];
-      if (with_v)
-        for (int k = 0; k < d; ++k) *out++ = p.v[k][i];
-    }
-  };
-  gather(sbuf_l_, so_l_, ss_l_[lv], 0);
-  gather(sbuf_r_, so_r_, ss_r_[lv], send_right_begin_);
+  gather_refresh(p, with_v, level, 0);
+  gather_refresh(p, with_v, level, 1);
+  post_refresh(p.dim, with_v, level);
+}
+
+void Slab::gather_refresh(const Particles& p, bool with_v, int level, int side) {
+  if (!refresh_gathers()) throw std::logic_error("Slab::gather_refresh: only several ranks with a refresh order pack");
+  const int d = p.dim;
+  const auto lv = static_cast<std::size_t>(level);
+  const std::size_t rl = static_cast<std::size_t>(d) * (with_v ? 2 : 1);
+  std::vector<double>& buf = side == 0 ? sbuf_l_ : sbuf_r_;
+  const std::vector<std::uint32_t>& so = side == 0 ? so_l_ : so_r_;
+  const std::size_t n = side == 0 ? ss_l_[lv] : ss_r_[lv];
+  const std::size_t base = side == 0 ? 0 : send_right_begin_;
+  buf.resize(n * rl);
+  double* out = buf.data();
+  for (std::size_t q = 0; q < n; ++q) {
+    const std::size_t i = base + so[q];
+    for (int k = 0; k < d; ++k) *out++ = p.x[k][i];
+    if (with_v)
+      for (int k = 0; k < d; ++k) *out++ = p.v[k][i];
+  }
+}
+
+void Slab::post_refresh(int d, bool with_v, int level) {
+  const auto lv = static_cast<std::size_t>(level);
+  const std::size_t rl = static_cast<std::size_t>(d) * (with_v ? 2 : 1);
+  upd_with_v_ = with_v;
   upd_n_l_ = rs_l_[lv];
   upd_n_r_ = rs_r_[lv];
   rbuf_l_.resize(upd_n_l_ * rl);

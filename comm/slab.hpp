@@ -78,6 +78,13 @@ class Slab {
   // ghosts; the two write disjoint ghosts). The engine has each side copied by the thread that moved its particles.
   bool refresh_is_copy() const { return size_ == 1 && ordered_; }
   void copy_refresh(Particles& p, bool with_velocity, int level, int side) const;
+  // Several ranks with a refresh order: begin_update(p, v, level) in two steps, so that threads can share the
+  // first: gather_refresh packs one side's send buffer (side 0 the left, 1 the right; the two touch disjoint
+  // buffers), then post_refresh (with the same level, once both sides are packed; the thread that calls MPI) posts
+  // the messages. end_update completes them as usual.
+  bool refresh_gathers() const { return size_ > 1 && ordered_; }
+  void gather_refresh(const Particles& p, bool with_velocity, int level, int side);
+  void post_refresh(int dim, bool with_velocity, int level);
 
   const CommCounters& counters() const { return counters_; }
 

@@ -640,27 +640,38 @@ void Engine::integrate_second() {
 
 // Elastic energy stored in the contacts, (1/2) m k xi^2 per touching pair (k = s Y), each pair seen from both
 // sides: an exact sum, so kinetic + elastic energy is conserved by an elastic gas up to the integrator's error.
+// Only the awake particles' lists, and in them only the entries the force loop's gate lets through (gap <= M), can
+// hold a contact (a touching pair has both ends awake); the others add nothing to the exact sum, so they are
+// skipped, and the sleepers' positions need not be caught up for it.
 double Engine::elastic_energy() {
   comm::ExactAccumulator acc;
-  const double hL = 0.5 * sc_.L;
-  const std::size_t n = p_.nlocal;
+  const double hL = 0.5 * sc_.L, M = moved_bound_;
+  const auto bnd = bnd_at();
+  const bool gated = nl_.gap.size() == nl_.index.size();
+  auto one = [&](std::size_t i, comm::ExactAccumulator& mine) {
+    for (std::uint32_t q = nl_.offset[i]; q < nl_.offset[i + 1]; ++q) {
+      if (gated && static_cast<double>(nl_.gap[q]) > M) continue;
+      const std::uint32_t j = nl_.index[q];
+      double r2 = 0;
+      for (int k = 0; k < sc_.dim; ++k) {
+        const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
+        r2 += d * d;
+      }
+      if (r2 < law_.two_r_sq) {
+        const double xi = law_.two_r - std::sqrt(r2);
+        mine.add(0.25 * law_.k * xi * xi);
+      }
+    }
+  };
 #pragma omp parallel
   {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     comm::ExactAccumulator mine;  // per thread, merged exactly
-#pragma omp for schedule(static)
-    for (std::size_t i = 0; i < n; ++i)
-      for (std::uint32_t q = nl_.offset[i]; q < nl_.offset[i + 1]; ++q) {
-        const std::uint32_t j = nl_.index[q];
-        double r2 = 0;
-        for (int k = 0; k < sc_.dim; ++k) {
-          const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
-          r2 += d * d;
-        }
-        if (r2 < law_.two_r_sq) {
-          const double xi = law_.two_r - std::sqrt(r2);
-          mine.add(0.25 * law_.k * xi * xi);
-        }
-      }
+    const auto [s0, s1] = segs(t, nt);
+    for (int seg = s0; seg < s1; ++seg) {
+      for (std::size_t i = ist(seg, 0); i < ist(seg, wake_); ++i) one(i, mine);
+      for (std::size_t q = bst(seg, 0); q < bst(seg, wake_); ++q) one(bnd(q), mine);
+    }
 #pragma omp critical
     acc.merge(mine);
   }
@@ -701,7 +712,7 @@ std::string Engine::state_hash() {
 }
 
 void Engine::sample(std::int64_t step) {
-  catch_up(step);
+  if (analyzer_) catch_up(step);  // the energies need no sleeper's position (see elastic_energy)
   Scoped s(tm_, kAnalysis);
   const double t = static_cast<double>(step) * sc_.dt;
   const double E = kinetic_energy();

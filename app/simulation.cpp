@@ -209,6 +209,9 @@ class Engine {
   std::int64_t idle_step_ = 0;  // the step the sleeping particles' stored positions belong to
   double idle_step2_ = 0;       // the largest squared step length of those asleep at the rebuild (constant)
   bool idle_finite_ = true;
+  // per wake bucket k >= 1, the exact sum of v^2 of its particles, taken when they went to sleep at the rebuild:
+  // a sleeper's v does not change until it wakes, so kinetic_energy adds these for the buckets still asleep
+  std::vector<comm::ExactAccumulator> sleep_v2_;
   double active_count_ = 0, owned_count_ = 0;  // sums over steps of awake and owned particles (report.json)
   std::size_t awake() const {
     std::size_t n = 0;
@@ -481,26 +484,33 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       const int t = omp_get_thread_num(), nt = omp_get_num_threads();
       double top = 0;
       bool finite = true;
-      auto sleep = [&](std::size_t i) {
-        double s2 = 0;
+      std::vector<comm::ExactAccumulator> v2sum(kWakeBuckets + 1);
+      auto sleep = [&](std::size_t i, comm::ExactAccumulator& v2acc) {
+        double s2 = 0, v2 = 0;
         for (int k = 0; k < sc_.dim; ++k) {
           p_.a[k][i] = 0.0;
           p_.v[k][i] += 0.0;
           const double st = p_.v[k][i] * sc_.dt;
           s2 += st * st;
+          v2 += p_.v[k][i] * p_.v[k][i];  // as kinetic_energy sums it
         }
+        v2acc.add(v2);
         if (!(s2 <= 1e300)) finite = false;
         top = s2 > top ? s2 : top;
       };
       const auto [s0, s1] = segs(t, nt);
-      for (int seg = s0; seg < s1; ++seg) {
-        for (std::size_t i = ist(seg, 1); i < ist(seg, kWakeBuckets + 1); ++i) sleep(i);
-        for (std::size_t q = bst(seg, 1); q < bst(seg, kWakeBuckets + 1); ++q) sleep(bnd_[q]);
-      }
+      for (int seg = s0; seg < s1; ++seg)
+        for (int k = 1; k <= kWakeBuckets; ++k) {
+          for (std::size_t i = ist(seg, k); i < ist(seg, k + 1); ++i) sleep(i, v2sum[k]);
+          for (std::size_t q = bst(seg, k); q < bst(seg, k + 1); ++q) sleep(bnd_[q], v2sum[k]);
+        }
+#pragma omp single
+      sleep_v2_.assign(kWakeBuckets + 1, comm::ExactAccumulator{});
 #pragma omp critical
       {
         idle_step2_ = top > idle_step2_ ? top : idle_step2_;
         idle_finite_ = idle_finite_ && finite;
+        for (int k = 1; k <= kWakeBuckets; ++k) sleep_v2_[k].merge(v2sum[k]);
       }
     }
     idle_step_ = step;
@@ -678,21 +688,29 @@ double Engine::elastic_energy() {
   return sc_.mass * acc.global(comm_);
 }
 
+// Exact, so it may be summed in any grouping: the awake particles now, the sleepers' buckets as they were summed
+// when they went to sleep (their v has not changed since).
 double Engine::kinetic_energy() {
   comm::ExactAccumulator acc;
-  const std::size_t n = p_.nlocal;
+  const auto bnd = bnd_at();
+  auto one = [&](std::size_t i, comm::ExactAccumulator& mine) {
+    double v2 = 0;
+    for (int k = 0; k < sc_.dim; ++k) v2 += p_.v[k][i] * p_.v[k][i];
+    mine.add(v2);
+  };
 #pragma omp parallel
   {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     comm::ExactAccumulator mine;
-#pragma omp for schedule(static)
-    for (std::size_t i = 0; i < n; ++i) {
-      double v2 = 0;
-      for (int k = 0; k < sc_.dim; ++k) v2 += p_.v[k][i] * p_.v[k][i];
-      mine.add(v2);
+    const auto [s0, s1] = segs(t, nt);
+    for (int seg = s0; seg < s1; ++seg) {
+      for (std::size_t i = ist(seg, 0); i < ist(seg, wake_); ++i) one(i, mine);
+      for (std::size_t q = bst(seg, 0); q < bst(seg, wake_); ++q) one(bnd(q), mine);
     }
 #pragma omp critical
     acc.merge(mine);
   }
+  for (int k = std::max(wake_, 1); k <= kWakeBuckets; ++k) acc.merge(sleep_v2_[static_cast<std::size_t>(k)]);
   return 0.5 * sc_.mass * acc.global(comm_);
 }
 

@@ -140,11 +140,41 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   std::uint32_t* end = cell_start ? cell_start->data() : own_end.data();
   order.resize(std::max(order.size(), 2 * n));
   std::uint32_t* cell = order.data() + n;
-#pragma omp parallel for schedule(static)
-  for (std::size_t i = 0; i < n; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
-  for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];
-  for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
-  for (std::size_t i = n; i-- > 0;) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
+  // The counting sort on the threads without a count array per thread: thread t owns the cells [c0, c1) (an equal
+  // share), reads every particle's cell and counts, then places, only those in its share. Each thread reads the n
+  // cells twice, but the random increments and writes, the slow part, are shared out; and the order is the same as
+  // one thread's (each cell's particles by index, then by id below).
+  std::vector<std::size_t> share_total;
+#pragma omp parallel
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+#pragma omp single
+    share_total.assign(static_cast<std::size_t>(nt) + 1, 0);
+#pragma omp for schedule(static)
+    for (std::size_t i = 0; i < n; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
+    if (nt == 1) {  // (no share tests)
+      for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];
+      for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
+      for (std::size_t i = n; i-- > 0;) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
+    } else {  // (every thread takes this branch: the barrier inside is met by all)
+      const std::uint32_t c0 = static_cast<std::uint32_t>(static_cast<std::int64_t>(nc) * t / nt),
+                          c1 = static_cast<std::uint32_t>(static_cast<std::int64_t>(nc) * (t + 1) / nt);
+      for (std::size_t i = 0; i < n; ++i)
+        if (cell[i] - c0 < c1 - c0) ++end[cell[i]];  // (unsigned: one compare for c0 <= cell < c1)
+      std::size_t sum = 0;
+      for (std::uint32_t c = c0; c < c1; ++c) {
+        sum += end[c];
+        end[c] = static_cast<std::uint32_t>(sum);
+      }
+      share_total[static_cast<std::size_t>(t) + 1] = sum;
+#pragma omp barrier
+      std::size_t base = 0;
+      for (int u = 0; u < t; ++u) base += share_total[static_cast<std::size_t>(u) + 1];
+      for (std::uint32_t c = c0; c < c1; ++c) end[c] += static_cast<std::uint32_t>(base);  // where cell c ends
+      for (std::size_t i = n; i-- > 0;)
+        if (cell[i] - c0 < c1 - c0) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
+    }
+  }
   // now end[c] is where cell c begins (the owned part of index_cells' cell_start, when asked for)
   if (cell_start) end[nc] = static_cast<std::uint32_t>(n);
 #pragma omp parallel for schedule(static)

@@ -17,6 +17,18 @@ if(GRANULAR_BUILD_TESTS)
   granular_gtest(test_haff tests/test_haff.cpp)
   granular_mpi_test(test_haff 2 1)
 
+  # series.csv's energies and contact counts against the checkpoints of the same steps, recomputed in numpy
+  if(GRANULAR_PYTHON)
+    if(NOT DEFINED GRANULAR_MPI_ENV)
+      set(GRANULAR_MPI_ENV "OMPI_ALLOW_RUN_AS_ROOT=1;OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1;OMPI_MCA_rmaps_base_oversubscribe=1;OMPI_MCA_btl_vader_single_copy_mechanism=none")
+    endif()
+    add_test(NAME test_energy_samples
+             COMMAND ${GRANULAR_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/tests/test_energy_samples.py
+                     --granular $<TARGET_FILE:granular> --mpiexec ${MPIEXEC_EXECUTABLE}
+                     --workdir ${CMAKE_CURRENT_BINARY_DIR}/test_energy_samples)
+    set_tests_properties(test_energy_samples PROPERTIES ENVIRONMENT "${GRANULAR_MPI_ENV}" PROCESSORS 2 TIMEOUT 300)
+  endif()
+
   # name timeout(s): each runs tests/<name>.sh with the binary
   foreach(cfg "bad_inputs;600" "signal_restart;600" "extreme_scenes;900" "long_elastic;600")
     list(GET cfg 0 name)

@@ -156,6 +156,10 @@ class Engine {
   }
   template <int D>
   void integrate_second();
+  // The exact sum over the awake particles (each thread its own segments and boundary groups) of what one(i, acc)
+  // adds for particle i: both energies use it.
+  template <class One>
+  comm::ExactAccumulator sum_over_awake(One one);
   double kinetic_energy();
   double elastic_energy();
   std::string state_hash();
@@ -478,7 +482,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
     idle_step2_ = 0;
     idle_finite_ = true;
-    // each thread its own segments and boundary groups; the largest step and the finite flag reduced
+    sleep_v2_.assign(kWakeBuckets + 1, comm::ExactAccumulator{});
+    // each thread its own segments and boundary groups; the largest step, the finite flag and the bucket sums reduced
 #pragma omp parallel
     {
       const int t = omp_get_thread_num(), nt = omp_get_num_threads();
@@ -504,8 +509,6 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
           for (std::size_t i = ist(seg, k); i < ist(seg, k + 1); ++i) sleep(i, v2sum[k]);
           for (std::size_t q = bst(seg, k); q < bst(seg, k + 1); ++q) sleep(bnd_[q], v2sum[k]);
         }
-#pragma omp single
-      sleep_v2_.assign(kWakeBuckets + 1, comm::ExactAccumulator{});
 #pragma omp critical
       {
         idle_step2_ = top > idle_step2_ ? top : idle_step2_;
@@ -648,31 +651,10 @@ void Engine::integrate_second() {
   }
 }
 
-// Elastic energy stored in the contacts, (1/2) m k xi^2 per touching pair (k = s Y), each pair seen from both
-// sides: an exact sum, so kinetic + elastic energy is conserved by an elastic gas up to the integrator's error.
-// Only the awake particles' lists, and in them only the entries the force loop's gate lets through (gap <= M), can
-// hold a contact (a touching pair has both ends awake); the others add nothing to the exact sum, so they are
-// skipped, and the sleepers' positions need not be caught up for it.
-double Engine::elastic_energy() {
+template <class One>
+comm::ExactAccumulator Engine::sum_over_awake(One one) {
   comm::ExactAccumulator acc;
-  const double hL = 0.5 * sc_.L, M = moved_bound_;
   const auto bnd = bnd_at();
-  const bool gated = nl_.gap.size() == nl_.index.size();
-  auto one = [&](std::size_t i, comm::ExactAccumulator& mine) {
-    for (std::uint32_t q = nl_.offset[i]; q < nl_.offset[i + 1]; ++q) {
-      if (gated && static_cast<double>(nl_.gap[q]) > M) continue;
-      const std::uint32_t j = nl_.index[q];
-      double r2 = 0;
-      for (int k = 0; k < sc_.dim; ++k) {
-        const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
-        r2 += d * d;
-      }
-      if (r2 < law_.two_r_sq) {
-        const double xi = law_.two_r - std::sqrt(r2);
-        mine.add(0.25 * law_.k * xi * xi);
-      }
-    }
-  };
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
@@ -685,31 +667,42 @@ double Engine::elastic_energy() {
 #pragma omp critical
     acc.merge(mine);
   }
+  return acc;
+}
+
+// Elastic energy stored in the contacts, (1/2) m k xi^2 per touching pair (k = s Y), each pair seen from both
+// sides: an exact sum, so kinetic + elastic energy is conserved by an elastic gas up to the integrator's error.
+// Only the awake particles' lists, and in them only the entries the force loop's gate lets through (gap <= M), can
+// hold a contact (a touching pair has both ends awake); the others add nothing to the exact sum, so they are
+// skipped, and the sleepers' positions need not be caught up for it.
+double Engine::elastic_energy() {
+  const double hL = 0.5 * sc_.L, M = moved_bound_;
+  const comm::ExactAccumulator acc = sum_over_awake([&](std::size_t i, comm::ExactAccumulator& mine) {
+    for (std::uint32_t q = nl_.offset[i]; q < nl_.offset[i + 1]; ++q) {
+      if (static_cast<double>(nl_.gap[q]) > M) continue;
+      const std::uint32_t j = nl_.index[q];
+      double r2 = 0;
+      for (int k = 0; k < sc_.dim; ++k) {
+        const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
+        r2 += d * d;
+      }
+      if (r2 < law_.two_r_sq) {
+        const double xi = law_.two_r - std::sqrt(r2);
+        mine.add(0.25 * law_.k * xi * xi);
+      }
+    }
+  });
   return sc_.mass * acc.global(comm_);
 }
 
 // Exact, so it may be summed in any grouping: the awake particles now, the sleepers' buckets as they were summed
 // when they went to sleep (their v has not changed since).
 double Engine::kinetic_energy() {
-  comm::ExactAccumulator acc;
-  const auto bnd = bnd_at();
-  auto one = [&](std::size_t i, comm::ExactAccumulator& mine) {
+  comm::ExactAccumulator acc = sum_over_awake([&](std::size_t i, comm::ExactAccumulator& mine) {
     double v2 = 0;
     for (int k = 0; k < sc_.dim; ++k) v2 += p_.v[k][i] * p_.v[k][i];
     mine.add(v2);
-  };
-#pragma omp parallel
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    comm::ExactAccumulator mine;
-    const auto [s0, s1] = segs(t, nt);
-    for (int seg = s0; seg < s1; ++seg) {
-      for (std::size_t i = ist(seg, 0); i < ist(seg, wake_); ++i) one(i, mine);
-      for (std::size_t q = bst(seg, 0); q < bst(seg, wake_); ++q) one(bnd(q), mine);
-    }
-#pragma omp critical
-    acc.merge(mine);
-  }
+  });
   for (int k = std::max(wake_, 1); k <= kWakeBuckets; ++k) acc.merge(sleep_v2_[static_cast<std::size_t>(k)]);
   return 0.5 * sc_.mass * acc.global(comm_);
 }

@@ -335,7 +335,6 @@ void Slab::begin_update(Particles& p, bool with_v, int level) {
     begin_update(p, with_v);
     return;
   }
-  upd_with_v_ = with_v;
   if (size_ == 1) {  // my own neighbour: the particles are copied into their ghosts now (nothing in flight)
     copy_refresh(p, with_v, level, 0);
     copy_refresh(p, with_v, level, 1);

@@ -60,6 +60,10 @@ const std::vector<Key>& schema() {
       {"run.t_end", T::Float, "6.0", 0, kInf, true, true, "", "end time", false},
       {"run.steps", T::Int, "0", 0, 9.2e18, false, false, "", "number of steps (overrides t_end when > 0)", false},
       {"neighbor.skin", T::Float, "0.6", 0, kInf, true, true, "", "Verlet skin (length)", false},
+      {"neighbor.free_flight", T::Bool, "true", 0, 0, false, false, "",
+       "skip the list entries whose two particles, flying straight since the rebuild (no contact yet), cannot touch "
+       "before a step found at the rebuild (false: only the displacement bound skips entries; same results, slower)",
+       false},
       {"analysis.enabled", T::Bool, "true", 0, 0, false, false, "", "measure anything beyond E(t)", false},
       {"analysis.samples", T::Int, "48", 2, 1e6, false, false, "", "number of analysis times", false},
       {"analysis.spacing", T::String, "'log'", 0, 0, false, false, "log|linear", "analysis times log- or linearly spaced",
@@ -373,6 +377,7 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
     if (sc.steps < 1) fail(src, "run.t_end", "= " + fmt_num(sc.t_end) + " is shorter than one time step run.dt");
   }
   sc.skin = F("neighbor.skin");
+  sc.free_flight = B("neighbor.free_flight");
   sc.analysis = B("analysis.enabled");
   sc.samples = static_cast<int>(I("analysis.samples"));
   sc.spacing = S("analysis.spacing");

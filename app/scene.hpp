@@ -29,6 +29,7 @@ struct Scene {
   double dt = 0, t_end = 0;
   std::int64_t steps = 0;  // number of steps to run (derived from t_end unless run.steps is given)
   double skin = 0;
+  bool free_flight = true;  // the force loop's free-flight gate (kernels/force.hpp FreeFlight)
   // analysis
   bool analysis = true;
   int samples = 40;

@@ -211,6 +211,12 @@ class Engine {
   int wake_ = 0;                // buckets [0, wake_) are awake
   double wake_h_ = 0;           // bucket width in units of moved_bound_
   std::int64_t idle_step_ = 0;  // the step the sleeping particles' stored positions belong to
+  // The free-flight gate (kernels/force.hpp FreeFlight): per list entry (nl_.flight, set with the gaps), the force
+  // evaluations after the rebuild at built_step_ before which its pair cannot touch while neither end has had a
+  // contact; per owned particle, whether it has had one (ghosts: 1, never free). cur_step_: the step of the force
+  // evaluation under way.
+  std::vector<std::uint8_t> touched_;
+  std::int64_t built_step_ = 0, cur_step_ = 0;
   double idle_step2_ = 0;       // the largest squared step length of those asleep at the rebuild (constant)
   bool idle_finite_ = true;
   // per wake bucket k >= 1, the exact sum of v^2 of its particles, taken when they went to sleep at the rebuild:
@@ -390,6 +396,9 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     moved_bound_ = 0;
     // Gap bounds of the list entries and wake buckets from each particle's nearest one (a margin of 1e-9 R covers the
     // rounding of r and M; the float is rounded down).
+    // With neighbor.free_flight, also each entry's free-flight steps (kernels/force.hpp free_flight_steps): for j
+    // owned, from the positions now and s = v dt (a particle with no contact keeps its v bit for bit: a = 0); 0 for a
+    // ghost j (its copy is refreshed from elsewhere: no claim).
     const std::size_t n = p_.nlocal;
     wake_h_ = 0.5 * sc_.skin / kWakeBuckets;
     // per particle during this rebuild: (segment, bucket) of the interior ones, bucket of the boundary ones
@@ -400,6 +409,11 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       const std::uint32_t* idx = nl_.index.data();
       nl_.gap.resize(nl_.index.size());
       float* gap = nl_.gap.data();
+      const bool ff = sc_.free_flight;
+      if (ff) nl_.flight.resize(nl_.index.size());
+      std::uint16_t* fl = nl_.flight.data();
+      const double dt = sc_.dt;
+      const double rho = free_flight_radius(two_r, sc_.L, sc_.dim), rho2 = rho * rho;
   #pragma omp parallel for schedule(static)
       for (std::size_t i = 0; i < n; ++i) {
         if (off[i + 1] == off[i]) {
@@ -419,6 +433,17 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
           if (static_cast<double>(gf) > gq) gf = std::nextafter(gf, -INFINITY);
           gap[q] = gf;
           g = gq < g ? gq : g;
+          if (!ff) continue;
+          if (j >= n) {
+            fl[q] = 0;
+            continue;
+          }
+          double r0[3] = {0, 0, 0}, w[3] = {0, 0, 0};
+          for (int k = 0; k < sc_.dim; ++k) {
+            r0[k] = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
+            w[k] = p_.v[k][i] * dt - p_.v[k][j] * dt;
+          }
+          fl[q] = sc_.dim == 3 ? free_flight_steps<3>(r0, w, rho2) : free_flight_steps<2>(r0, w, rho2);
         }
         wake_key[i] = g < wake_h_ ? 0 : static_cast<std::uint16_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
       }
@@ -517,6 +542,15 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       }
     }
     idle_step_ = step;
+    built_step_ = step;
+    if (sc_.free_flight) {
+      touched_.assign(p_.total(), 0);
+      std::fill(touched_.begin() + static_cast<std::ptrdiff_t>(n), touched_.end(), std::uint8_t{1});
+      if (accel_live)  // a restart's a is live: the particles with a != 0 have had their contact already
+        for (std::size_t i = 0; i < n; ++i)
+          for (int k = 0; k < sc_.dim; ++k)
+            if (p_.a[k][i] != 0.0) touched_[i] = 1;
+    }
     ++rebuilds_;
   }
   Scoped c(tm_, kComm);
@@ -553,6 +587,13 @@ ForceStats Engine::forces(bool refresh) {
   double wait = 0, wait_start = t0;
   const auto bnd = bnd_at();
   const double M = moved_bound_;
+  FreeFlight ffs;
+  if (sc_.free_flight) {
+    ffs.steps = nl_.flight.data();
+    ffs.touched = touched_.data();
+    ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(cur_step_ - built_step_, 65535));
+  }
+  const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
   // Owner computes, each thread over its own part of the sorted awake particles: interior ones while the ghost
   // refresh is in flight, then the master thread (the only one calling MPI: MPI_THREAD_SERIALIZED) waits for it,
   // and after a barrier the boundary ones.
@@ -579,7 +620,7 @@ ForceStats Engine::forces(bool refresh) {
       }
     }
     for (int seg = s0; seg < s1; ++seg)
-      compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M);
+      compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M, ff);
     if (copy) {  // both sides copied (long done, as a rule: they were each thread's first work)
       await(copied[0]);
       await(copied[1]);
@@ -593,7 +634,7 @@ ForceStats Engine::forces(bool refresh) {
 #pragma omp barrier
     }
     for (int seg = s0; seg < s1; ++seg)
-      compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, bst(seg, 0), bst(seg, wake_), a, st, M);
+      compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, bst(seg, 0), bst(seg, wake_), a, st, M, ff);
   }
   const double total = MPI_Wtime() - t0;
   tm_.add(kComm, wait);
@@ -813,6 +854,7 @@ template <int D, unsigned F>
 int Engine::loop() {
   std::int64_t step = step0_;
   const double skin2 = sc_.skin * sc_.skin;
+  cur_step_ = step;
   if (!restarted_) fstats_ = forces<D, F>(false);  // a(0); a restart takes a from the checkpoint
   max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
   if (next_sample_ < samples_.size() && samples_[next_sample_] == step) {
@@ -874,6 +916,7 @@ int Engine::loop() {
     else wake(step);
     active_count_ += static_cast<double>(awake());
     owned_count_ += static_cast<double>(p_.nlocal);
+    cur_step_ = step;
     fstats_ = forces<D, F>(!rb);
     max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
     pending_kick_ = true;

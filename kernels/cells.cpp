@@ -236,6 +236,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   // offset[i + 1] first holds the number of particle i's forward hits (no separate count array), then the offsets
   nl.offset.assign(n + 1, 0);
   std::vector<float>().swap(nl.gap);  // the old lists' gaps mean nothing now: not held through the build
+  std::vector<std::uint16_t>().swap(nl.flight);
   std::uint32_t* counts = nl.offset.data() + 1;
   // A cell whose stencil crosses no periodic boundary (in x: its global layer is not the first or last; in y, z:
   // it is not in the first or last row) has all its candidates within two cell widths, and with at least 5 cells
@@ -592,6 +593,18 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     }
     nl.gap.swap(g2);
     std::vector<float>().swap(g2);
+  }
+  if (!nl.flight.empty()) {
+    const std::uint16_t* fp = nl.flight.data();
+    std::vector<std::uint16_t>& f2 = nl.flight_scratch;
+    f2.resize(nl.flight.size());
+#pragma omp parallel for schedule(static)
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::size_t old = old_of(i);
+      std::copy(fp + off[old], fp + off[old + 1], f2.data() + o2[i]);
+    }
+    nl.flight.swap(f2);
+    std::vector<std::uint16_t>().swap(f2);
   }
   nl.offset.swap(o2);
   std::vector<std::uint32_t>().swap(o2);

@@ -47,10 +47,13 @@ struct NeighborLists {
   // Optional, per entry (filled by the engine at a rebuild): a lower bound on half the entry's gap, (r - 2R) / 2 at
   // the rebuild. While the displacement bound M is below it the pair cannot touch, so the force loop skips it.
   std::vector<float> gap;
+  // Optional, per entry (filled by the engine at a rebuild): the free-flight steps (kernels/force.hpp FreeFlight).
+  std::vector<std::uint16_t> flight;
   std::size_t entries_hint = 0;  // entries of the previous lists (a caller that frees them early sets it)
   std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
   std::vector<std::uint32_t> offset_scratch, index_scratch;  // reused by partition_by_key
   std::vector<float> gap_scratch;
+  std::vector<std::uint16_t> flight_scratch;
 };
 
 // Sorts the owned particles [0, nlocal) by (cell, id), permuting id, x, v, a. scratch is reused.
@@ -73,11 +76,12 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left_ghost
 // Builds full neighbour lists (each pair in both particles' lists) of pairs closer than rlist, each list
 // sorted by global id: the canonical summation order that makes the forces independent of the decomposition.
 // Pairs are found once (a half stencil) where the grid has at least 3 cells across the slab, and both particles'
-// lists get them; the lists do not depend on which way they were found. Clears gap (it described the old lists).
+// lists get them; the lists do not depend on which way they were found. Clears gap and flight (they described the
+// old lists).
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
-// the sort), permuting id, x, v, a and renumbering the lists; starts[k] (k = 0..nkeys) receives where group k
+// the sort), permuting id, x, v, a and renumbering the lists (gap and flight move with their entries); starts[k] (k = 0..nkeys) receives where group k
 // begins (starts[nkeys] = e). The engine sorts the particles that are nobody's ghosts by (thread, when they can
 // first touch something), so the send ranges keep their order and the particles that need per-step work are one
 // dense run per thread.

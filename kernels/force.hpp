@@ -1,6 +1,8 @@
 // The pair loop: owner computes. Each owned particle sums the contacts in its own (id-sorted) neighbour list and
 // writes only its own acceleration, so there are no atomics and the bits do not depend on thread or rank counts.
 #pragma once
+#include <atomic>
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 
@@ -19,13 +21,61 @@ struct ForceStats {
   }
 };
 
+// Free flight (the engine's second gate). A particle that has had no contact since the rebuild has had a = 0 at
+// every force evaluation, so every drift since moved it by the same step v dt (v as at the rebuild): a pair of such
+// particles moves apart or closer along a straight line, and the rebuild can say when it could first touch.
+// steps[q]: the pair of list entry q cannot touch at the force evaluations 0 .. steps[q] - 1 after the rebuild while
+// neither end has had a contact (0: no such claim; the engine gives 0 to every entry with a ghost). touched: per
+// owned particle, had a contact at some evaluation since the rebuild; the loop sets it. A contact found at this
+// evaluation has not moved anything yet, so whether a reader sees it set already does not matter (relaxed
+// atomics: no data race).
+struct FreeFlight {
+  const std::uint16_t* steps = nullptr;
+  std::uint8_t* touched = nullptr;
+  std::uint32_t since = 0;  // evaluations since the rebuild's (that one is 0)
+};
+
+// The free-flight steps of a pair now at separation r0 (min_image(x_i - x_j)) whose drifts move it by w = s_i - s_j
+// each (s = v dt, as the drift computes it). While neither particle has a contact, after n drifts the separation is
+// r0 + n w up to the rounding of the n additions: at most 2 u L per coordinate, drift and particle (the sum, and
+// the wrap's x + L; u = 2^-53). With rho = 2R + 1e-9 R + 65535 * 8 u L sqrt(D) (free_flight_radius), |r0 + n w| >
+// rho for every n below the smaller root n* of |r0 + n w|^2 = rho^2, so the pair cannot touch at the evaluations
+// 0 .. n* - 1, as long as n |w| stays below L - |r0| - 2R (no other periodic image of the pair comes near: in the
+// engine the relative displacement stays below the skin, and L >= 3 (2R + skin)). Returns floor(n* (1 - 1e-6)) - 1 (room for the rounding of n*), at most 65535; 65535 without a root
+// (moving apart, or passing wide); 0 within rho now. No branches (the signs of b and disc are coin flips).
+inline double free_flight_radius(double two_r, double L, int D) {
+  return two_r + 0.5e-9 * two_r + 65535.0 * 8.0 * std::ldexp(1.0, -53) * L * std::sqrt(static_cast<double>(D));
+}
+template <int D>
+inline std::uint16_t free_flight_steps(const double* r0, const double* w, double rho2) {
+  double a2 = 0, b = 0, c0 = 0;
+  for (int k = 0; k < D; ++k) {
+    a2 += w[k] * w[k];
+    b += r0[k] * w[k];
+    c0 += r0[k] * r0[k];
+  }
+  c0 -= rho2;
+  const double disc = b * b - a2 * c0;
+  const double ns = c0 / (-b + std::sqrt(disc > 0.0 ? disc : 0.0));  // the smaller root, if b < 0 <= disc
+  double first = (b < 0.0) & (disc >= 0.0) ? ns : 1e300;
+  first = c0 > 0.0 ? first : 0.0;
+  const double lo = std::floor(first * (1.0 - 1e-6)) - 1.0;
+  return first < 65000.0 ? static_cast<std::uint16_t>(lo > 0.0 ? lo : 0.0) : std::uint16_t{65535};
+}
+
 // Accelerations of the particles idx(b) .. idx(e - 1) (idx: the identity, or the engine's list of particles that
 // have neighbours).
 // With Gated, entries whose gap bound (nl.gap) exceeds the displacement bound M cannot touch and are skipped
-// before their neighbour is loaded: no result changes, since such a pair would add nothing.
+// before their neighbour is loaded: no result changes, since such a pair would add nothing. With Gated and ff, also
+// the entries that free flight rules out (FreeFlight), and ff->touched is kept.
 template <int D, unsigned F, class Idx, bool Gated = false>
 inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const ContactLaw& law, double L, Idx at,
-                             std::size_t b, std::size_t e, double* const* a, ForceStats& st, double M = 0.0) {
+                             std::size_t b, std::size_t e, double* const* a, ForceStats& st, double M = 0.0,
+                             const FreeFlight* ff = nullptr) {
+  using Flag = std::atomic_ref<std::uint8_t>;
+  const std::uint16_t* fsteps = ff ? ff->steps : nullptr;
+  std::uint8_t* touched = ff ? ff->touched : nullptr;
+  const std::uint32_t since = ff ? ff->since : 0;
   const float* gap = nl.gap.data();
   const double hL = 0.5 * L;
   const std::uint32_t* off = nl.offset.data();
@@ -42,11 +92,16 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
     const std::size_t i = at(iq);
     double acc[D];
     for (int k = 0; k < D; ++k) acc[k] = 0.0;
+    const bool free_i = Gated && touched && Flag(touched[i]).load(std::memory_order_relaxed) == 0;
     for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
-      if constexpr (Gated) {
-        if (static_cast<double>(gap[q]) > M) continue;
-      }
       const std::uint32_t j = idx[q];
+      if constexpr (Gated) {  // both gates in one branch (touched covers the ghosts too: 1, never free)
+        const bool far = static_cast<double>(gap[q]) > M;
+        if (touched) {
+          const bool flying = free_i & (since < fsteps[q]) & (Flag(touched[j]).load(std::memory_order_relaxed) == 0);
+          if (far | flying) continue;
+        } else if (far) continue;
+      }
       double dx[D], dv[D], r2 = 0.0;
       for (int k = 0; k < D; ++k) {
         dx[k] = min_image(x[k][i] - x[k][j], L, hL);
@@ -55,6 +110,9 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
       // most list entries do not touch: leave before loading the neighbour's velocity (contact_accel makes the
       // same test on the same bits, so this changes no result)
       if (!(r2 < law.two_r_sq)) continue;
+      if constexpr (Gated) {
+        if (touched) Flag(touched[i]).store(1, std::memory_order_relaxed);
+      }
       for (int k = 0; k < D; ++k) {
         if constexpr ((F & (kNormalDamping | kTangentialDamping)) != 0) dv[k] = v[k][i] - v[k][j];
         else dv[k] = 0.0;

@@ -345,6 +345,89 @@ TEST(Neighbors, DeadAccelerationsServeAsScratch) {
   }
 }
 
+// The free-flight bound (kernels/force.hpp): pairs drifted with the integrator's own arithmetic (x = wrap(x + v dt),
+// a = 0) in a periodic box; free_flight_steps(r0, w) must never claim an evaluation at which the pair touches (the
+// force loop would skip a contact) while the pair's relative displacement stays below L / 4 (the bound's domain:
+// no other periodic image comes near; the engine rebuilds after at most a skin), and for head-on pairs it must be tight (within 3 steps of the first touch):
+// otherwise the gate would be right but useless. Moving apart: 65535; within rho now: 0.
+TEST(FreeFlight, StepsNeverPassAContact) {
+  const CounterRng rng(77, 0, 0);
+  const double dt = 4e-4, two_r = 2.0;
+  std::uint64_t ctr = 0;
+  auto uni = [&](double lo, double hi) { return lo + (hi - lo) * rng.uniform(ctr++); };
+  for (int dim : {3, 2}) {
+    const double L = 20.0, hL = 0.5 * L;
+    const double rho = free_flight_radius(two_r, L, dim), rho2 = rho * rho;
+    int touched = 0, head_on = 0;
+    for (int pair = 0; pair < 1500; ++pair) {
+      const bool straight = pair % 3 == 0;  // a third head-on, the rest at any angle
+      double n0[3] = {0, 0, 0}, norm = 0;
+      for (int k = 0; k < dim; ++k) {
+        n0[k] = uni(-1, 1);
+        norm += n0[k] * n0[k];
+      }
+      norm = std::sqrt(norm);
+      const double dist = uni(2.0005, 2.7);
+      double xi[3] = {0, 0, 0}, xj[3] = {0, 0, 0}, si[3] = {0, 0, 0}, sj[3] = {0, 0, 0};
+      for (int k = 0; k < dim; ++k) {
+        xj[k] = uni(0, L);
+        xi[k] = wrap(xj[k] + dist * n0[k] / norm, L);  // i sits at xj + dist n
+        if (straight) {  // closing along -n, each at its own speed
+          si[k] = -uni(0.5, 6.0) * n0[k] / norm * dt;
+          sj[k] = 0.0;
+        } else {
+          si[k] = uni(-8, 8) * dt;
+          sj[k] = uni(-8, 8) * dt;
+        }
+      }
+      if (straight) sj[0] = 0.0;
+      double r0[3] = {0, 0, 0}, w[3] = {0, 0, 0};
+      for (int k = 0; k < dim; ++k) {
+        r0[k] = min_image(xi[k] - xj[k], L, hL);
+        w[k] = si[k] - sj[k];
+      }
+      const std::uint16_t claim = dim == 3 ? free_flight_steps<3>(r0, w, rho2) : free_flight_steps<2>(r0, w, rho2);
+      // drift until the first evaluation at which they touch (as the force loop tests it), or a relative
+      // displacement of L / 4
+      const double wn = std::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+      int first = -1;
+      for (int n = 0; n * wn <= 0.25 * L && first < 0; ++n) {
+        double r2 = 0;
+        for (int k = 0; k < dim; ++k) {
+          const double d = min_image(xi[k] - xj[k], L, hL);
+          r2 += d * d;
+        }
+        if (r2 < two_r * two_r) first = n;
+        for (int k = 0; k < dim; ++k) {
+          xi[k] = wrap_select(xi[k] + si[k], L);
+          xj[k] = wrap_select(xj[k] + sj[k], L);
+        }
+      }
+      if (first >= 0) {
+        ++touched;
+        EXPECT_LE(claim, first) << "dim " << dim << " pair " << pair << ": claimed " << claim << " steps, touched at "
+                                << first;
+        if (straight) {
+          ++head_on;
+          EXPECT_GE(claim + 3, first) << "dim " << dim << " pair " << pair << ": head-on bound not tight";
+        }
+      }
+    }
+    EXPECT_GT(touched, 500) << "the test means something only with many contacts";
+    EXPECT_GT(head_on, 300);
+    // moving apart along the line, and already within rho
+    const double apart[3] = {2.3, 0, 0}, out[3] = {1e-3, 0, 0}, near[3] = {0.5 * (two_r + rho), 0, 0};
+    EXPECT_EQ(free_flight_steps<3>(apart, out, rho2), 65535);
+    EXPECT_EQ(free_flight_steps<3>(near, out, rho2), 0);
+    const double in[3] = {-1e-3, 0, 0};
+    EXPECT_EQ(free_flight_steps<3>(near, in, rho2), 0);
+    // closing head-on from 2.3 at 1e-3 per drift: touches after 300 drifts; the claim is just below
+    const std::uint16_t c = free_flight_steps<3>(apart, in, rho2);
+    EXPECT_LE(c, 300);
+    EXPECT_GE(c, 297);
+  }
+}
+
 // Catching up the particles with no neighbours (drift_idle, n drifts at once) is bit for bit what n steps of the
 // integrator do to them (a = 0), wraps across the periodic boundary included.
 TEST(Integrator, IdleDriftEqualsSteppedDrift) {

@@ -87,6 +87,19 @@ TEST(Engine, RebalancingKeepsTheBits) {
   }
 }
 
+// The force loop's free-flight gate (neighbor.free_flight, kernels/force.hpp FreeFlight) skips entries, never a
+// contact: the busy scene (many collisions, so many particles leave free flight during an interval) ends in the same
+// bits with the gate on and off, here and with the test's ranks x threads.
+TEST(Engine, FreeFlightGateKeepsTheBits) {
+  auto s = busy_scene();
+  const RunOut on = run_scene(MPI_COMM_WORLD, s, "ff_on");
+  s.push_back("neighbor.free_flight=false");
+  const RunOut off = run_scene(MPI_COMM_WORLD, s, "ff_off");
+  ASSERT_EQ(on.rc, 0);
+  ASSERT_EQ(off.rc, 0);
+  EXPECT_EQ(on.hash, off.hash);
+}
+
 // Inelastic many-body run: particle count and ids conserved under migration, total momentum zero to round-off.
 TEST(Engine, ParticlesAndMomentumConserved) {
   const RunOut r = run_scene(MPI_COMM_WORLD, busy_scene(), "momentum");

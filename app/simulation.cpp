@@ -216,6 +216,7 @@ class Engine {
   // contact; per owned particle, whether it has had one (ghosts: 1, never free). cur_step_: the step of the force
   // evaluation under way.
   std::vector<std::uint8_t> touched_;
+  std::vector<std::uint16_t> fly_until_;  // per owned particle: the least free-flight steps of its entries
   std::int64_t built_step_ = 0, cur_step_ = 0;
   double idle_step2_ = 0;       // the largest squared step length of those asleep at the rebuild (constant)
   bool idle_finite_ = true;
@@ -544,12 +545,26 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     idle_step_ = step;
     built_step_ = step;
     if (sc_.free_flight) {
+      fly_until_.resize(n);
+      const std::uint32_t* off = nl_.offset.data();
+      const std::uint16_t* fl = nl_.flight.data();
+#pragma omp parallel for schedule(static)
+      for (std::size_t i = 0; i < n; ++i) {
+        std::uint16_t m = 65535;
+        for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) m = fl[q] < m ? fl[q] : m;
+        fly_until_[i] = m;
+      }
       touched_.assign(p_.total(), 0);
       std::fill(touched_.begin() + static_cast<std::ptrdiff_t>(n), touched_.end(), std::uint8_t{1});
       if (accel_live)  // a restart's a is live: the particles with a != 0 have had their contact already
-        for (std::size_t i = 0; i < n; ++i)
-          for (int k = 0; k < sc_.dim; ++k)
-            if (p_.a[k][i] != 0.0) touched_[i] = 1;
+        for (std::size_t i = 0; i < n; ++i) {
+          bool hit = false;
+          for (int k = 0; k < sc_.dim; ++k) hit = hit || p_.a[k][i] != 0.0;
+          if (!hit) continue;
+          touched_[i] |= 1;  // and each owned neighbour learns it (FreeFlight: bit 1)
+          for (std::uint32_t q = off[i]; q < off[i + 1]; ++q)
+            if (nl_.index[q] < n) touched_[nl_.index[q]] |= 2;
+        }
     }
     ++rebuilds_;
   }
@@ -590,6 +605,8 @@ ForceStats Engine::forces(bool refresh) {
   FreeFlight ffs;
   if (sc_.free_flight) {
     ffs.steps = nl_.flight.data();
+    ffs.until = fly_until_.data();
+    ffs.nlocal = p_.nlocal;
     ffs.touched = touched_.data();
     ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(cur_step_ - built_step_, 65535));
   }

@@ -25,13 +25,18 @@ struct ForceStats {
 // every force evaluation, so every drift since moved it by the same step v dt (v as at the rebuild): a pair of such
 // particles moves apart or closer along a straight line, and the rebuild can say when it could first touch.
 // steps[q]: the pair of list entry q cannot touch at the force evaluations 0 .. steps[q] - 1 after the rebuild while
-// neither end has had a contact (0: no such claim; the engine gives 0 to every entry with a ghost). touched: per
-// owned particle, had a contact at some evaluation since the rebuild; the loop sets it. A contact found at this
-// evaluation has not moved anything yet, so whether a reader sees it set already does not matter (relaxed
-// atomics: no data race).
+// neither end has had a contact (0: no such claim; the engine gives 0 to every entry with a ghost). touched, per
+// particle (ghosts: 1, never free): bit 0, it has had a contact at some evaluation since the rebuild; bit 1, one of
+// its owned list neighbours has. The loop sets both: at a particle's first contact, bit 0 of its own and bit 1 of
+// each owned neighbour's. until[i] = the least steps[q] of i's entries: while i and all its neighbours are untouched
+// (touched[i] == 0) and since < until[i], every entry of i is flying, and i is skipped whole (a[i] = 0). A contact
+// found at this evaluation has not moved anything yet, so whether a reader sees its flags set already does not
+// matter (relaxed atomics: no data race).
 struct FreeFlight {
   const std::uint16_t* steps = nullptr;
+  const std::uint16_t* until = nullptr;
   std::uint8_t* touched = nullptr;
+  std::size_t nlocal = 0;
   std::uint32_t since = 0;  // evaluations since the rebuild's (that one is 0)
 };
 
@@ -74,7 +79,9 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
                              const FreeFlight* ff = nullptr) {
   using Flag = std::atomic_ref<std::uint8_t>;
   const std::uint16_t* fsteps = ff ? ff->steps : nullptr;
+  const std::uint16_t* until = ff ? ff->until : nullptr;
   std::uint8_t* touched = ff ? ff->touched : nullptr;
+  const std::size_t nlocal = ff ? ff->nlocal : 0;
   const std::uint32_t since = ff ? ff->since : 0;
   const float* gap = nl.gap.data();
   const double hL = 0.5 * L;
@@ -92,13 +99,18 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
     const std::size_t i = at(iq);
     double acc[D];
     for (int k = 0; k < D; ++k) acc[k] = 0.0;
-    const bool free_i = Gated && touched && Flag(touched[i]).load(std::memory_order_relaxed) == 0;
+    const std::uint8_t ti = Gated && touched ? Flag(touched[i]).load(std::memory_order_relaxed) : std::uint8_t{1};
+    if (ti == 0 && since < until[i]) {  // every entry flying (FreeFlight)
+      for (int k = 0; k < D; ++k) a[k][i] = 0.0;
+      continue;
+    }
+    const bool free_i = (ti & 1) == 0;
     for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
       const std::uint32_t j = idx[q];
       if constexpr (Gated) {  // both gates in one branch (touched covers the ghosts too: 1, never free)
         const bool far = static_cast<double>(gap[q]) > M;
         if (touched) {
-          const bool flying = free_i & (since < fsteps[q]) & (Flag(touched[j]).load(std::memory_order_relaxed) == 0);
+          const bool flying = free_i & (since < fsteps[q]) & ((Flag(touched[j]).load(std::memory_order_relaxed) & 1) == 0);
           if (far | flying) continue;
         } else if (far) continue;
       }
@@ -111,7 +123,11 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
       // same test on the same bits, so this changes no result)
       if (!(r2 < law.two_r_sq)) continue;
       if constexpr (Gated) {
-        if (touched) Flag(touched[i]).store(1, std::memory_order_relaxed);
+        if (touched && (Flag(touched[i]).load(std::memory_order_relaxed) & 1) == 0) {  // i's first contact
+          Flag(touched[i]).fetch_or(1, std::memory_order_relaxed);
+          for (std::uint32_t q2 = off[i]; q2 < off[i + 1]; ++q2)
+            if (idx[q2] < nlocal) Flag(touched[idx[q2]]).fetch_or(2, std::memory_order_relaxed);
+        }
       }
       for (int k = 0; k < D; ++k) {
         if constexpr ((F & (kNormalDamping | kTangentialDamping)) != 0) dv[k] = v[k][i] - v[k][j];

@@ -405,49 +405,16 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     // per particle during this rebuild: (segment, bucket) of the interior ones, bucket of the boundary ones
     std::vector<std::uint16_t> wake_key(n);
     {
-      const double hL = 0.5 * sc_.L, two_r = 2.0 * sc_.R, margin = 1e-9 * sc_.R;
-      const std::uint32_t* off = nl_.offset.data();
-      const std::uint32_t* idx = nl_.index.data();
-      nl_.gap.resize(nl_.index.size());
-      float* gap = nl_.gap.data();
-      const bool ff = sc_.free_flight;
-      if (ff) nl_.flight.resize(nl_.index.size());
-      std::uint16_t* fl = nl_.flight.data();
-      const double dt = sc_.dt;
-      const double rho = free_flight_radius(two_r, sc_.L, sc_.dim), rho2 = rho * rho;
-  #pragma omp parallel for schedule(static)
-      for (std::size_t i = 0; i < n; ++i) {
-        if (off[i + 1] == off[i]) {
-          wake_key[i] = kWakeBuckets;
-          continue;
-        }
-        double g = INFINITY;
-        for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
-          const std::uint32_t j = idx[q];
-          double r2 = 0;
-          for (int k = 0; k < sc_.dim; ++k) {
-            const double d = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
-            r2 += d * d;
-          }
-          const double gq = 0.5 * (std::sqrt(r2) - two_r) - margin;
-          float gf = static_cast<float>(gq);
-          if (static_cast<double>(gf) > gq) gf = std::nextafter(gf, -INFINITY);
-          gap[q] = gf;
-          g = gq < g ? gq : g;
-          if (!ff) continue;
-          if (j >= n) {
-            fl[q] = 0;
-            continue;
-          }
-          double r0[3] = {0, 0, 0}, w[3] = {0, 0, 0};
-          for (int k = 0; k < sc_.dim; ++k) {
-            r0[k] = min_image(p_.x[k][i] - p_.x[k][j], sc_.L, hL);
-            w[k] = p_.v[k][i] * dt - p_.v[k][j] * dt;
-          }
-          fl[q] = sc_.dim == 3 ? free_flight_steps<3>(r0, w, rho2) : free_flight_steps<2>(r0, w, rho2);
-        }
-        wake_key[i] = g < wake_h_ ? 0 : static_cast<std::uint16_t>(std::min<double>(kWakeBuckets - 1, std::floor(g / wake_h_)));
-      }
+      EntryBounds eb;
+      eb.two_r = 2.0 * sc_.R;
+      eb.margin = 1e-9 * sc_.R;
+      eb.dt = sc_.dt;
+      eb.flight = sc_.free_flight;
+      const double rho = free_flight_radius(eb.two_r, sc_.L, sc_.dim);
+      eb.rho2 = rho * rho;
+      eb.wake_h = wake_h_;
+      eb.buckets = kWakeBuckets;
+      entry_bounds(p_, sc_.L, nl_, eb, wake_key.data());
     }
     in_b_ = std::min(slab_.send_left_end(), n);
     in_e_ = std::max(in_b_, slab_.send_right_begin());

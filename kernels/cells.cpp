@@ -13,6 +13,7 @@
 #endif
 
 #include "kernels/contact.hpp"
+#include "kernels/force.hpp"
 
 namespace granular {
 
@@ -484,6 +485,135 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     for (std::size_t i = 0; i < n; ++i)  // every list by id
       if (off[i + 1] - off[i] > 1)
         std::sort(idx + off[i], idx + off[i + 1], [&](std::uint32_t x, std::uint32_t y) { return p.id[x] < p.id[y]; });
+  }
+}
+
+void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key) {
+  const std::size_t n = p.nlocal;
+  const int D = p.dim;
+  const double hL = 0.5 * L;
+  const std::uint32_t* off = nl.offset.data();
+  const std::uint32_t* idx = nl.index.data();
+  nl.gap.resize(nl.index.size());
+  float* gap = nl.gap.data();
+  if (eb.flight) nl.flight.resize(nl.index.size());
+  std::uint16_t* fl = nl.flight.data();
+  auto key_of = [&](double g) {
+    return g < eb.wake_h ? std::uint16_t{0}
+                         : static_cast<std::uint16_t>(std::min<double>(eb.buckets - 1, std::floor(g / eb.wake_h)));
+  };
+#pragma omp parallel
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    const std::size_t lo = n * t / nt, hi = n * (t + 1) / nt;
+    std::size_t i0 = lo;
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+    // Eight entries at a time: blocks of particles, each entry's owner in own[], the owner's and the neighbour's x
+    // (and v) gathered; the half gaps go to gq[] for the per-particle minimum.
+    {
+      constexpr std::size_t kBlock = 512;  // entries per block (a particle's list may make a block longer)
+      std::vector<std::uint32_t> own;
+      std::vector<double> gqb;
+      const double* X[3] = {p.x[0].data(), p.x[1].data(), D == 3 ? p.x[2].data() : nullptr};
+      const double* V[3] = {p.v[0].data(), p.v[1].data(), D == 3 ? p.v[2].data() : nullptr};
+      const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
+                    trv = _mm512_set1_pd(eb.two_r), mgv = _mm512_set1_pd(eb.margin), halfv = _mm512_set1_pd(0.5),
+                    dtv = _mm512_set1_pd(eb.dt), rho2v = _mm512_set1_pd(eb.rho2), zero = _mm512_setzero_pd(),
+                    big = _mm512_set1_pd(1e300), shrink = _mm512_set1_pd(1.0 - 1e-6), one = _mm512_set1_pd(1.0),
+                    cap = _mm512_set1_pd(65000.0);
+      const __m256i nv = _mm256_set1_epi32(static_cast<int>(n));
+      while (i0 < hi) {
+        std::size_t i1 = i0;
+        while (i1 < hi && off[i1] - off[i0] < kBlock) ++i1;
+        const std::size_t qb = off[i0], m = off[i1] - qb;
+        own.resize(m + 8);
+        gqb.resize(m + 8);
+        for (std::size_t i = i0; i < i1; ++i)
+          for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) own[q - qb] = static_cast<std::uint32_t>(i);
+        for (std::size_t c = 0; c < m; c += 8) {
+          const std::size_t cnt = m - c < 8 ? m - c : 8;
+          const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
+          const __m256i iv = _mm256_maskz_loadu_epi32(lanes, own.data() + c);
+          const __m256i jv = _mm256_maskz_loadu_epi32(lanes, idx + qb + c);
+          __m512d d[3], r2 = zero;
+          for (int k = 0; k < D; ++k) {
+            const __m512d xi = _mm512_mask_i32gather_pd(zero, lanes, iv, X[k], 8);
+            const __m512d xj = _mm512_mask_i32gather_pd(zero, lanes, jv, X[k], 8);
+            __m512d dk = _mm512_sub_pd(xi, xj);  // min_image
+            dk = _mm512_mask_sub_pd(dk, _mm512_cmp_pd_mask(dk, hv, _CMP_GT_OQ), dk, Lv);
+            dk = _mm512_mask_add_pd(dk, _mm512_cmp_pd_mask(dk, nhv, _CMP_LT_OQ), dk, Lv);
+            d[k] = dk;
+            r2 = k == 0 ? _mm512_mul_pd(dk, dk) : _mm512_add_pd(r2, _mm512_mul_pd(dk, dk));
+          }
+          const __m512d gq =
+              _mm512_sub_pd(_mm512_mul_pd(halfv, _mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, r2), trv)), mgv);
+          _mm512_mask_storeu_pd(gqb.data() + c, lanes, gq);
+          _mm256_mask_storeu_ps(gap + qb + c, lanes,
+                                _mm512_maskz_cvt_roundpd_ps(0xFF, gq, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
+          if (!eb.flight) continue;
+          __m512d a2 = zero, b = zero, c0 = zero;
+          for (int k = 0; k < D; ++k) {
+            const __m512d vi = _mm512_mask_i32gather_pd(zero, lanes, iv, V[k], 8);
+            const __m512d vj = _mm512_mask_i32gather_pd(zero, lanes, jv, V[k], 8);
+            const __m512d w = _mm512_sub_pd(_mm512_mul_pd(vi, dtv), _mm512_mul_pd(vj, dtv));
+            a2 = k == 0 ? _mm512_mul_pd(w, w) : _mm512_add_pd(a2, _mm512_mul_pd(w, w));
+            b = k == 0 ? _mm512_mul_pd(d[k], w) : _mm512_add_pd(b, _mm512_mul_pd(d[k], w));
+            c0 = k == 0 ? _mm512_mul_pd(d[k], d[k]) : _mm512_add_pd(c0, _mm512_mul_pd(d[k], d[k]));
+          }
+          c0 = _mm512_sub_pd(c0, rho2v);
+          const __m512d disc = _mm512_sub_pd(_mm512_mul_pd(b, b), _mm512_mul_pd(a2, c0));
+          const __m512d ns = _mm512_div_pd(c0, _mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, _mm512_maskz_max_pd(0xFF, disc, zero)), b));
+          const __mmask8 root = _mm512_cmp_pd_mask(b, zero, _CMP_LT_OQ) & _mm512_cmp_pd_mask(disc, zero, _CMP_GE_OQ);
+          __m512d first = _mm512_mask_blend_pd(root, big, ns);
+          first = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(c0, zero, _CMP_GT_OQ), zero, first);
+          __m512d lo = _mm512_sub_pd(_mm512_maskz_roundscale_pd(0xFF, _mm512_mul_pd(first, shrink), _MM_FROUND_TO_NEG_INF), one);
+          lo = _mm512_maskz_max_pd(0xFF, lo, zero);
+          const __mmask8 near = _mm512_cmp_pd_mask(first, cap, _CMP_LT_OQ);
+          __m256i s32 = _mm512_mask_cvttpd_epi32(_mm256_set1_epi32(65535), near, lo);
+          // a ghost neighbour: 0
+          s32 = _mm256_mask_blend_epi32(_mm256_cmpge_epu32_mask(jv, nv), s32, _mm256_setzero_si256());
+          _mm_mask_storeu_epi16(fl + qb + c, lanes, _mm256_cvtepi32_epi16(s32));
+        }
+        for (std::size_t i = i0; i < i1; ++i) {
+          if (off[i + 1] == off[i]) {
+            wake_key[i] = static_cast<std::uint16_t>(eb.buckets);
+            continue;
+          }
+          double g = INFINITY;
+          for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) g = gqb[q - qb] < g ? gqb[q - qb] : g;
+          wake_key[i] = key_of(g);
+        }
+        i0 = i1;
+      }
+    }
+#endif
+    for (std::size_t i = i0; i < hi; ++i) {  // (all of them without AVX-512)
+      if (off[i + 1] == off[i]) {
+        wake_key[i] = static_cast<std::uint16_t>(eb.buckets);
+        continue;
+      }
+      double g = INFINITY;
+      for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
+        const std::uint32_t j = idx[q];
+        double r0[3] = {0, 0, 0}, r2 = 0;
+        for (int k = 0; k < D; ++k) {
+          r0[k] = min_image(p.x[k][i] - p.x[k][j], L, hL);
+          r2 += r0[k] * r0[k];
+        }
+        gap[q] = gap_bound_of(r2, eb.two_r, eb.margin);
+        const double gq = 0.5 * (std::sqrt(r2) - eb.two_r) - eb.margin;
+        g = gq < g ? gq : g;
+        if (!eb.flight) continue;
+        if (j >= n) {
+          fl[q] = 0;
+          continue;
+        }
+        double w[3] = {0, 0, 0};
+        for (int k = 0; k < D; ++k) w[k] = p.v[k][i] * eb.dt - p.v[k][j] * eb.dt;
+        fl[q] = D == 3 ? free_flight_steps<3>(r0, w, eb.rho2) : free_flight_steps<2>(r0, w, eb.rho2);
+      }
+      wake_key[i] = key_of(g);
+    }
   }
 }
 

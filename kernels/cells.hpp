@@ -6,6 +6,7 @@
 // the rank, x periodicity comes from the ghost layers; coordinates are never shifted, distances use the minimum
 // image. With at least 3 cells per side a pair is found once, and a particle never meets its own image.
 #pragma once
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <vector>
@@ -79,6 +80,28 @@ void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left_ghost
 // lists get them; the lists do not depend on which way they were found. Clears gap and flight (they described the
 // old lists).
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
+
+// The gap bound of a pair at squared distance r2: (sqrt(r2) - 2R) / 2 less a margin (which covers the rounding of r2
+// and of the displacement bound M it is compared with), rounded down to float.
+inline float gap_bound_of(double r2, double two_r, double margin) {
+  const double gq = 0.5 * (std::sqrt(r2) - two_r) - margin;
+  float gf = static_cast<float>(gq);
+  if (static_cast<double>(gf) > gq) gf = std::nextafter(gf, -INFINITY);
+  return gf;
+}
+
+// Per list entry (i, j) of the owned particles: nl.gap[q] = gap_bound_of(r2), the pair's half gap (r - 2R) / 2 less margin,
+// rounded down to float; with flight, nl.flight[q] = free_flight_steps (kernels/force.hpp) for j owned, from the
+// positions now and s = v dt, and 0 for a ghost j (its copy is refreshed from elsewhere: no claim). wake_key[i] =
+// the bucket of i's nearest entry: g < wake_h ? 0 : min(buckets - 1, floor(g / wake_h)) with g its least half gap
+// (double), buckets for an empty list. The AVX-512 path gives the same bits as the scalar one (same operations in
+// the same order, no FMA contraction).
+struct EntryBounds {
+  double two_r = 2.0, margin = 0.0, dt = 0.0, rho2 = 0.0, wake_h = 1.0;
+  bool flight = false;
+  int buckets = 1;
+};
+void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
 // the sort), permuting id, x, v, a and renumbering the lists (gap and flight move with their entries); starts[k] (k = 0..nkeys) receives where group k

@@ -244,6 +244,56 @@ TEST(Neighbors, ListsMatchBruteForce) {
   }
 }
 
+// entry_bounds (its AVX-512 path where built) gives every entry the gap bound and free-flight steps of their scalar
+// formulas, bit for bit, with 0 steps for ghosts, and every particle the bucket of its nearest entry.
+TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
+  for (int dim : {3, 2}) {
+    for (double L : {7.9, 23.0}) {
+      ListState s = make_list_state(dim, L, 2.6, dim == 3 ? 400 : 300, 11);
+      const Particles& p = s.p;
+      for (std::size_t i = 0; i < p.total(); ++i)
+        for (int k = 0; k < dim; ++k) const_cast<Particles&>(p).v[k][i] *= 40.0;  // steps of about 0.01
+      EntryBounds eb;
+      eb.two_r = 2.0;
+      eb.margin = 1e-9;
+      eb.dt = 4e-4;
+      eb.flight = true;
+      const double rho = free_flight_radius(2.0, L, dim);
+      eb.rho2 = rho * rho;
+      eb.wake_h = 0.3 / 16;
+      eb.buckets = 16;
+      std::vector<std::uint16_t> key(s.n);
+      entry_bounds(p, L, s.nl, eb, key.data());
+      std::size_t claims = 0, ghosts = 0;
+      for (std::size_t i = 0; i < s.n; ++i) {
+        double g = INFINITY;
+        for (std::uint32_t q = s.nl.offset[i]; q < s.nl.offset[i + 1]; ++q) {
+          const std::uint32_t j = s.nl.index[q];
+          double r0[3] = {0, 0, 0}, w[3] = {0, 0, 0}, r2 = 0;
+          for (int k = 0; k < dim; ++k) {
+            r0[k] = min_image(p.x[k][i] - p.x[k][j], L, 0.5 * L);
+            r2 += r0[k] * r0[k];
+            w[k] = p.v[k][i] * eb.dt - p.v[k][j] * eb.dt;
+          }
+          EXPECT_EQ(s.nl.gap[q], gap_bound_of(r2, 2.0, 1e-9)) << "dim " << dim << " entry " << q;
+          g = std::min(g, 0.5 * (std::sqrt(r2) - 2.0) - 1e-9);
+          const std::uint16_t want = j >= s.n ? 0 : (dim == 3 ? free_flight_steps<3>(r0, w, eb.rho2)
+                                                                : free_flight_steps<2>(r0, w, eb.rho2));
+          EXPECT_EQ(s.nl.flight[q], want) << "dim " << dim << " entry " << q;
+          claims += want > 0 && want < 65535;
+          ghosts += j >= s.n;
+        }
+        const std::uint16_t k = s.nl.offset[i + 1] == s.nl.offset[i] ? 16
+                                : g < eb.wake_h ? 0
+                                                : static_cast<std::uint16_t>(std::min(15.0, std::floor(g / eb.wake_h)));
+        EXPECT_EQ(key[i], k) << "particle " << i;
+      }
+      EXPECT_GT(claims, 20u) << "dim " << dim << " L " << L;
+      EXPECT_GT(ghosts, 5u);
+    }
+  }
+}
+
 // Sorting the range that is nobody's ghost by a key (what the engine does at each rebuild, with the wake bucket)
 // keeps each group's order, each particle's list (as ids) and every acceleration, bit for bit.
 TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {

@@ -128,7 +128,9 @@ inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
 
 void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32_t>& order,
                         std::vector<double>& scratch, bool accel_live, std::vector<std::uint32_t>* cell_start) {
-  // Counting sort by cell, then by id inside each cell (cells hold a handful of particles: insertion sort).
+  // Counting sort by cell, stable (each cell's particles keep their index order). No order by id inside a cell:
+  // nothing depends on it (the lists are sorted by id, every sum over particles is exact or per particle, and the
+  // state hash is a sum over ids); it cost a quarter of the sort.
   const std::size_t n = p.nlocal;
   const int nc = g.nl * g.cells_per_layer();  // the owned cells
   // 32-bit cell offsets: a box can hold a cell per particle, and these arrays are per cell. end[c] = where cell c
@@ -144,7 +146,7 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   // The counting sort on the threads without a count array per thread: thread t owns the cells [c0, c1) (an equal
   // share), reads every particle's cell and counts, then places, only those in its share. Each thread reads the n
   // cells twice, but the random increments and writes, the slow part, are shared out; and the order is the same as
-  // one thread's (each cell's particles by index, then by id below).
+  // one thread's (each cell's particles by index).
   std::vector<std::size_t> share_total;
 #pragma omp parallel
   {
@@ -178,19 +180,6 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   }
   // now end[c] is where cell c begins (the owned part of index_cells' cell_start, when asked for)
   if (cell_start) end[nc] = static_cast<std::uint32_t>(n);
-#pragma omp parallel for schedule(static)
-  for (int c = 0; c < nc; ++c) {
-    const std::size_t b0 = end[c], e0 = c + 1 < nc ? end[c + 1] : n;
-    for (std::size_t a = b0 + 1; a < e0; ++a) {
-      const std::uint32_t v = order[a];
-      std::size_t b = a;
-      while (b > b0 && p.id[order[b - 1]] > p.id[v]) {
-        order[b] = order[b - 1];
-        --b;
-      }
-      order[b] = v;
-    }
-  }
   permute_owned(p, order.data(), 0, n, scratch, accel_live);
 }
 

@@ -57,7 +57,7 @@ struct NeighborLists {
   std::vector<std::uint16_t> flight_scratch;
 };
 
-// Sorts the owned particles [0, nlocal) by (cell, id), permuting id, x, v, a. scratch is reused.
+// Sorts the owned particles [0, nlocal) by cell (stable), permuting id, x, v, a. scratch is reused.
 // accel_live = false: the accelerations are dead (about to be recomputed): a is left unpermuted and its storage
 // serves as the scratch (scratch is not touched), which saves 8 bytes per particle at the rebuild's peak and the
 // permutation of D arrays. a then holds garbage for the caller to overwrite.

@@ -517,8 +517,15 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         const std::size_t qb = off[i0], m = off[i1] - qb;
         own.resize(m + 8);
         gqb.resize(m + 8);
-        for (std::size_t i = i0; i < i1; ++i)
-          for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) own[q - qb] = static_cast<std::uint32_t>(i);
+        // each entry's owner without a loop per list (list lengths 0, 1, 2 at random mispredict): mark where each
+        // list starts (in index order, so a list's owner overwrites the empty lists before it), then a running max
+        std::fill(own.begin(), own.begin() + static_cast<std::ptrdiff_t>(m + 1), 0u);
+        for (std::size_t i = i0; i < i1; ++i) own[off[i] - qb] = static_cast<std::uint32_t>(i);
+        std::uint32_t run = static_cast<std::uint32_t>(i0);
+        for (std::size_t q = 0; q < m; ++q) {
+          run = own[q] > run ? own[q] : run;
+          own[q] = run;
+        }
         for (std::size_t c = 0; c < m; c += 8) {
           const std::size_t cnt = m - c < 8 ? m - c : 8;
           const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
@@ -563,14 +570,15 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
           s32 = _mm256_mask_blend_epi32(_mm256_cmpge_epu32_mask(jv, nv), s32, _mm256_setzero_si256());
           _mm_mask_storeu_epi16(fl + qb + c, lanes, _mm256_cvtepi32_epi16(s32));
         }
+        // each particle's nearest entry: a running minimum per owner, then the keys (empty lists: buckets)
+        double* near = gqb.data();  // reused in place: near[q] = the minimum of the owner's entries up to q
+        for (std::size_t q = 1; q < m; ++q)
+          near[q] = own[q] == own[q - 1] && near[q - 1] < near[q] ? near[q - 1] : near[q];
         for (std::size_t i = i0; i < i1; ++i) {
-          if (off[i + 1] == off[i]) {
-            wake_key[i] = static_cast<std::uint16_t>(eb.buckets);
-            continue;
-          }
-          double g = INFINITY;
-          for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) g = gqb[q - qb] < g ? gqb[q - qb] : g;
-          wake_key[i] = key_of(g);
+          const bool empty = off[i + 1] == off[i];
+          const double g = near[(empty ? off[i] + 1 : off[i + 1]) - qb - 1];
+          const std::uint16_t k = key_of(g);
+          wake_key[i] = empty ? static_cast<std::uint16_t>(eb.buckets) : k;
         }
         i0 = i1;
       }

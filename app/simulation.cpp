@@ -143,8 +143,12 @@ class Engine {
   void drift_buckets(int k0, int k1, std::int64_t step);
   template <int D, unsigned F>
   int loop();
+  // then_drift: the next step's first half (integrate_first<D, true>) runs in the same parallel region after a
+  // barrier, its result in fused_ds_ (one fork and join per step instead of two, for threads).
   template <int D, unsigned F>
-  ForceStats forces(bool refresh);
+  ForceStats forces(bool refresh, bool then_drift = false);
+  bool fused_ready_ = false;
+  DriftStats fused_ds_;
   template <int D, bool Pending>
   DriftStats integrate_first();
   // The second half kick is deferred into the next step's first pass unless the full-step velocity is needed
@@ -540,7 +544,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
 }
 
 template <int D, unsigned F>
-ForceStats Engine::forces(bool refresh) {
+ForceStats Engine::forces(bool refresh, bool then_drift) {
   double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
   for (auto& c : thread_stats_) c.f = ForceStats{};
   double t_post = MPI_Wtime();
@@ -578,6 +582,12 @@ ForceStats Engine::forces(bool refresh) {
     ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(cur_step_ - built_step_, 65535));
   }
   const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
+  double* xw[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+  double* vw[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+  DriftStats drift;  // with then_drift (the idle particles' step is constant: their part was found at the rebuild)
+  drift.step2 = idle_step2_;
+  drift.finite = idle_finite_;
+  double drift_time = 0;
   // Owner computes, each thread over its own part of the sorted awake particles: interior ones while the ghost
   // refresh is in flight, then the master thread (the only one calling MPI: MPI_THREAD_SERIALIZED) waits for it,
   // and after a barrier the boundary ones.
@@ -619,10 +629,32 @@ ForceStats Engine::forces(bool refresh) {
     }
     for (int seg = s0; seg < s1; ++seg)
       compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, bst(seg, 0), bst(seg, wake_), a, st, M, ff);
+    if (then_drift) {  // every force read its neighbours' x and v: now they may move (integrate_first<D, true>)
+#pragma omp barrier
+      const double td = MPI_Wtime();
+      DriftStats mine;
+      for (int seg = s0; seg < s1; ++seg) {
+        const DriftStats ms = kick_drift<D, true>(xw, vw, a, ist(seg, 0), ist(seg, wake_), sc_.dt, sc_.L);
+        const DriftStats mb = kick_drift_at<D, true>(xw, vw, a, bnd, bst(seg, 0), bst(seg, wake_), sc_.dt, sc_.L);
+        mine.step2 = std::max({mine.step2, ms.step2, mb.step2});
+        mine.finite = mine.finite && ms.finite && mb.finite;
+      }
+      if (t == 0) drift_time = MPI_Wtime() - td;  // the master's share stands for the phase
+#pragma omp critical
+      {
+        drift.step2 = std::max(drift.step2, mine.step2);
+        drift.finite = drift.finite && mine.finite;
+      }
+    }
   }
   const double total = MPI_Wtime() - t0;
   tm_.add(kComm, wait);
-  tm_.add(kForce, total - wait);
+  tm_.add(kForce, total - wait - drift_time);
+  if (then_drift) {
+    tm_.add(kIntegrate, drift_time);
+    fused_ds_ = drift;
+    fused_ready_ = true;
+  }
   if (overlap) tm_.comm_hidden += wait_start - t0;
   ForceStats st;
   for (const auto& c : thread_stats_) st.merge(c.f);
@@ -849,7 +881,8 @@ int Engine::loop() {
     return sc_.checkpoint_every > 0 ? static_cast<std::int64_t>(std::floor(static_cast<double>(s) * sc_.dt / sc_.checkpoint_every + 1e-9)) : 0;
   };
   while (step < sc_.steps) {
-    const DriftStats ds = pending_kick_ ? integrate_first<D, true>() : integrate_first<D, false>();
+    const DriftStats ds = fused_ready_ ? fused_ds_ : pending_kick_ ? integrate_first<D, true>() : integrate_first<D, false>();
+    fused_ready_ = false;
     pending_kick_ = false;
     ++step;
     if (step == test_signal_step_ && rank_ == 0) g_signal = SIGUSR1;  // test hook: a signal at a known step
@@ -901,13 +934,17 @@ int Engine::loop() {
     active_count_ += static_cast<double>(awake());
     owned_count_ += static_cast<double>(p_.nlocal);
     cur_step_ = step;
-    fstats_ = forces<D, F>(!rb);
-    max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
-    pending_kick_ = true;
     const bool by_signal = glob[3] > 0, by_budget = glob[5] > 0;
     const bool sample_now = next_sample_ < samples_.size() && samples_[next_sample_] == step;
     const bool ckpt_now = step < sc_.steps && ((sc_.checkpoint_steps > 0 && step % sc_.checkpoint_steps == 0) ||
                                                ckpt_index(step) > ckpt_index(step - 1) || glob[4] > 0);
+    // with threads, the next step's kick-drift joins this force region unless something needs the state of this
+    // step first (a sample, a checkpoint, a stop, the end)
+    const bool then_drift =
+        threads_ > 1 && step < sc_.steps && !(sample_now || ckpt_now || by_signal || by_budget);
+    fstats_ = forces<D, F>(!rb, then_drift);
+    max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
+    pending_kick_ = true;
     if (sample_now || ckpt_now || by_signal || by_budget || step == sc_.steps) complete_step<D>();
     if (sample_now) {
       sample(step);

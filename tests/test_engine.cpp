@@ -90,14 +90,23 @@ TEST(Engine, RebalancingKeepsTheBits) {
 // The force loop's free-flight gate (neighbor.free_flight, kernels/force.hpp FreeFlight) skips entries, never a
 // contact: the busy scene (many collisions, so many particles leave free flight during an interval) ends in the same
 // bits with the gate on and off, here and with the test's ranks x threads.
+// Also in 2D, for an elastic gas (contacts last, v is not sent to ghosts) and with the clamped force.
 TEST(Engine, FreeFlightGateKeepsTheBits) {
-  auto s = busy_scene();
-  const RunOut on = run_scene(MPI_COMM_WORLD, s, "ff_on");
-  s.push_back("neighbor.free_flight=false");
-  const RunOut off = run_scene(MPI_COMM_WORLD, s, "ff_off");
-  ASSERT_EQ(on.rc, 0);
-  ASSERT_EQ(off.rc, 0);
-  EXPECT_EQ(on.hash, off.hash);
+  const std::vector<std::vector<std::string>> variants = {
+      {}, {"system.dimension=2", "system.volume_fraction=0.3"},
+      {"contact.normal_damping=0", "contact.tangential_damping=0"}, {"contact.clamp=true"}};
+  int v = 0;
+  for (const auto& extra : variants) {
+    auto s = busy_scene();
+    s.insert(s.end(), extra.begin(), extra.end());
+    const RunOut on = run_scene(MPI_COMM_WORLD, s, "ff_on");
+    s.push_back("neighbor.free_flight=false");
+    const RunOut off = run_scene(MPI_COMM_WORLD, s, "ff_off");
+    ASSERT_EQ(on.rc, 0) << "variant " << v;
+    ASSERT_EQ(off.rc, 0) << "variant " << v;
+    EXPECT_EQ(on.hash, off.hash) << "variant " << v;
+    ++v;
+  }
 }
 
 // Inelastic many-body run: particle count and ids conserved under migration, total momentum zero to round-off.

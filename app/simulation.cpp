@@ -151,6 +151,9 @@ class Engine {
   DriftStats fused_ds_;
   template <int D, bool Pending>
   DriftStats integrate_first();
+  // Thread t's part of integrate_first (its segments and boundary groups), inside a parallel region.
+  template <int D, bool Pending>
+  DriftStats kick_drift_mine(int t, int nt);
   // The second half kick is deferred into the next step's first pass unless the full-step velocity is needed
   // (analysis, checkpoint, stop): this applies it now.
   template <int D>
@@ -582,8 +585,6 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(cur_step_ - built_step_, 65535));
   }
   const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
-  double* xw[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
-  double* vw[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   DriftStats drift;  // with then_drift (the idle particles' step is constant: their part was found at the rebuild)
   drift.step2 = idle_step2_;
   drift.finite = idle_finite_;
@@ -632,13 +633,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     if (then_drift) {  // every force read its neighbours' x and v: now they may move (integrate_first<D, true>)
 #pragma omp barrier
       const double td = MPI_Wtime();
-      DriftStats mine;
-      for (int seg = s0; seg < s1; ++seg) {
-        const DriftStats ms = kick_drift<D, true>(xw, vw, a, ist(seg, 0), ist(seg, wake_), sc_.dt, sc_.L);
-        const DriftStats mb = kick_drift_at<D, true>(xw, vw, a, bnd, bst(seg, 0), bst(seg, wake_), sc_.dt, sc_.L);
-        mine.step2 = std::max({mine.step2, ms.step2, mb.step2});
-        mine.finite = mine.finite && ms.finite && mb.finite;
-      }
+      const DriftStats mine = kick_drift_mine<D, true>(t, nt);
       if (t == 0) drift_time = MPI_Wtime() - td;  // the master's share stands for the phase
 #pragma omp critical
       {
@@ -662,26 +657,32 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
 }
 
 template <int D, bool Pending>
-DriftStats Engine::integrate_first() {
-  Scoped s(tm_, kIntegrate);
+DriftStats Engine::kick_drift_mine(int t, int nt) {
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
+  const auto bnd = bnd_at();
+  const auto [s0, s1] = segs(t, nt);
+  DriftStats mine;
+  for (int seg = s0; seg < s1; ++seg) {
+    const DriftStats ms = kick_drift<D, Pending>(x, v, a, ist(seg, 0), ist(seg, wake_), sc_.dt, sc_.L);
+    const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, bst(seg, 0), bst(seg, wake_), sc_.dt, sc_.L);
+    mine.step2 = std::max({mine.step2, ms.step2, mb.step2});
+    mine.finite = mine.finite && ms.finite && mb.finite;
+  }
+  return mine;
+}
+
+template <int D, bool Pending>
+DriftStats Engine::integrate_first() {
+  Scoped s(tm_, kIntegrate);
   DriftStats all;  // the idle particles' step is constant: their part was found at the rebuild
   all.step2 = idle_step2_;
   all.finite = idle_finite_;
-  const auto bnd = bnd_at();
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const auto [s0, s1] = segs(t, nt);
-    DriftStats mine;
-    for (int seg = s0; seg < s1; ++seg) {
-      const DriftStats ms = kick_drift<D, Pending>(x, v, a, ist(seg, 0), ist(seg, wake_), sc_.dt, sc_.L);
-      const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, bst(seg, 0), bst(seg, wake_), sc_.dt, sc_.L);
-      mine.step2 = std::max({mine.step2, ms.step2, mb.step2});
-      mine.finite = mine.finite && ms.finite && mb.finite;
-    }
+    const DriftStats mine = kick_drift_mine<D, Pending>(t, nt);
 #pragma omp critical
     {
       all.step2 = std::max(all.step2, mine.step2);

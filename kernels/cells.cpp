@@ -709,30 +709,21 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     nl.index.swap(i2);
     std::vector<std::uint32_t>().swap(i2);
   }
-  if (!nl.gap.empty()) {
-    const float* gp = nl.gap.data();
-    std::vector<float>& g2 = nl.gap_scratch;
-    g2.resize(nl.gap.size());
+  // the per-entry arrays (gaps, free-flight steps) follow their entries, one at a time
+  auto move_entries = [&](auto& arr, auto& scratch) {
+    if (arr.empty()) return;
+    const auto* src = arr.data();
+    scratch.resize(arr.size());
 #pragma omp parallel for schedule(static)
     for (std::size_t i = 0; i < n; ++i) {
       const std::size_t old = old_of(i);
-      std::copy(gp + off[old], gp + off[old + 1], g2.data() + o2[i]);
+      std::copy(src + off[old], src + off[old + 1], scratch.data() + o2[i]);
     }
-    nl.gap.swap(g2);
-    std::vector<float>().swap(g2);
-  }
-  if (!nl.flight.empty()) {
-    const std::uint16_t* fp = nl.flight.data();
-    std::vector<std::uint16_t>& f2 = nl.flight_scratch;
-    f2.resize(nl.flight.size());
-#pragma omp parallel for schedule(static)
-    for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t old = old_of(i);
-      std::copy(fp + off[old], fp + off[old + 1], f2.data() + o2[i]);
-    }
-    nl.flight.swap(f2);
-    std::vector<std::uint16_t>().swap(f2);
-  }
+    arr.swap(scratch);
+    std::remove_reference_t<decltype(scratch)>().swap(scratch);
+  };
+  move_entries(nl.gap, nl.gap_scratch);
+  move_entries(nl.flight, nl.flight_scratch);
   nl.offset.swap(o2);
   std::vector<std::uint32_t>().swap(o2);
   permute_owned(p, order.data(), b, m, scratch, accel_live);

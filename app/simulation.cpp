@@ -534,10 +534,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
         for (std::size_t i = 0; i < n; ++i) {
           bool hit = false;
           for (int k = 0; k < sc_.dim; ++k) hit = hit || p_.a[k][i] != 0.0;
-          if (!hit) continue;
-          touched_[i] |= 1;  // and each owned neighbour learns it (FreeFlight: bit 1)
-          for (std::uint32_t q = off[i]; q < off[i + 1]; ++q)
-            if (nl_.index[q] < n) touched_[nl_.index[q]] |= 2;
+          if (hit) mark_touched(touched_.data(), off, nl_.index.data(), n, i);
         }
     }
     ++rebuilds_;

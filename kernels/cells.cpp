@@ -498,7 +498,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     std::size_t i0 = lo;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
     // Eight entries at a time: blocks of particles, each entry's owner in own[], the owner's and the neighbour's x
-    // (and v) gathered; the half gaps go to gq[] for the per-particle minimum.
+    // (and v) gathered; the half gaps go to gqb[] for the per-particle minimum.
     {
       constexpr std::size_t kBlock = 512;  // entries per block (a particle's list may make a block longer)
       std::vector<std::uint32_t> own;
@@ -598,7 +598,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
           r2 += r0[k] * r0[k];
         }
         gap[q] = gap_bound_of(r2, eb.two_r, eb.margin);
-        const double gq = 0.5 * (std::sqrt(r2) - eb.two_r) - eb.margin;
+        const double gq = half_gap(r2, eb.two_r, eb.margin);
         g = gq < g ? gq : g;
         if (!eb.flight) continue;
         if (j >= n) {

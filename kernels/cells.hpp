@@ -83,15 +83,17 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
 
 // The gap bound of a pair at squared distance r2: (sqrt(r2) - 2R) / 2 less a margin (which covers the rounding of r2
 // and of the displacement bound M it is compared with), rounded down to float.
+// half_gap is the double value (the wake keys use it), gap_bound_of its float rounded down.
+inline double half_gap(double r2, double two_r, double margin) { return 0.5 * (std::sqrt(r2) - two_r) - margin; }
 inline float gap_bound_of(double r2, double two_r, double margin) {
-  const double gq = 0.5 * (std::sqrt(r2) - two_r) - margin;
+  const double gq = half_gap(r2, two_r, margin);
   float gf = static_cast<float>(gq);
   if (static_cast<double>(gf) > gq) gf = std::nextafter(gf, -INFINITY);
   return gf;
 }
 
-// Per list entry (i, j) of the owned particles: nl.gap[q] = gap_bound_of(r2), the pair's half gap (r - 2R) / 2 less margin,
-// rounded down to float; with flight, nl.flight[q] = free_flight_steps (kernels/force.hpp) for j owned, from the
+// Per list entry (i, j) of the owned particles: nl.gap[q] = gap_bound_of(r2), the pair's half gap (r - 2R) / 2
+// less margin, rounded down to float; with flight, nl.flight[q] = free_flight_steps (kernels/force.hpp) for j owned, from the
 // positions now and s = v dt, and 0 for a ghost j (its copy is refreshed from elsewhere: no claim). wake_key[i] =
 // the bucket of i's nearest entry: g < wake_h ? 0 : min(buckets - 1, floor(g / wake_h)) with g its least half gap
 // (double), buckets for an empty list. The AVX-512 path gives the same bits as the scalar one (same operations in
@@ -104,10 +106,10 @@ struct EntryBounds {
 void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
-// the sort), permuting id, x, v, a and renumbering the lists (gap and flight move with their entries); starts[k] (k = 0..nkeys) receives where group k
-// begins (starts[nkeys] = e). The engine sorts the particles that are nobody's ghosts by (thread, when they can
-// first touch something), so the send ranges keep their order and the particles that need per-step work are one
-// dense run per thread.
+// the sort), permuting id, x, v, a and renumbering the lists (gap and flight move with their entries); starts[k]
+// (k = 0..nkeys) receives where group k begins (starts[nkeys] = e). The engine sorts the particles that are
+// nobody's ghosts by (thread, when they can first touch something), so the send ranges keep their order and the
+// particles that need per-step work are one dense run per thread.
 // Storage order changes no result: the lists stay sorted by id. cell_start goes stale.
 // scratch_order: 2 (e - b) indices (the engine passes the cell sort's, free by then). accel_live as for the sort.
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,

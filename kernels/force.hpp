@@ -46,8 +46,20 @@ struct FreeFlight {
 // the wrap's x + L; u = 2^-53). With rho = 2R + 1e-9 R + 65535 * 8 u L sqrt(D) (free_flight_radius), |r0 + n w| >
 // rho for every n below the smaller root n* of |r0 + n w|^2 = rho^2, so the pair cannot touch at the evaluations
 // 0 .. n* - 1, as long as n |w| stays below L - |r0| - 2R (no other periodic image of the pair comes near: in the
-// engine the relative displacement stays below the skin, and L >= 3 (2R + skin)). Returns floor(n* (1 - 1e-6)) - 1 (room for the rounding of n*), at most 65535; 65535 without a root
-// (moving apart, or passing wide); 0 within rho now. No branches (the signs of b and disc are coin flips).
+// engine the relative displacement stays below the skin, and L >= 3 (2R + skin)). Returns floor(n* (1 - 1e-6)) - 1
+// (room for the rounding of n*), at most 65535; 65535 without a root (moving apart, or passing wide); 0 within rho
+// now. No branches (the signs of b and disc are coin flips).
+// Marks particle i as touched (bit 0) at its first contact, and each owned list neighbour as having a touched
+// neighbour (bit 1). Relaxed atomics: the force loop's threads call it concurrently.
+inline void mark_touched(std::uint8_t* touched, const std::uint32_t* off, const std::uint32_t* idx, std::size_t nlocal,
+                         std::size_t i) {
+  using Flag = std::atomic_ref<std::uint8_t>;
+  if ((Flag(touched[i]).load(std::memory_order_relaxed) & 1) != 0) return;  // not the first
+  Flag(touched[i]).fetch_or(1, std::memory_order_relaxed);
+  for (std::uint32_t q = off[i]; q < off[i + 1]; ++q)
+    if (idx[q] < nlocal) Flag(touched[idx[q]]).fetch_or(2, std::memory_order_relaxed);
+}
+
 inline double free_flight_radius(double two_r, double L, int D) {
   return two_r + 0.5e-9 * two_r + 65535.0 * 8.0 * std::ldexp(1.0, -53) * L * std::sqrt(static_cast<double>(D));
 }
@@ -123,11 +135,7 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
       // same test on the same bits, so this changes no result)
       if (!(r2 < law.two_r_sq)) continue;
       if constexpr (Gated) {
-        if (touched && (Flag(touched[i]).load(std::memory_order_relaxed) & 1) == 0) {  // i's first contact
-          Flag(touched[i]).fetch_or(1, std::memory_order_relaxed);
-          for (std::uint32_t q2 = off[i]; q2 < off[i + 1]; ++q2)
-            if (idx[q2] < nlocal) Flag(touched[idx[q2]]).fetch_or(2, std::memory_order_relaxed);
-        }
+        if (touched) mark_touched(touched, off, idx, nlocal, i);
       }
       for (int k = 0; k < D; ++k) {
         if constexpr ((F & (kNormalDamping | kTangentialDamping)) != 0) dv[k] = v[k][i] - v[k][j];

@@ -201,6 +201,25 @@ void Slab::build_ghosts(Particles& p, bool with_v) {
   send_right_n_ = p.nlocal - bl;
   edges_known_ = true;
   ordered_ = false;
+  if (size_ == 1) {  // my own neighbour: the ghosts are copies of my last layer (left) and first (right), no MPI
+    const std::size_t n = p.nlocal;
+    n_left_ = n - bl;
+    n_right_ = e1;
+    p.reserve_total(n + n_left_ + n_right_);
+    auto copy = [&](auto& arr) {
+      std::copy(arr.begin() + static_cast<std::ptrdiff_t>(bl), arr.begin() + static_cast<std::ptrdiff_t>(n),
+                arr.begin() + static_cast<std::ptrdiff_t>(n));
+      std::copy(arr.begin(), arr.begin() + static_cast<std::ptrdiff_t>(e1),
+                arr.begin() + static_cast<std::ptrdiff_t>(n + n_left_));
+    };
+    copy(p.id);
+    for (int k = 0; k < p.dim; ++k) {
+      copy(p.x[k]);
+      if (with_v) copy(p.v[k]);
+    }
+    p.nghost = n_left_ + n_right_;
+    return;
+  }
   long to_left = static_cast<long>(e1), to_right = static_cast<long>(p.nlocal - bl), from_left = 0, from_right = 0;
   check_mpi(MPI_Sendrecv(&to_left, 1, MPI_LONG, left_, kTagCount, &from_right, 1, MPI_LONG, right_, kTagCount, comm_,
                          MPI_STATUS_IGNORE),

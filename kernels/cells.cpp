@@ -240,19 +240,42 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   // three rows of ghost layer 0 (ghosts scan nothing). Needs at least 3 cells across the slab in y (and z), so that
   // +1 and -1 differ.
   if (!(ny >= 3 && (zr == 0 || nz >= 3))) throw std::logic_error("build_neighbor_lists: fewer than 3 cells across the slab");
-  auto half_stencil = [&](int c, std::size_t* rb, std::size_t* re, bool& wraps) {
-    const int lx = c / cpl + 1, cy = (c % cpl) / nz, cz = c % nz;
+  // The stencil rows of one row of cells (lx, cy): storage index of their cell cz = 0 (the own row first), and
+  // whether the row is at a periodic edge in x or y. Found once per row, so a cell costs no division.
+  struct Rows {
+    int base[8];
+    int n = 0;
+    bool edge = false;
+  };
+  auto rows_of = [&](int lx, int cy) {
+    Rows r;
     const int gx = g.cx0 + lx - 1;
-    wraps = !wide || gx == 0 || gx == g.nc[0] - 1 || cy == 0 || cy == ny - 1 || (zr == 1 && (cz == 0 || cz == nz - 1));
+    r.edge = !wide || gx == 0 || gx == g.nc[0] - 1 || cy == 0 || cy == ny - 1;
+    auto add = [&](int dx, int dy) {
+      int ay = cy + dy;
+      ay = ay < 0 ? ay + ny : (ay >= ny ? ay - ny : ay);
+      r.base[r.n++] = g.slot(lx + dx) * cpl + ay * nz;
+    };
+    add(0, 0);
+    add(0, 1);
+    for (int dy = -1; dy <= 1; ++dy) add(1, dy);
+    if (lx == 1)
+      for (int dy = -1; dy <= 1; ++dy) add(-1, dy);
+    return r;
+  };
+  // The half stencil of cell c (column cz of the rows R) as index ranges [rb, re): range 0 is the own cell and the
+  // next (dz +1, wrapping to the row's first cell), then (cz - 1..cz + 1) of each other row (two ranges at the z
+  // wrap).
+  auto half_stencil = [&](int c, int cz, const Rows& R, std::size_t* rb, std::size_t* re, bool& wraps) {
+    wraps = R.edge || (zr == 1 && (cz == 0 || cz == nz - 1));
     int m = 0;
-    const int row0 = g.slot(lx) * cpl + cy * nz;
     if (zr == 0 || cz == nz - 1) {
       rb[m] = cs[c];
       re[m] = cs[c + 1];
       ++m;
       if (zr == 1) {  // dz = +1 wraps to the row's first cell
-        rb[m] = cs[row0];
-        re[m] = cs[row0 + 1];
+        rb[m] = cs[R.base[0]];
+        re[m] = cs[R.base[0] + 1];
         ++m;
       }
     } else {
@@ -260,40 +283,34 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       re[m] = cs[c + 2];
       ++m;
     }
-    auto row = [&](int dx, int dy) {
-      int ay = cy + dy;
-      ay = ay < 0 ? ay + ny : (ay >= ny ? ay - ny : ay);
-      const int r = g.slot(lx + dx) * cpl + ay * nz;
+    for (int k = 1; k < R.n; ++k) {
+      const int r = R.base[k];
       auto range = [&](int z0, int z1) {
         rb[m] = cs[r + z0];
         re[m] = cs[r + z1 + 1];
         ++m;
       };
       if (zr == 0) range(0, 0);
-      else if (cz == 0) {
+      else if (cz == 0) [[unlikely]] {
         range(0, 1);
         range(nz - 1, nz - 1);
-      } else if (cz == nz - 1) {
+      } else if (cz == nz - 1) [[unlikely]] {
         range(nz - 2, nz - 1);
         range(0, 0);
       } else {
         range(cz - 1, cz + 1);
       }
-    };
-    row(0, 1);
-    for (int dy = -1; dy <= 1; ++dy) row(1, dy);
-    if (lx == 1)
-      for (int dy = -1; dy <= 1; ++dy) row(-1, dy);
+    }
     return m;
   };
   // Appends the list (the half stencil's forward hits) of every particle of cell c to out (at *len, growing out as
   // needed; counts[i] = its length), candidates in stencil order.
-  auto scan_cell = [&](int c, std::vector<std::uint32_t>& out, std::size_t& len_io) {
+  auto scan_cell = [&](int c, int cz, const Rows& R, std::vector<std::uint32_t>& out, std::size_t& len_io) {
     const std::size_t b0 = cs[c], e0 = cs[c + 1];
     if (b0 == e0) return;  // a dilute gas leaves most cells empty
     std::size_t rb[18], re[18];
     [[maybe_unused]] bool wraps = true;
-    const int m = half_stencil(c, rb, re, wraps);
+    const int m = half_stencil(c, cz, R, rb, re, wraps);
     std::size_t cand = 0, len = len_io;  // len in a register: the vector stores below may alias any memory
     for (int q = 0; q < m; ++q) cand += re[q] - rb[q];
     // room for every candidate of every particle of the cell, plus a vector's width of slack for full stores
@@ -408,7 +425,11 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     std::size_t len = 0;
     // first guess of the size: the previous lists' share and 10% (the buffer grows by doubling if it is too small)
     out.resize(static_cast<std::size_t>(1.1 * per_particle * static_cast<double>(hi - lo)) + 64);
-    for (int c = cb; c < ce; ++c) scan_cell(c, out, len);
+    for (int c = cb; c < ce;) {  // row by row: (lx, cy) and the rows of the stencil once per row
+      const int row = c / nz, row_end = std::min(ce, (row + 1) * nz);
+      const Rows R = rows_of(c / cpl + 1, row % ny);
+      for (; c < row_end; ++c) scan_cell(c, c - row * nz, R, out, len);
+    }
     out.resize(len);
   }
   // bufs[t] holds the forward hits of thread t's particles, counts[i] of them for particle i. An owned

@@ -88,17 +88,35 @@ std::vector<std::int64_t> sample_steps(const Scene& sc) {
 
 // Cuts positions [0, n) into T consecutive parts of about equal total weight(q): cuts[t] is the first position whose
 // weight before it reaches total * t / T (by count when every weight is 0); cuts[0] = 0, cuts[T] = n.
+// On the threads: the sums of 64 T fixed blocks in parallel, then each cut found in its block (the same cuts as one
+// pass from the start).
 template <class Weight>
 std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t T) {
-  std::uint64_t total = 0;
-  for (std::size_t q = 0; q < n; ++q) total += weight(q);
   std::vector<std::size_t> cuts(T + 1, n);
   cuts[0] = 0;
-  std::uint64_t acc = 0;
-  std::size_t t = 1;
-  for (std::size_t q = 0; q < n && t < T; ++q) {
-    while (t < T && (total > 0 ? acc * T >= total * t : q * T >= n * t)) cuts[t++] = q;
-    acc += weight(q);
+  if (T <= 1) return cuts;
+  const std::size_t B = 64 * T;
+  std::vector<std::uint64_t> before(B + 1, 0);  // weight before block c's first position, after the prefix sum
+  auto block = [&](std::size_t c) { return n * c / B; };
+#pragma omp parallel for schedule(static)
+  for (std::size_t c = 0; c < B; ++c) {
+    std::uint64_t sum = 0;
+    for (std::size_t q = block(c); q < block(c + 1); ++q) sum += weight(q);
+    before[c + 1] = sum;
+  }
+  for (std::size_t c = 0; c < B; ++c) before[c + 1] += before[c];
+  const std::uint64_t total = before[B];
+  // q reaches cut t when (weight before q) T >= total t (by count: q T >= n t); the least such q < n
+  auto reached = [&](std::uint64_t acc, std::size_t q, std::size_t t) {
+    return total > 0 ? acc * T >= total * t : q * T >= n * t;
+  };
+  std::size_t c = 0;
+  for (std::size_t t = 1; t < T; ++t) {
+    while (c + 1 < B && !reached(before[c + 1], block(c + 1), t)) ++c;  // the cut is in block c or at its end
+    std::uint64_t acc = before[c];
+    std::size_t q = block(c);
+    while (q < n && !reached(acc, q, t)) acc += weight(q++);
+    cuts[t] = q;
   }
   return cuts;
 }
@@ -438,7 +456,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
             return static_cast<std::uint64_t>(kWakeBuckets - wake_key[i]) * (1u + off[i + 1] - off[i]);
           },
           static_cast<std::size_t>(threads_));
-      for (int seg = 0; seg < threads_; ++seg)
+#pragma omp parallel for schedule(static, 1)
+      for (int seg = 1; seg < threads_; ++seg)  // (segment 0 keeps its keys)
         for (std::size_t i = in_b_ + cuts[seg]; i < in_b_ + cuts[seg + 1]; ++i)
           wake_key[i] = static_cast<std::uint16_t>(wake_key[i] + seg * (kWakeBuckets + 1));
     }
@@ -895,7 +914,8 @@ int Engine::loop() {
     double glob[7];
     {
       Scoped s(tm_, kComm);
-      comm::check_mpi(MPI_Allreduce(loc, glob, 7, MPI_DOUBLE, MPI_MAX, comm_), "step decision");
+      if (size_ == 1) std::copy(loc, loc + 7, glob);  // (the call alone costs a microsecond a step)
+      else comm::check_mpi(MPI_Allreduce(loc, glob, 7, MPI_DOUBLE, MPI_MAX, comm_), "step decision");
     }
     const double t = static_cast<double>(step) * sc_.dt;
     if (glob[2] > 0) {

@@ -914,7 +914,7 @@ int Engine::loop() {
     double glob[7];
     {
       Scoped s(tm_, kComm);
-      if (size_ == 1) std::copy(loc, loc + 7, glob);  // (the call alone costs a microsecond a step)
+      if (size_ == 1) std::copy(loc, loc + 7, glob);  // (one rank: nothing to reduce; the call cost ~0.25 us a step)
       else comm::check_mpi(MPI_Allreduce(loc, glob, 7, MPI_DOUBLE, MPI_MAX, comm_), "step decision");
     }
     const double t = static_cast<double>(step) * sc_.dt;

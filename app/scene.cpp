@@ -101,9 +101,10 @@ const std::vector<Key>& schema() {
       {"output.checkpoint_at_end", T::Bool, "true", 0, 0, false, false, "", "checkpoint at the end of the run", false},
       {"balance.enabled", T::Bool, "true", 0, 0, false, false, "",
        "move slab boundaries when the ranks' loads drift apart", false},
-      {"balance.by", T::String, "'work'", 0, 0, false, false, "particles|work",
+      {"balance.by", T::String, "'work'", 0, 0, false, false, "particles|work|time",
        "the load of a slab: its particles, or its work (1 + list entries per particle: what the force loop and the "
-       "rebuild cost; clusters make it uneven where the particle counts are not)", false},
+       "rebuild cost; clusters make it uneven where the particle counts are not), or its work times the rank's "
+       "measured compute seconds per unit of work (cores of unequal speed)", false},
       {"balance.threshold", T::Float, "1.1", 1, kInf, false, true, "",
        "rebalance when max/avg of the ranks' loads exceeds this", false},
       {"balance.every", T::Int, "10", 1, 1e9, false, false, "", "check the balance every this many neighbour rebuilds",
@@ -406,7 +407,8 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   sc.check_energy = B("stability.check_energy");
   sc.balance = B("balance.enabled");
   sc.balance_threshold = F("balance.threshold");
-  sc.balance_by_work = S("balance.by") == "work";
+  sc.balance_by_work = S("balance.by") != "particles";
+  sc.balance_by_time = S("balance.by") == "time";
   sc.balance_every = static_cast<int>(I("balance.every"));
 
   // cross-key rules

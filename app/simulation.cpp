@@ -145,6 +145,11 @@ class Engine {
     p_.dim = sc_.dim;
     with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
     dissipative_ = with_v_;
+    if (const char* e = std::getenv("GRANULAR_TEST_SLOW_RANK")) {
+      int r = -1;
+      double f = 1;
+      if (std::sscanf(e, "%d:%lf", &r, &f) == 2 && r == rank_ && f > 0) test_slow_ = f;
+    }
   }
 
   int run();
@@ -210,6 +215,11 @@ class Engine {
   // stream, and in a dilute gas the fastest particle, moving straight, sets the rebuild interval either way.
   double moved_bound_ = 0;
   std::int64_t rebalances_ = 0;
+  // balance.by = time (time_weight): compute seconds at the last check, smoothed seconds per unit of load (-1: none
+  // yet); GRANULAR_TEST_SLOW_RANK=r:f scales rank r's measure by f (a slow core, for the tests)
+  double bal_busy0_ = -1, bal_cost_ = -1;
+  double test_slow_ = 1;
+  std::uint32_t time_weight(const std::vector<std::uint32_t>& load);
   double imbalance_first_ = -1, imbalance_last_ = 1;  // load max/avg at the first balance check, latest
   // Particles that cannot touch anything yet (an empty list, or a nearest list neighbour farther than twice the
   // displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their
@@ -372,17 +382,47 @@ void Engine::wake(std::int64_t step) {
   wake_ = k;
 }
 
+// balance.by = time: this rank's weight per unit of load, in 1/1024ths of the ranks' mean: its compute seconds
+// (force + neighbor + integrate: no waits, no analysis or output) per unit of load since the last check, smoothed
+// over checks (the mean of the new measure and the old weight's), so that a rank on a core that runs slower, or is
+// shared, gets fewer layers. The first check has no measure: every rank 1024. The same on every rank (one Allgather,
+// summed in rank order); the bits do not depend on it (the split never changes them).
+std::uint32_t Engine::time_weight(const std::vector<std::uint32_t>& load) {
+  const double busy = tm_.t[kForce] + tm_.t[kNeighbor] + tm_.t[kIntegrate];
+  if (bal_busy0_ >= 0) {
+    double L = 0;
+    for (std::uint32_t w : load) L += w;
+    const double c = (busy - bal_busy0_) * test_slow_ / std::max(L, 1.0);
+    bal_cost_ = bal_cost_ < 0 ? c : 0.5 * (bal_cost_ + c);
+  }
+  bal_busy0_ = busy;
+  std::vector<double> all(static_cast<std::size_t>(size_));
+  comm::check_mpi(MPI_Allgather(&bal_cost_, 1, MPI_DOUBLE, all.data(), 1, MPI_DOUBLE, comm_), "balance by time");
+  double sum = 0;
+  for (double c : all) {
+    if (!(c > 0)) return 1024;  // no measure yet (or none positive): all ranks alike
+    sum += c;
+  }
+  return static_cast<std::uint32_t>(std::clamp(std::lround(1024.0 * bal_cost_ * size_ / sum), 256L, 4096L));
+}
+
 void Engine::rebuild(std::int64_t step, bool accel_live) {
   catch_up(step);
   {
     Scoped s(tm_, kComm);
-    if (sc_.balance && size_ > 1 && rebuilds_ % sc_.balance_every == 0) {
+    // by time, also at the second rebuild: the first interval measured is enough to see unequal cores
+    if (sc_.balance && size_ > 1 &&
+        (rebuilds_ % sc_.balance_every == 0 || (sc_.balance_by_time && rebuilds_ == 1))) {
       double before = 1, after = 1;
       // load per particle: 1 + its list entries at the last build (the lists are in the current storage order)
       std::vector<std::uint32_t> load;
       if (sc_.balance_by_work && nl_.offset.size() == p_.nlocal + 1) {
         load.resize(p_.nlocal);
         for (std::size_t i = 0; i < p_.nlocal; ++i) load[i] = 1 + nl_.offset[i + 1] - nl_.offset[i];
+      }
+      if (sc_.balance_by_time) {
+        const std::uint32_t q = time_weight(load);
+        for (auto& w : load) w *= q;
       }
       const std::uint32_t* w = load.empty() ? nullptr : load.data();
       const bool moved = slab_.rebalance(p_, sc_.balance_threshold, &before, &after, w);
@@ -1126,7 +1166,8 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   const double active_fraction = act_all[1] > 0 ? act_all[0] / act_all[1] : 0.0;
   r["active_fraction"] = active_fraction;
   r["balance"] = {{"rebalances", rebalances_},
-                  {"by", sc_.balance_by_work ? "work" : "particles"},
+                  {"by", sc_.balance_by_time ? "time" : sc_.balance_by_work ? "work" : "particles"},
+                  {"layer_start", slab_.layer_start()},
                   {"load_max_over_avg_first", imbalance_first_ < 0 ? json(nullptr) : json(imbalance_first_)},
                   {"load_max_over_avg_last", imbalance_last_}};
   r["particles_per_rank"] = {{"min", nmin}, {"avg", static_cast<double>(nsum) / size_}, {"max", nmax}};

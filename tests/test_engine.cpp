@@ -66,7 +66,7 @@ TEST(Engine, RebalancingKeepsTheBits) {
   int rank = 0, size = 1;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &size);
-  for (const char* by : {"particles", "work"}) {
+  for (const char* by : {"particles", "work", "time"}) {
     auto sb = s;
     sb.push_back(std::string("balance.by=") + by);
     const RunOut bal = run_scene(MPI_COMM_WORLD, sb, std::string("balance_") + by);
@@ -84,6 +84,39 @@ TEST(Engine, RebalancingKeepsTheBits) {
         EXPECT_GT(rep["balance"]["rebalances"].get<long>(), 0) << by;  // the path is exercised
       }
     }
+  }
+}
+
+// balance.by = time: a rank whose compute takes 3x as long per unit of work (GRANULAR_TEST_SLOW_RANK scales the
+// measure of the last rank, as a core 3x slower would) ends with fewer layers than the even split gave it, less
+// than half the others' mean, and the same bits. (Not asserted: the predicted max/avg after the move; with ranks
+// oversubscribed on the CI's cores the measures themselves vary by more than the threshold.)
+TEST(Engine, BalanceByTimeGivesASlowRankLess) {
+  int rank = 0, size = 1;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  if (size < 2) GTEST_SKIP() << "needs 2 or more ranks";
+  auto s = busy_scene();
+  const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tbal_ref");
+  ASSERT_EQ(ref.rc, 0);
+  s.push_back("balance.by=time");
+  s.push_back("balance.every=2");
+  const std::string slow = std::to_string(size - 1) + ":3";
+  setenv("GRANULAR_TEST_SLOW_RANK", slow.c_str(), 1);
+  const RunOut bal = run_scene(MPI_COMM_WORLD, s, "tbal_slow");
+  unsetenv("GRANULAR_TEST_SLOW_RANK");
+  ASSERT_EQ(bal.rc, 0);
+  EXPECT_EQ(bal.hash, ref.hash);
+  if (rank == 0) {
+    const auto rep = read_report(bal.dir);
+    const auto even = read_report(ref.dir)["balance"]["layer_start"].get<std::vector<int>>();
+    const auto ls = rep["balance"]["layer_start"].get<std::vector<int>>();
+    ASSERT_EQ(ls.size(), static_cast<std::size_t>(size + 1));
+    const int last = ls[size] - ls[size - 1], last_even = even[size] - even[size - 1];
+    // a third of the time per unit: about a third of the others' share, and certainly less than before
+    EXPECT_LT(last, last_even);
+    EXPECT_LT(last * 2, (ls[size - 1] - ls[0]) / (size - 1)) << "last rank's layers " << last;
+    EXPECT_GT(rep["balance"]["rebalances"].get<long>(), 0);
   }
 }
 

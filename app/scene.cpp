@@ -104,7 +104,8 @@ const std::vector<Key>& schema() {
       {"balance.by", T::String, "'work'", 0, 0, false, false, "particles|work|time",
        "the load of a slab: its particles, or its work (1 + list entries per particle: what the force loop and the "
        "rebuild cost; clusters make it uneven where the particle counts are not), or its work times the rank's "
-       "measured compute seconds per unit of work (cores of unequal speed)", false},
+       "measured compute seconds per unit of work (cores of unequal speed; it also gives each OpenMP thread a share "
+       "of the rank's loops by its measured speed)", false},
       {"balance.threshold", T::Float, "1.1", 1, kInf, false, true, "",
        "rebalance when max/avg of the ranks' loads exceeds this", false},
       {"balance.every", T::Int, "10", 1, 1e9, false, false, "", "check the balance every this many neighbour rebuilds",

@@ -29,6 +29,7 @@
 #include "kernels/hash.hpp"
 #include "kernels/integrate.hpp"
 #include "kernels/rng.hpp"
+#include "kernels/team.hpp"
 
 #ifndef GRANULAR_VERSION
 #define GRANULAR_VERSION "0.1.0"
@@ -106,8 +107,14 @@ std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t
   }
   for (std::size_t c = 0; c < B; ++c) before[c + 1] += before[c];
   const std::uint64_t total = before[B];
-  // q reaches cut t when (weight before q) T >= total t (by count: q T >= n t); the least such q < n
+  // q reaches cut t when (weight before q) T >= total t (by count: q T >= n t); the least such q < n. With team
+  // shares set (kernels/team.hpp), cut t is where the fraction cum[t] is reached instead.
+  const std::vector<double>& cum = team_shares();
+  const bool shares = cum.size() == T + 1;
   auto reached = [&](std::uint64_t acc, std::size_t q, std::size_t t) {
+    if (shares)
+      return total > 0 ? static_cast<double>(acc) >= static_cast<double>(total) * cum[t]
+                       : static_cast<double>(q) >= static_cast<double>(n) * cum[t];
     return total > 0 ? acc * T >= total * t : q * T >= n * t;
   };
   std::size_t c = 0;
@@ -124,6 +131,7 @@ std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t
 // Force statistics of one thread, on its own cache line.
 struct alignas(64) ThreadStats {
   ForceStats f;
+  double busy = 0;  // seconds of force and kick-drift work since the last rebuild (balance.by = time)
 };
 
 // Wake buckets: a particle whose nearest list neighbour was at distance r at the rebuild cannot touch anything
@@ -145,13 +153,20 @@ class Engine {
     p_.dim = sc_.dim;
     with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
     dissipative_ = with_v_;
+    set_team_shares({});  // equal until measured (balance.by = time)
     if (const char* e = std::getenv("GRANULAR_TEST_SLOW_RANK")) {
       int r = -1;
       double f = 1;
       if (std::sscanf(e, "%d:%lf", &r, &f) == 2 && r == rank_ && f > 0) test_slow_ = f;
     }
+    if (const char* e = std::getenv("GRANULAR_TEST_SLOW_THREAD")) {
+      int t = -1;
+      double f = 1;
+      if (std::sscanf(e, "%d:%lf", &t, &f) == 2 && t >= 0 && f > 0) test_slow_thread_ = {t, f};
+    }
   }
 
+  ~Engine() { set_team_shares({}); }
   int run();
 
  private:
@@ -220,6 +235,11 @@ class Engine {
   double bal_busy0_ = -1, bal_cost_ = -1;
   double test_slow_ = 1;
   std::uint32_t time_weight(const std::vector<std::uint32_t>& load);
+  // and of the threads (balance.by = time, threads_ > 1): each thread's smoothed seconds per whole interval's work
+  // (its busy seconds over its share), from which the team shares of the next rebuild (kernels/team.hpp)
+  std::vector<double> team_cost_;
+  std::pair<int, double> test_slow_thread_{-1, 1.0};  // GRANULAR_TEST_SLOW_THREAD=t:f: thread t's measure times f
+  void update_team_shares();
   double imbalance_first_ = -1, imbalance_last_ = 1;  // load max/avg at the first balance check, latest
   // Particles that cannot touch anything yet (an empty list, or a nearest list neighbour farther than twice the
   // displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their
@@ -406,7 +426,60 @@ std::uint32_t Engine::time_weight(const std::vector<std::uint32_t>& load) {
   return static_cast<std::uint32_t>(std::clamp(std::lround(1024.0 * bal_cost_ * size_ / sum), 256L, 4096L));
 }
 
+// balance.by = time with threads: each thread's busy seconds in the force loop and the kick-drift since the last
+// rebuild over the share of the work it had gives its seconds per whole share (smoothed as time_weight's); the new
+// shares are the inverse of those, normalized, each at least a quarter of an equal share. The rebuild's kernels and
+// the segments of the next interval split by them (kernels/team.hpp), so a thread on a slower core gets less.
+void Engine::update_team_shares() {
+  const std::size_t T = static_cast<std::size_t>(threads_);
+  std::vector<double> cum = team_shares();
+  if (cum.size() != T + 1) {
+    cum.resize(T + 1);
+    for (std::size_t t = 0; t <= T; ++t) cum[t] = static_cast<double>(t) / static_cast<double>(T);
+  }
+  team_cost_.resize(T, -1);
+  bool measured = true;
+  for (std::size_t t = 0; t < T; ++t) {
+    const double share = cum[t + 1] - cum[t],
+                 busy = thread_stats_[t].busy *
+                        (static_cast<int>(t) == test_slow_thread_.first ? test_slow_thread_.second : 1.0);
+    thread_stats_[t].busy = 0;
+    if (!(busy > 0) || !(share > 0)) {
+      measured = false;
+      continue;
+    }
+    const double c = busy / share;
+    team_cost_[t] = team_cost_[t] < 0 ? c : 0.5 * (team_cost_[t] + c);
+  }
+  if (!measured) return;
+  std::vector<double> speed(T);
+  double sum = 0;
+  for (std::size_t t = 0; t < T; ++t) sum += speed[t] = 1.0 / team_cost_[t];
+  const double floor = 0.25 / static_cast<double>(T);
+  double acc = 0;
+  for (std::size_t t = 0; t < T; ++t) speed[t] = std::max(speed[t] / sum, floor), acc += speed[t];
+  // Dead bands, since the measure covers the force loop and the kick-drift only, while the shares split the
+  // rebuild's kernels too: threads within 10% of equal speed keep equal shares (on cores of equal speed the
+  // measure's noise and the work model's own errors would otherwise move them, measured 4% slower on 1 x 2), and
+  // shares that would move by less than 5% of an equal share stay as they are.
+  std::vector<double> next(T + 1, 0.0);
+  double moved = 0, off_equal = 0;
+  for (std::size_t t = 0; t < T; ++t) {
+    next[t + 1] = next[t] + speed[t] / acc;
+    moved = std::max(moved, std::abs((next[t + 1] - next[t]) - (cum[t + 1] - cum[t])) * static_cast<double>(T));
+    off_equal = std::max(off_equal, std::abs(speed[t] / acc * static_cast<double>(T) - 1.0));
+  }
+  next[T] = 1;
+  if (off_equal < 0.1) {
+    if (!team_shares().empty()) set_team_shares({});
+    return;
+  }
+  if (moved < 0.05) return;
+  set_team_shares(std::move(next));
+}
+
 void Engine::rebuild(std::int64_t step, bool accel_live) {
+  if (sc_.balance && sc_.balance_by_time && threads_ > 1 && rebuilds_ > 0) update_team_shares();
   catch_up(step);
   {
     Scoped s(tm_, kComm);
@@ -525,12 +598,19 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     const std::size_t K1 = kWakeBuckets + 1;
     auto bucket = [&](std::size_t, std::size_t i) { return static_cast<std::size_t>(wake_key[i]); };
     {
-      // the boundary indices in order, [0, in_b_) then [in_e_, n), cut into threads_ groups of equal count
+      // the boundary indices in order, [0, in_b_) then [in_e_, n), cut into threads_ groups by count (the team's
+      // shares: equal unless balance.by = time measured unequal threads)
       const std::size_t nb = std::max<std::size_t>(in_b_ + (n - in_e_), 1);
+      std::vector<std::size_t> gcut(static_cast<std::size_t>(threads_) + 1);
+      for (int g = 0; g <= threads_; ++g) gcut[static_cast<std::size_t>(g)] = team_cut(nb, g, threads_);
+      auto group = [&](std::size_t pos) {
+        std::size_t g = 0;
+        while (g + 1 < static_cast<std::size_t>(threads_) && pos >= gcut[g + 1]) ++g;
+        return g;
+      };
       by_key(
           0, in_b_, in_e_, n, 0, threads_ * K1,
-          [&](std::size_t pos, std::size_t i) { return pos * threads_ / nb * K1 + wake_key[i]; }, bnd_,
-          bnd_start_.data());
+          [&](std::size_t pos, std::size_t i) { return group(pos) * K1 + wake_key[i]; }, bnd_, bnd_start_.data());
     }
     const std::size_t srb = std::min(slab_.send_right_begin(), n);
     by_key(0, std::min(slab_.send_left_end(), n), 0, 0, 0, K1, bucket, lo, ls.data());
@@ -645,6 +725,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
   drift.step2 = idle_step2_;
   drift.finite = idle_finite_;
   double drift_time = 0;
+  const bool timed = sc_.balance && sc_.balance_by_time && threads_ > 1;  // each thread's busy seconds, not its waits
   // Owner computes, each thread over its own part of the sorted awake particles: interior ones while the ghost
   // refresh is in flight, then the master thread (the only one calling MPI: MPI_THREAD_SERIALIZED) waits for it,
   // and after a barrier the boundary ones.
@@ -653,6 +734,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     ForceStats& st = thread_stats_[t].f;
     const auto [s0, s1] = segs(t, nt);
+    double tb = timed ? MPI_Wtime() : 0;
     if (copy) {
       for (int side = 0; side < 2; ++side)
         if (t == (side == 0 ? 0 : nt - 1)) {
@@ -672,6 +754,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     }
     for (int seg = s0; seg < s1; ++seg)
       compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M, ff);
+    if (timed) thread_stats_[t].busy += MPI_Wtime() - tb;
     if (copy) {  // both sides copied (long done, as a rule: they were each thread's first work)
       await(copied[0]);
       await(copied[1]);
@@ -684,13 +767,16 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
       }
 #pragma omp barrier
     }
+    if (timed) tb = MPI_Wtime();
     for (int seg = s0; seg < s1; ++seg)
       compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, bst(seg, 0), bst(seg, wake_), a, st, M, ff);
+    if (timed) thread_stats_[t].busy += MPI_Wtime() - tb;
     if (then_drift) {  // every force read its neighbours' x and v: now they may move (integrate_first<D, true>)
 #pragma omp barrier
       const double td = MPI_Wtime();
       const DriftStats mine = kick_drift_mine<D, true>(t, nt);
       if (t == 0) drift_time = MPI_Wtime() - td;  // the master's share stands for the phase
+      if (timed) thread_stats_[t].busy += MPI_Wtime() - td;
 #pragma omp critical
       {
         drift.step2 = std::max(drift.step2, mine.step2);
@@ -1168,6 +1254,7 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   r["balance"] = {{"rebalances", rebalances_},
                   {"by", sc_.balance_by_time ? "time" : sc_.balance_by_work ? "work" : "particles"},
                   {"layer_start", slab_.layer_start()},
+                  {"thread_shares", team_shares()},
                   {"load_max_over_avg_first", imbalance_first_ < 0 ? json(nullptr) : json(imbalance_first_)},
                   {"load_max_over_avg_last", imbalance_last_}};
   r["particles_per_rank"] = {{"min", nmin}, {"avg", static_cast<double>(nsum) / size_}, {"max", nmax}};

@@ -1,4 +1,5 @@
 #include "kernels/cells.hpp"
+#include "kernels/team.hpp"
 
 #include <algorithm>
 #include <atomic>
@@ -67,6 +68,12 @@ namespace {
 // as bit copies) and back. With a dead, x and v are each gathered straight into a[0]'s storage (the untouched
 // [0, b) and [b + m, total) copied along), which then trades places with the array: one pass per array instead of
 // two, and no scratch; the ids still go through a[0] and back (it holds at least nlocal + nghost + 8 doubles).
+// Inside a parallel region: this thread's share [lo, hi) of [0, n) (kernels/team.hpp).
+inline std::pair<std::size_t, std::size_t> my_share(std::size_t n) {
+  const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+  return {team_cut(n, t, nt), team_cut(n, t + 1, nt)};
+}
+
 template <class Ord>
 void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m, std::vector<double>& scratch,
                    bool accel_live) {
@@ -78,10 +85,10 @@ void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m,
     auto permute = [&](double* arr) {
 #pragma omp parallel
       {
-#pragma omp for schedule(static)
-        for (std::size_t q = 0; q < m; ++q) sc[q] = arr[order[q]];
-#pragma omp for schedule(static)
-        for (std::size_t q = 0; q < m; ++q) arr[b + q] = sc[q];
+        const auto [lo, hi] = my_share(m);
+        for (std::size_t q = lo; q < hi; ++q) sc[q] = arr[order[q]];
+#pragma omp barrier
+        for (std::size_t q = lo; q < hi; ++q) arr[b + q] = sc[q];
       }
     };
     for (int k = 0; k < p.dim; ++k) {
@@ -97,8 +104,8 @@ void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m,
         double* dst = spare.data();
 #pragma omp parallel
         {
-#pragma omp for schedule(static) nowait
-          for (std::size_t q = 0; q < m; ++q) dst[b + q] = src[order[q]];
+          const auto [lo, hi] = my_share(m);
+          for (std::size_t q = lo; q < hi; ++q) dst[b + q] = src[order[q]];
 #pragma omp single nowait
           {
             std::copy(src, src + b, dst);
@@ -112,10 +119,10 @@ void permute_owned(Particles& p, const Ord* order, std::size_t b, std::size_t m,
   std::uint64_t* ids = p.id.data();
 #pragma omp parallel
   {
-#pragma omp for schedule(static)
-    for (std::size_t q = 0; q < m; ++q) std::memcpy(&sc[q], &ids[order[q]], sizeof(double));
-#pragma omp for schedule(static)
-    for (std::size_t q = 0; q < m; ++q) std::memcpy(&ids[b + q], &sc[q], sizeof(double));
+    const auto [lo, hi] = my_share(m);
+    for (std::size_t q = lo; q < hi; ++q) std::memcpy(&sc[q], &ids[order[q]], sizeof(double));
+#pragma omp barrier
+    for (std::size_t q = lo; q < hi; ++q) std::memcpy(&ids[b + q], &sc[q], sizeof(double));
   }
 }
 
@@ -153,15 +160,18 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
 #pragma omp single
     share_total.assign(static_cast<std::size_t>(nt) + 1, 0);
-#pragma omp for schedule(static)
-    for (std::size_t i = 0; i < n; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
+    {
+      const auto [lo, hi] = my_share(n);
+      for (std::size_t i = lo; i < hi; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
+    }
+#pragma omp barrier
     if (nt == 1) {  // (no share tests)
       for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];
       for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
       for (std::size_t i = n; i-- > 0;) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
     } else {  // (every thread takes this branch: the barrier inside is met by all)
-      const std::uint32_t c0 = static_cast<std::uint32_t>(static_cast<std::int64_t>(nc) * t / nt),
-                          c1 = static_cast<std::uint32_t>(static_cast<std::int64_t>(nc) * (t + 1) / nt);
+      const std::uint32_t c0 = static_cast<std::uint32_t>(team_cut(static_cast<std::size_t>(nc), t, nt)),
+                          c1 = static_cast<std::uint32_t>(team_cut(static_cast<std::size_t>(nc), t + 1, nt));
       for (std::size_t i = 0; i < n; ++i)
         if (cell[i] - c0 < c1 - c0) ++end[cell[i]];  // (unsigned: one compare for c0 <= cell < c1)
       std::size_t sum = 0;
@@ -409,7 +419,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       range.resize(nt);
     }
     // this thread's cells: those whose first particle index falls in its share of [0, n)
-    const std::size_t lo = n * t / nt, hi = n * (t + 1) / nt;
+    const std::size_t lo = team_cut(n, t, nt), hi = team_cut(n, t + 1, nt);
     auto first_cell_at = [&](std::size_t idx) {
       int l = c_begin, h = c_end;  // first cell c with cell_start[c] >= idx (owned starts are monotone)
       while (l < h) {
@@ -515,7 +525,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const std::size_t lo = n * t / nt, hi = n * (t + 1) / nt;
+    const std::size_t lo = team_cut(n, t, nt), hi = team_cut(n, t + 1, nt);
     std::size_t i0 = lo;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
     // Eight entries at a time: blocks of particles, each entry's owner in own[], the owner's and the neighbour's x
@@ -644,7 +654,11 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   const std::size_t C = static_cast<std::size_t>(std::max(1, omp_get_max_threads()));
   const std::size_t K = static_cast<std::size_t>(nkeys);
   std::vector<std::size_t> pos(C * K, 0);  // counts per (chunk, key), then where each chunk's group begins
-  auto chunk = [&](std::size_t c) { return std::pair{b + m * c / C, b + m * (c + 1) / C}; };
+  const int Ci = static_cast<int>(C);
+  auto chunk = [&](std::size_t c) {
+    const int ci = static_cast<int>(c);
+    return std::pair{b + team_cut(m, ci, Ci), b + team_cut(m, ci + 1, Ci)};
+  };
   bool sorted = true;
 #pragma omp parallel for schedule(static) reduction(&& : sorted)
   for (std::size_t c = 0; c < C; ++c) {
@@ -676,7 +690,10 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   o2.resize(n + 1);
   o2[0] = 0;
   std::vector<std::uint32_t> part(C + 1, 0);  // entries in each chunk of [0, n), then the chunk's first offset
-  auto nchunk = [&](std::size_t c) { return std::pair{n * c / C, n * (c + 1) / C}; };
+  auto nchunk = [&](std::size_t c) {
+    const int ci = static_cast<int>(c);
+    return std::pair{team_cut(n, ci, Ci), team_cut(n, ci + 1, Ci)};
+  };
 #pragma omp parallel
   {
 #pragma omp for schedule(static)
@@ -718,13 +735,16 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     const std::uint32_t* idx = nl.index.data();
     std::vector<std::uint32_t>& i2 = nl.index_scratch;
     i2.resize(nl.index.size());
-#pragma omp parallel for schedule(static)
-    for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t old = old_of(i);
-      std::uint32_t at = o2[i];
-      for (std::uint32_t q = off[old]; q < off[old + 1]; ++q, ++at) {
-        const std::uint32_t j = idx[q];
-        i2[at] = j >= b && j < e ? where[j - b] : j;
+#pragma omp parallel for schedule(static, 1)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = nchunk(c);
+      for (std::size_t i = lo; i < hi; ++i) {
+        const std::size_t old = old_of(i);
+        std::uint32_t at = o2[i];
+        for (std::uint32_t q = off[old]; q < off[old + 1]; ++q, ++at) {
+          const std::uint32_t j = idx[q];
+          i2[at] = j >= b && j < e ? where[j - b] : j;
+        }
       }
     }
     nl.index.swap(i2);
@@ -735,10 +755,13 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     if (arr.empty()) return;
     const auto* src = arr.data();
     scratch.resize(arr.size());
-#pragma omp parallel for schedule(static)
-    for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t old = old_of(i);
-      std::copy(src + off[old], src + off[old + 1], scratch.data() + o2[i]);
+#pragma omp parallel for schedule(static, 1)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = nchunk(c);
+      for (std::size_t i = lo; i < hi; ++i) {
+        const std::size_t old = old_of(i);
+        std::copy(src + off[old], src + off[old + 1], scratch.data() + o2[i]);
+      }
     }
     arr.swap(scratch);
     std::remove_reference_t<decltype(scratch)>().swap(scratch);

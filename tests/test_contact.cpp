@@ -13,6 +13,9 @@
 #include "kernels/rng.hpp"
 #include "kernels/integrate.hpp"
 #include "kernels/restitution.hpp"
+#include "kernels/team.hpp"
+
+#include <omp.h>
 
 using namespace granular;
 
@@ -346,6 +349,44 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
     EXPECT_EQ(after.second, before.second);
     EXPECT_TRUE(after.first == before.first) << "dim " << dim;
   }
+}
+
+// The rebuild's kernels split their loops by the team's shares (kernels/team.hpp: balance.by = time gives a slower
+// thread less); the shares change no output. Three threads, equal and very unequal shares: the cell sort, the lists,
+// the gap pass and the wake partition give the same ids, positions, offsets, entries and gaps.
+TEST(Neighbors, TeamSharesChangeNoOutput) {
+  const int saved = omp_get_max_threads();
+  omp_set_num_threads(3);
+  for (int dim : {3, 2}) {
+    auto run = [&](std::vector<double> cum) {
+      set_team_shares(std::move(cum));
+      ListState s = make_list_state(dim, 23.0, 2.6, dim == 3 ? 400 : 300, 13);
+      EntryBounds eb;
+      eb.two_r = 2.0;
+      eb.margin = 1e-9;
+      eb.dt = 4e-4;
+      eb.flight = true;
+      const double rho = free_flight_radius(2.0, 23.0, dim);
+      eb.rho2 = rho * rho;
+      eb.wake_h = 0.05;
+      eb.buckets = 16;
+      std::vector<std::uint16_t> key(s.n);
+      entry_bounds(s.p, 23.0, s.nl, eb, key.data());
+      std::vector<double> scratch;
+      std::size_t starts[18];  // keys 0..16: bucket 16 for an empty list
+      std::vector<std::uint32_t> order;
+      partition_by_key(s.p, s.nl, s.n_first, s.n - s.n_last, key.data(), 17, starts, order, scratch);
+      set_team_shares({});
+      return std::make_tuple(std::vector<std::uint64_t>(s.p.id.begin(), s.p.id.begin() + s.n),
+                             std::vector<double>(s.p.x[0].begin(), s.p.x[0].begin() + s.n), s.nl.offset, s.nl.index,
+                             s.nl.gap, s.nl.flight);
+    };
+    const auto even = run({});
+    EXPECT_GT(std::get<3>(even).size(), 100u);  // many entries
+    for (const std::vector<double>& cum : {std::vector<double>{0, 0.05, 0.15, 1}, std::vector<double>{0, 0.7, 0.98, 1}})
+      EXPECT_TRUE(run(cum) == even) << "dim " << dim << " shares " << cum[1] << " " << cum[2];
+  }
+  omp_set_num_threads(saved);
 }
 
 // With the accelerations dead (every rebuild inside the run), the sort and the partition leave a unpermuted and use

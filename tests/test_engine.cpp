@@ -120,6 +120,35 @@ TEST(Engine, BalanceByTimeGivesASlowRankLess) {
   }
 }
 
+// The same for the threads of a rank: balance.by = time with the last thread's measure made 10x slower
+// (GRANULAR_TEST_SLOW_THREAD) gives it less than an equal share of the loops that split by thread (the segments,
+// the rebuild's kernels: kernels/team.hpp), and the bits stay those of the even split.
+TEST(Engine, BalanceByTimeGivesASlowThreadLess) {
+  const int threads = omp_get_max_threads();
+  if (threads < 2) GTEST_SKIP() << "needs 2 or more threads";
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  auto s = busy_scene();
+  const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tthr_ref");
+  ASSERT_EQ(ref.rc, 0);
+  s.push_back("balance.by=time");
+  const std::string slow = std::to_string(threads - 1) + ":10";
+  setenv("GRANULAR_TEST_SLOW_THREAD", slow.c_str(), 1);
+  const RunOut bal = run_scene(MPI_COMM_WORLD, s, "tthr_slow");
+  unsetenv("GRANULAR_TEST_SLOW_THREAD");
+  ASSERT_EQ(bal.rc, 0);
+  EXPECT_EQ(bal.hash, ref.hash);
+  if (rank == 0) {
+    const auto cum = read_report(bal.dir)["balance"]["thread_shares"].get<std::vector<double>>();
+    ASSERT_EQ(cum.size(), static_cast<std::size_t>(threads + 1));
+    const double last = cum[threads] - cum[threads - 1];
+    // a tenth of the speed: the least share allowed (a quarter of an equal one) or near it; asserted loosely, since
+    // with ranks x threads oversubscribed on the CI's cores each thread's own measure varies by 2x
+    EXPECT_LT(last, 0.6 / threads) << "last thread's share " << last;
+    EXPECT_TRUE(read_report(ref.dir)["balance"]["thread_shares"].empty());  // by work: equal, none set
+  }
+}
+
 // The force loop's free-flight gate (neighbor.free_flight, kernels/force.hpp FreeFlight) skips entries, never a
 // contact: the busy scene (many collisions, so many particles leave free flight during an interval) ends in the same
 // bits with the gate on and off, here and with the test's ranks x threads.

@@ -101,7 +101,7 @@ const std::vector<Key>& schema() {
       {"output.checkpoint_at_end", T::Bool, "true", 0, 0, false, false, "", "checkpoint at the end of the run", false},
       {"balance.enabled", T::Bool, "true", 0, 0, false, false, "",
        "move slab boundaries when the ranks' loads drift apart", false},
-      {"balance.by", T::String, "'work'", 0, 0, false, false, "particles|work|time",
+      {"balance.by", T::String, "'time'", 0, 0, false, false, "particles|work|time",
        "the load of a slab: its particles, or its work (1 + list entries per particle: what the force loop and the "
        "rebuild cost; clusters make it uneven where the particle counts are not), or its work times the rank's "
        "measured compute seconds per unit of work (cores of unequal speed; it also gives each OpenMP thread a share "

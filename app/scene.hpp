@@ -54,7 +54,7 @@ struct Scene {
   bool balance = true;
   double balance_threshold = 1.1;
   bool balance_by_work = true;  // load = 1 + list entries per particle (else: particles)
-  bool balance_by_time = false;  // and times the rank's measured compute seconds per unit of load
+  bool balance_by_time = true;  // and times the rank's measured compute seconds per unit of load (and team shares)
   int balance_every = 10;
 
   std::string source;    // where it came from (file name or "<default scene>")

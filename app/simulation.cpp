@@ -502,7 +502,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       if (moved) {
         ++rebalances_;
         if (rank_ == 0 && !opt_.quiet && std::getenv("GRANULAR_VERBOSE_BALANCE"))
-          std::fprintf(stderr, "rebalance: %s max/avg %.3f -> %.3f\n", w ? "work" : "particles", before, after);
+          std::fprintf(stderr, "rebalance: %s max/avg %.3f -> %.3f\n",
+                       sc_.balance_by_time ? "time" : w ? "work" : "particles", before, after);
       }
       if (imbalance_first_ < 0) imbalance_first_ = before;
       imbalance_last_ = after;

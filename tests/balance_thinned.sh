@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The load balancer on a state whose slabs are uneven: granular writes a checkpoint of a small 3D gas,
 # scripts/thin_state.py keeps a quarter of the particles in the half x >= L/2 (renumbered, checksum rewritten), and
-# the thinned state continues on 2 ranks with balance.enabled false and true (checked at every rebuild). Asserts:
+# the thinned state continues on 2 ranks with balance.enabled false and true (checked at every rebuild; the load by
+# work, balance.by = work, so that the loads asserted are exact counts, not measured times). Asserts:
 # restart accepts the thinned file; the balanced run moved the slab boundaries (rebalances >= 1), its first load
 # max/avg is the even split's imbalance (> 1.3) and its last is within 1.15; both runs end in the same state_hash
 # (moving boundaries changes no bit). The force-time max/avg of both runs is printed, not asserted (timing).
@@ -18,7 +19,7 @@ step0=$("$GRANULAR_PYTHON" -c 'import h5py, sys; print(int(h5py.File(sys.argv[1]
 for bal in false true; do
   OMP_NUM_THREADS=1 "$here/scripts/mpirun" -np 2 "$GRANULAR_BIN" run --quiet --restart "$work/thin.h5" \
     --set "run.steps=$((step0 + 600))" --set analysis.enabled=false --set output.checkpoint_at_end=false \
-    --set "balance.enabled=$bal" --set balance.every=1 --out "$work/run_$bal" > "$work/run_$bal.log" 2>&1 || {
+    --set "balance.enabled=$bal" --set balance.by=work --set balance.every=1 --out "$work/run_$bal" > "$work/run_$bal.log" 2>&1 || {
     cat "$work/run_$bal.log"
     exit 1
   }

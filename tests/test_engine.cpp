@@ -97,7 +97,9 @@ TEST(Engine, BalanceByTimeGivesASlowRankLess) {
   MPI_Comm_size(MPI_COMM_WORLD, &size);
   if (size < 2) GTEST_SKIP() << "needs 2 or more ranks";
   auto s = busy_scene();
+  s.push_back("balance.by=work");  // the reference: the even split of the lattice start (no measured times)
   const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tbal_ref");
+  s.pop_back();
   ASSERT_EQ(ref.rc, 0);
   s.push_back("balance.by=time");
   s.push_back("balance.every=2");
@@ -129,7 +131,9 @@ TEST(Engine, BalanceByTimeGivesASlowThreadLess) {
   int rank = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   auto s = busy_scene();
+  s.push_back("balance.by=work");  // the reference: equal shares
   const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tthr_ref");
+  s.pop_back();
   ASSERT_EQ(ref.rc, 0);
   s.push_back("balance.by=time");
   const std::string slow = std::to_string(threads - 1) + ":10";

@@ -20,6 +20,7 @@ set(GRANULAR_SHELL_SCRIPTS
     bench/vs_lammps
     bench/lammps/check_restitution.sh
     bench/compare_builds.sh
+    bench/scaling_2core
     tests/chain_local.sh
     tests/chain_scheduler.sh
     tests/bad_inputs.sh
@@ -143,6 +144,11 @@ if(TARGET granular)
                    bash -c "BENCH_OUT='${_gr_out}/bench_a' '${_gr_src}/jobscripts/slurm/bench_regression.sbatch' && BENCH_OUT='${_gr_out}/bench_b' BENCH_BASELINE='${_gr_out}/bench_a/bench.json' BENCH_TOL=0.95 '${_gr_src}/jobscripts/pbs/bench_regression.pbs'")
   set_tests_properties(jobscripts.bench_regression_local PROPERTIES LABELS scripts TIMEOUT 120 PROCESSORS 2
                        PASS_REGULAR_EXPRESSION "against .*bench_a/bench.json")
+  # bench/scaling_2core's plumbing on a tiny scene: four layouts, one round, the same state hash (it fails if not)
+  add_test(NAME bench.scaling_2core_smoke
+           COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular>
+                   ${_gr_src}/bench/scaling_2core --n 4096 --rounds 1 --steps 100)
+  set_tests_properties(bench.scaling_2core_smoke PROPERTIES LABELS scripts TIMEOUT 120 PROCESSORS 2)
   # Tiny sweeps (1x1, 2x1, 1x2 on two cores) through the job scripts, tabulated by scripts/scaling_report.py.
   add_test(NAME jobscripts.strong_sweep_local
            COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> SWEEP_OUT=${_gr_out}/strong

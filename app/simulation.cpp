@@ -87,12 +87,13 @@ std::vector<std::int64_t> sample_steps(const Scene& sc) {
   return s;
 }
 
-// Cuts positions [0, n) into T consecutive parts of about equal total weight(q): cuts[t] is the first position whose
-// weight before it reaches total * t / T (by count when every weight is 0); cuts[0] = 0, cuts[T] = n.
+// Cuts positions [0, n) into T consecutive parts of about equal total weight(q), or of the fractions cum[t + 1] -
+// cum[t] of it: cuts[t] is the first position whose weight before it reaches total * t / T (total * cum[t]; by count
+// when every weight is 0); cuts[0] = 0, cuts[T] = n.
 // On the threads: the sums of 64 T fixed blocks in parallel, then each cut found in its block (the same cuts as one
 // pass from the start).
 template <class Weight>
-std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t T) {
+std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t T, const std::vector<double>& cum) {
   std::vector<std::size_t> cuts(T + 1, n);
   cuts[0] = 0;
   if (T <= 1) return cuts;
@@ -107,9 +108,8 @@ std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t
   }
   for (std::size_t c = 0; c < B; ++c) before[c + 1] += before[c];
   const std::uint64_t total = before[B];
-  // q reaches cut t when (weight before q) T >= total t (by count: q T >= n t); the least such q < n. With team
-  // shares set (kernels/team.hpp), cut t is where the fraction cum[t] is reached instead.
-  const std::vector<double>& cum = team_shares();
+  // q reaches cut t when (weight before q) T >= total t (by count: q T >= n t); the least such q < n. With shares
+  // (cum: T + 1 fractions from 0 to 1; empty: equal), cut t is where the fraction cum[t] is reached instead.
   const bool shares = cum.size() == T + 1;
   auto reached = [&](std::uint64_t acc, std::size_t q, std::size_t t) {
     if (shares)
@@ -238,6 +238,7 @@ class Engine {
   // and of the threads (balance.by = time, threads_ > 1): each thread's smoothed seconds per whole interval's work
   // (its busy seconds over its share), from which the team shares of the next rebuild (kernels/team.hpp)
   std::vector<double> team_cost_;
+  std::vector<double> seg_cum_;  // the threads' shares of the per-step work (segments, boundary groups); empty: equal
   std::pair<int, double> test_slow_thread_{-1, 1.0};  // GRANULAR_TEST_SLOW_THREAD=t:f: thread t's measure times f
   void update_team_shares();
   double imbalance_first_ = -1, imbalance_last_ = 1;  // load max/avg at the first balance check, latest
@@ -427,12 +428,15 @@ std::uint32_t Engine::time_weight(const std::vector<std::uint32_t>& load) {
 }
 
 // balance.by = time with threads: each thread's busy seconds in the force loop and the kick-drift since the last
-// rebuild over the share of the work it had gives its seconds per whole share (smoothed as time_weight's); the new
-// shares are the inverse of those, normalized, each at least a quarter of an equal share. The rebuild's kernels and
-// the segments of the next interval split by them (kernels/team.hpp), so a thread on a slower core gets less.
+// rebuild (from the master's start of the region, so a thread's late start counts as its own) over the share of the
+// per-step work it had gives its seconds per whole share (smoothed as time_weight's); the new shares are the
+// inverse of those, normalized, each at least a quarter of an equal share. The segments and boundary groups of the
+// next interval take them (seg_cum_), so a thread on a slower core, or one that starts each step later, gets less;
+// the rebuild's kernels (kernels/team.hpp) too, but only when the threads' speeds differ by 10% or more: the
+// measure does not cover the rebuild, whose parts differ in what a thread's late start costs them.
 void Engine::update_team_shares() {
   const std::size_t T = static_cast<std::size_t>(threads_);
-  std::vector<double> cum = team_shares();
+  std::vector<double> cum = seg_cum_;
   if (cum.size() != T + 1) {
     cum.resize(T + 1);
     for (std::size_t t = 0; t <= T; ++t) cum[t] = static_cast<double>(t) / static_cast<double>(T);
@@ -458,10 +462,9 @@ void Engine::update_team_shares() {
   const double floor = 0.25 / static_cast<double>(T);
   double acc = 0;
   for (std::size_t t = 0; t < T; ++t) speed[t] = std::max(speed[t] / sum, floor), acc += speed[t];
-  // Dead bands, since the measure covers the force loop and the kick-drift only, while the shares split the
-  // rebuild's kernels too: threads within 10% of equal speed keep equal shares (on cores of equal speed the
-  // measure's noise and the work model's own errors would otherwise move them, measured 4% slower on 1 x 2), and
-  // shares that would move by less than 5% of an equal share stay as they are.
+  // Dead bands: per-step shares that would move by less than 2% of an equal share stay as they are (noise); the
+  // kernels' shares stay equal while the speeds are within 10% of equal (with them following every small
+  // difference, 1 x 2 on cores of equal speed ran 4% slower) and move only by 5% or more.
   std::vector<double> next(T + 1, 0.0);
   double moved = 0, off_equal = 0;
   for (std::size_t t = 0; t < T; ++t) {
@@ -470,11 +473,16 @@ void Engine::update_team_shares() {
     off_equal = std::max(off_equal, std::abs(speed[t] / acc * static_cast<double>(T) - 1.0));
   }
   next[T] = 1;
+  if (moved >= 0.02) seg_cum_ = next;
   if (off_equal < 0.1) {
     if (!team_shares().empty()) set_team_shares({});
     return;
   }
-  if (moved < 0.05) return;
+  double kmoved = 0;
+  const std::vector<double>& k = team_shares();
+  for (std::size_t t = 0; t < T && k.size() == T + 1; ++t)
+    kmoved = std::max(kmoved, std::abs((next[t + 1] - next[t]) - (k[t + 1] - k[t])) * static_cast<double>(T));
+  if (k.size() == T + 1 && kmoved < 0.05) return;
   set_team_shares(std::move(next));
 }
 
@@ -569,7 +577,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
             const std::size_t i = in_b_ + q;
             return static_cast<std::uint64_t>(kWakeBuckets - wake_key[i]) * (1u + off[i + 1] - off[i]);
           },
-          static_cast<std::size_t>(threads_));
+          static_cast<std::size_t>(threads_), seg_cum_);
 #pragma omp parallel for schedule(static, 1)
       for (int seg = 1; seg < threads_; ++seg)  // (segment 0 keeps its keys)
         for (std::size_t i = in_b_ + cuts[seg]; i < in_b_ + cuts[seg + 1]; ++i)
@@ -603,7 +611,12 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       // shares: equal unless balance.by = time measured unequal threads)
       const std::size_t nb = std::max<std::size_t>(in_b_ + (n - in_e_), 1);
       std::vector<std::size_t> gcut(static_cast<std::size_t>(threads_) + 1);
-      for (int g = 0; g <= threads_; ++g) gcut[static_cast<std::size_t>(g)] = team_cut(nb, g, threads_);
+      for (int g = 0; g <= threads_; ++g)
+        gcut[static_cast<std::size_t>(g)] =
+            seg_cum_.empty() ? team_cut(nb, g, threads_)
+                             : std::min(nb, static_cast<std::size_t>(static_cast<double>(nb) * seg_cum_[static_cast<std::size_t>(g)]));
+      gcut[0] = 0;
+      gcut[static_cast<std::size_t>(threads_)] = nb;
       auto group = [&](std::size_t pos) {
         std::size_t g = 0;
         while (g + 1 < static_cast<std::size_t>(threads_) && pos >= gcut[g + 1]) ++g;
@@ -735,7 +748,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     ForceStats& st = thread_stats_[t].f;
     const auto [s0, s1] = segs(t, nt);
-    double tb = timed ? MPI_Wtime() : 0;
+    double tb = t0;  // (timed: from the master's start of the region, so that a late start counts)
     if (copy) {
       for (int side = 0; side < 2; ++side)
         if (t == (side == 0 ? 0 : nt - 1)) {
@@ -1256,6 +1269,7 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
                   {"by", sc_.balance_by_time ? "time" : sc_.balance_by_work ? "work" : "particles"},
                   {"layer_start", slab_.layer_start()},
                   {"thread_shares", team_shares()},
+                  {"segment_shares", seg_cum_},
                   {"load_max_over_avg_first", imbalance_first_ < 0 ? json(nullptr) : json(imbalance_first_)},
                   {"load_max_over_avg_last", imbalance_last_}};
   r["particles_per_rank"] = {{"min", nmin}, {"avg", static_cast<double>(nsum) / size_}, {"max", nmax}};

@@ -149,6 +149,9 @@ TEST(Engine, BalanceByTimeGivesASlowThreadLess) {
     // a tenth of the speed: the least share allowed (a quarter of an equal one) or near it; asserted loosely, since
     // with ranks x threads oversubscribed on the CI's cores each thread's own measure varies by 2x
     EXPECT_LT(last, 0.6 / threads) << "last thread's share " << last;
+    const auto seg = read_report(bal.dir)["balance"]["segment_shares"].get<std::vector<double>>();  // per step
+    ASSERT_EQ(seg.size(), static_cast<std::size_t>(threads + 1));
+    EXPECT_LT(seg[threads] - seg[threads - 1], 0.6 / threads);
     EXPECT_TRUE(read_report(ref.dir)["balance"]["thread_shares"].empty());  // by work: equal, none set
   }
 }

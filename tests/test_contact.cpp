@@ -352,8 +352,9 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
 }
 
 // The rebuild's kernels split their loops by the team's shares (kernels/team.hpp: balance.by = time gives a slower
-// thread less); the shares change no output. Three threads, equal and very unequal shares: the cell sort, the lists,
-// the gap pass and the wake partition give the same ids, positions, offsets, entries and gaps.
+// thread less); the shares change no output. Three threads, equal and very unequal shares, against one thread (whose
+// cell sort is a single pass; the threads' sort goes by layer, then by cell): the cell sort, the lists, the gap pass
+// and the wake partition give the same ids, positions, offsets, entries and gaps.
 TEST(Neighbors, TeamSharesChangeNoOutput) {
   const int saved = omp_get_max_threads();
   omp_set_num_threads(3);
@@ -381,10 +382,13 @@ TEST(Neighbors, TeamSharesChangeNoOutput) {
                              std::vector<double>(s.p.x[0].begin(), s.p.x[0].begin() + s.n), s.nl.offset, s.nl.index,
                              s.nl.gap, s.nl.flight);
     };
-    const auto even = run({});
-    EXPECT_GT(std::get<3>(even).size(), 100u);  // many entries
+    omp_set_num_threads(1);
+    const auto one = run({});  // one thread: the one-pass cell sort
+    omp_set_num_threads(3);
+    EXPECT_GT(std::get<3>(one).size(), 100u);  // many entries
+    EXPECT_TRUE(run({}) == one) << "dim " << dim << " equal shares";
     for (const std::vector<double>& cum : {std::vector<double>{0, 0.05, 0.15, 1}, std::vector<double>{0, 0.7, 0.98, 1}})
-      EXPECT_TRUE(run(cum) == even) << "dim " << dim << " shares " << cum[1] << " " << cum[2];
+      EXPECT_TRUE(run(cum) == one) << "dim " << dim << " shares " << cum[1] << " " << cum[2];
   }
   omp_set_num_threads(saved);
 }

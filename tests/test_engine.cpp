@@ -27,6 +27,25 @@ std::string bcast_string(std::string s, int root, MPI_Comm comm) {
   return s;
 }
 
+// The busy scene by work (the reference: even layers, equal shares, no measured times), then by time with a test
+// hook set (env_var = value scales one rank's or thread's measure, as a slower core would) and the extra keys.
+// Both must run, and end in the same bits.
+std::pair<RunOut, RunOut> by_work_and_slowed(const char* env_var, const std::string& value,
+                                             const std::vector<std::string>& extra, const std::string& tag) {
+  auto s = busy_scene();
+  s.push_back("balance.by=work");
+  RunOut ref = run_scene(MPI_COMM_WORLD, s, tag + "_ref");
+  s.back() = "balance.by=time";
+  s.insert(s.end(), extra.begin(), extra.end());
+  setenv(env_var, value.c_str(), 1);
+  RunOut bal = run_scene(MPI_COMM_WORLD, s, tag + "_slow");
+  unsetenv(env_var);
+  EXPECT_EQ(ref.rc, 0);
+  EXPECT_EQ(bal.rc, 0);
+  EXPECT_EQ(bal.hash, ref.hash) << tag;
+  return {ref, bal};
+}
+
 }  // namespace
 
 // The final state is bitwise the same on this run's ranks x threads as on one rank with one thread.
@@ -87,8 +106,8 @@ TEST(Engine, RebalancingKeepsTheBits) {
   }
 }
 
-// balance.by = time: a rank whose compute takes 3x as long per unit of work (GRANULAR_TEST_SLOW_RANK scales the
-// measure of the last rank, as a core 3x slower would) ends with fewer layers than the even split gave it, less
+// balance.by = time: a rank whose compute takes 10x as long per unit of work (GRANULAR_TEST_SLOW_RANK scales the
+// measure of the last rank, as a core 10x slower would) ends with fewer layers than the even split gave it, less
 // than half the others' mean, and the same bits. (Not asserted: the predicted max/avg after the move; with ranks
 // oversubscribed on the CI's cores the measures themselves vary by more than the threshold.)
 TEST(Engine, BalanceByTimeGivesASlowRankLess) {
@@ -96,26 +115,16 @@ TEST(Engine, BalanceByTimeGivesASlowRankLess) {
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &size);
   if (size < 2) GTEST_SKIP() << "needs 2 or more ranks";
-  auto s = busy_scene();
-  s.push_back("balance.by=work");  // the reference: the even split of the lattice start (no measured times)
-  const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tbal_ref");
-  s.pop_back();
-  ASSERT_EQ(ref.rc, 0);
-  s.push_back("balance.by=time");
-  s.push_back("balance.every=2");
-  const std::string slow = std::to_string(size - 1) + ":3";
-  setenv("GRANULAR_TEST_SLOW_RANK", slow.c_str(), 1);
-  const RunOut bal = run_scene(MPI_COMM_WORLD, s, "tbal_slow");
-  unsetenv("GRANULAR_TEST_SLOW_RANK");
-  ASSERT_EQ(bal.rc, 0);
-  EXPECT_EQ(bal.hash, ref.hash);
+  const auto [ref, bal] = by_work_and_slowed("GRANULAR_TEST_SLOW_RANK", std::to_string(size - 1) + ":10",
+                                              {"balance.every=2"}, "tbal");
   if (rank == 0) {
     const auto rep = read_report(bal.dir);
     const auto even = read_report(ref.dir)["balance"]["layer_start"].get<std::vector<int>>();
     const auto ls = rep["balance"]["layer_start"].get<std::vector<int>>();
     ASSERT_EQ(ls.size(), static_cast<std::size_t>(size + 1));
     const int last = ls[size] - ls[size - 1], last_even = even[size] - even[size - 1];
-    // a third of the time per unit: about a third of the others' share, and certainly less than before
+    // ten times the time per unit: its weight is capped at 4x the mean, so about a quarter of the others' layers
+    // (asserted: less than half; with ranks oversubscribed on the CI's cores the other measures vary too)
     EXPECT_LT(last, last_even);
     EXPECT_LT(last * 2, (ls[size - 1] - ls[0]) / (size - 1)) << "last rank's layers " << last;
     EXPECT_GT(rep["balance"]["rebalances"].get<long>(), 0);
@@ -130,18 +139,7 @@ TEST(Engine, BalanceByTimeGivesASlowThreadLess) {
   if (threads < 2) GTEST_SKIP() << "needs 2 or more threads";
   int rank = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
-  auto s = busy_scene();
-  s.push_back("balance.by=work");  // the reference: equal shares
-  const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tthr_ref");
-  s.pop_back();
-  ASSERT_EQ(ref.rc, 0);
-  s.push_back("balance.by=time");
-  const std::string slow = std::to_string(threads - 1) + ":10";
-  setenv("GRANULAR_TEST_SLOW_THREAD", slow.c_str(), 1);
-  const RunOut bal = run_scene(MPI_COMM_WORLD, s, "tthr_slow");
-  unsetenv("GRANULAR_TEST_SLOW_THREAD");
-  ASSERT_EQ(bal.rc, 0);
-  EXPECT_EQ(bal.hash, ref.hash);
+  const auto [ref, bal] = by_work_and_slowed("GRANULAR_TEST_SLOW_THREAD", std::to_string(threads - 1) + ":10", {}, "tthr");
   if (rank == 0) {
     const auto cum = read_report(bal.dir)["balance"]["thread_shares"].get<std::vector<double>>();
     ASSERT_EQ(cum.size(), static_cast<std::size_t>(threads + 1));

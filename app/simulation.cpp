@@ -154,16 +154,15 @@ class Engine {
     with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
     dissipative_ = with_v_;
     set_team_shares({});  // equal until measured (balance.by = time)
-    if (const char* e = std::getenv("GRANULAR_TEST_SLOW_RANK")) {
-      int r = -1;
-      double f = 1;
-      if (std::sscanf(e, "%d:%lf", &r, &f) == 2 && r == rank_ && f > 0) test_slow_ = f;
-    }
-    if (const char* e = std::getenv("GRANULAR_TEST_SLOW_THREAD")) {
-      int t = -1;
-      double f = 1;
-      if (std::sscanf(e, "%d:%lf", &t, &f) == 2 && t >= 0 && f > 0) test_slow_thread_ = {t, f};
-    }
+    // test hooks "who:factor" (a slower core, for the tests): the measure of rank or thread `who` times factor
+    auto slow_hook = [](const char* var) {
+      std::pair<int, double> h{-1, 1.0};
+      const char* e = std::getenv(var);
+      if (!e || std::sscanf(e, "%d:%lf", &h.first, &h.second) != 2 || !(h.second > 0)) return std::pair<int, double>{-1, 1.0};
+      return h;
+    };
+    if (const auto h = slow_hook("GRANULAR_TEST_SLOW_RANK"); h.first == rank_) test_slow_ = h.second;
+    test_slow_thread_ = slow_hook("GRANULAR_TEST_SLOW_THREAD");
   }
 
   ~Engine() { set_team_shares({}); }
@@ -436,11 +435,15 @@ std::uint32_t Engine::time_weight(const std::vector<std::uint32_t>& load) {
 // measure does not cover the rebuild, whose parts differ in what a thread's late start costs them.
 void Engine::update_team_shares() {
   const std::size_t T = static_cast<std::size_t>(threads_);
-  std::vector<double> cum = seg_cum_;
-  if (cum.size() != T + 1) {
-    cum.resize(T + 1);
-    for (std::size_t t = 0; t <= T; ++t) cum[t] = static_cast<double>(t) / static_cast<double>(T);
-  }
+  std::vector<double> equal(T + 1);
+  for (std::size_t t = 0; t <= T; ++t) equal[t] = static_cast<double>(t) / static_cast<double>(T);
+  const std::vector<double>& cum = seg_cum_.size() == T + 1 ? seg_cum_ : equal;
+  // how far apart two sets of shares are: the largest difference of a thread's share, in equal shares
+  auto dist = [T](const std::vector<double>& a, const std::vector<double>& b) {
+    double d = 0;
+    for (std::size_t t = 0; t < T; ++t) d = std::max(d, std::abs((a[t + 1] - a[t]) - (b[t + 1] - b[t])));
+    return d * static_cast<double>(T);
+  };
   team_cost_.resize(T, -1);
   bool measured = true;
   for (std::size_t t = 0; t < T; ++t) {
@@ -466,23 +469,16 @@ void Engine::update_team_shares() {
   // kernels' shares stay equal while the speeds are within 10% of equal (with them following every small
   // difference, 1 x 2 on cores of equal speed ran 4% slower) and move only by 5% or more.
   std::vector<double> next(T + 1, 0.0);
-  double moved = 0, off_equal = 0;
-  for (std::size_t t = 0; t < T; ++t) {
-    next[t + 1] = next[t] + speed[t] / acc;
-    moved = std::max(moved, std::abs((next[t + 1] - next[t]) - (cum[t + 1] - cum[t])) * static_cast<double>(T));
-    off_equal = std::max(off_equal, std::abs(speed[t] / acc * static_cast<double>(T) - 1.0));
-  }
+  for (std::size_t t = 0; t < T; ++t) next[t + 1] = next[t] + speed[t] / acc;
   next[T] = 1;
-  if (moved >= 0.02) seg_cum_ = next;
-  if (off_equal < 0.1) {
+  const bool kernels_equal = dist(next, equal) < 0.1;
+  if (dist(next, cum) >= 0.02) seg_cum_ = next;
+  if (kernels_equal) {
     if (!team_shares().empty()) set_team_shares({});
     return;
   }
-  double kmoved = 0;
   const std::vector<double>& k = team_shares();
-  for (std::size_t t = 0; t < T && k.size() == T + 1; ++t)
-    kmoved = std::max(kmoved, std::abs((next[t + 1] - next[t]) - (k[t + 1] - k[t])) * static_cast<double>(T));
-  if (k.size() == T + 1 && kmoved < 0.05) return;
+  if (k.size() == T + 1 && dist(next, k) < 0.05) return;
   set_team_shares(std::move(next));
 }
 
@@ -607,16 +603,11 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     const std::size_t K1 = kWakeBuckets + 1;
     auto bucket = [&](std::size_t, std::size_t i) { return static_cast<std::size_t>(wake_key[i]); };
     {
-      // the boundary indices in order, [0, in_b_) then [in_e_, n), cut into threads_ groups by count (the team's
+      // the boundary indices in order, [0, in_b_) then [in_e_, n), cut into threads_ groups by count (the per-step
       // shares: equal unless balance.by = time measured unequal threads)
       const std::size_t nb = std::max<std::size_t>(in_b_ + (n - in_e_), 1);
       std::vector<std::size_t> gcut(static_cast<std::size_t>(threads_) + 1);
-      for (int g = 0; g <= threads_; ++g)
-        gcut[static_cast<std::size_t>(g)] =
-            seg_cum_.empty() ? team_cut(nb, g, threads_)
-                             : std::min(nb, static_cast<std::size_t>(static_cast<double>(nb) * seg_cum_[static_cast<std::size_t>(g)]));
-      gcut[0] = 0;
-      gcut[static_cast<std::size_t>(threads_)] = nb;
+      for (int g = 0; g <= threads_; ++g) gcut[static_cast<std::size_t>(g)] = share_cut(nb, g, threads_, seg_cum_);
       auto group = [&](std::size_t pos) {
         std::size_t g = 0;
         while (g + 1 < static_cast<std::size_t>(threads_) && pos >= gcut[g + 1]) ++g;

@@ -132,6 +132,7 @@ std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t
 struct alignas(64) ThreadStats {
   ForceStats f;
   double busy = 0;  // seconds of force and kick-drift work since the last rebuild (balance.by = time)
+  DriftStats drift;  // this thread's part of the fused kick-drift (merged by the master after the region)
 };
 
 // Wake buckets: a particle whose nearest list neighbour was at distance r at the rebuild cannot touch anything
@@ -690,7 +691,10 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
 template <int D, unsigned F>
 ForceStats Engine::forces(bool refresh, bool then_drift) {
   double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  for (auto& c : thread_stats_) c.f = ForceStats{};
+  for (auto& c : thread_stats_) {
+    c.f = ForceStats{};
+    c.drift = DriftStats{};
+  }
   double t_post = MPI_Wtime();
   // One rank copies its ghosts itself, inside the parallel region below (its time counts as force time): each side
   // by the thread whose boundary group holds (most of) its send range, the first for the left and the last for the
@@ -779,16 +783,18 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     if (then_drift) {  // every force read its neighbours' x and v: now they may move (integrate_first<D, true>)
 #pragma omp barrier
       const double td = MPI_Wtime();
-      const DriftStats mine = kick_drift_mine<D, true>(t, nt);
+      // (each thread's own slot, merged after the region: a critical section cost a lock's cache line round trip
+      // per thread per step)
+      thread_stats_[t].drift = kick_drift_mine<D, true>(t, nt);
       if (t == 0) drift_time = MPI_Wtime() - td;  // the master's share stands for the phase
       if (timed) thread_stats_[t].busy += MPI_Wtime() - td;
-#pragma omp critical
-      {
-        drift.step2 = std::max(drift.step2, mine.step2);
-        drift.finite = drift.finite && mine.finite;
-      }
     }
   }
+  if (then_drift)
+    for (const auto& c : thread_stats_) {
+      drift.step2 = std::max(drift.step2, c.drift.step2);
+      drift.finite = drift.finite && c.drift.finite;
+    }
   const double total = MPI_Wtime() - t0;
   tm_.add(kComm, wait);
   tm_.add(kForce, total - wait - drift_time);

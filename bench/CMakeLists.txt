@@ -18,4 +18,10 @@ if(GRANULAR_BUILD_TESTS)
                    --benchmark_min_time=0.01 --granular_size=small)
   set_tests_properties(bench_smoke PROPERTIES ENVIRONMENT "${GRANULAR_MPI_ENV};OMP_NUM_THREADS=1" PROCESSORS 1
                        TIMEOUT 600 LABELS bench)
+  # bench/floor's plumbing: one pair on a tiny scene, the STREAM triad on its small arrays (the numbers mean nothing)
+  add_test(NAME bench.floor_smoke
+           COMMAND ${CMAKE_COMMAND} -E env GRANULAR_BIN=$<TARGET_FILE:granular> GRANULAR_BENCH=$<TARGET_FILE:granular_bench>
+                   ${PROJECT_SOURCE_DIR}/bench/floor --n 4096 --pairs 1 --steps 200 --core 0 --small)
+  set_tests_properties(bench.floor_smoke PROPERTIES ENVIRONMENT "${GRANULAR_MPI_ENV}" TIMEOUT 120 LABELS bench
+                       PASS_REGULAR_EXPRESSION "step / floor: median [0-9.]+ [(]min")
 endif()

@@ -21,6 +21,7 @@ set(GRANULAR_SHELL_SCRIPTS
     bench/lammps/check_restitution.sh
     bench/compare_builds.sh
     bench/scaling_2core
+    bench/floor
     tests/chain_local.sh
     tests/chain_scheduler.sh
     tests/bad_inputs.sh

@@ -189,6 +189,20 @@ class Engine {
   DriftStats fused_ds_;
   template <int D, bool Pending>
   DriftStats integrate_first();
+  // The kick-drift's statistics of this step: the sleepers' (constant since the rebuild) merged with each thread's
+  // slot (thread_stats_[t].drift), which the region that ran it filled; the slots are cleared before such a region.
+  // Merged by the master after the region, not under a lock (an omp critical cost a lock's cache line round trip
+  // per thread per step).
+  DriftStats merged_drift() const {
+    DriftStats all;
+    all.step2 = idle_step2_;
+    all.finite = idle_finite_;
+    for (const auto& c : thread_stats_) {
+      all.step2 = std::max(all.step2, c.drift.step2);
+      all.finite = all.finite && c.drift.finite;
+    }
+    return all;
+  }
   // Thread t's part of integrate_first (its segments and boundary groups), inside a parallel region.
   template <int D, bool Pending>
   DriftStats kick_drift_mine(int t, int nt);
@@ -730,9 +744,6 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(cur_step_ - built_step_, 65535));
   }
   const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
-  DriftStats drift;  // with then_drift (the idle particles' step is constant: their part was found at the rebuild)
-  drift.step2 = idle_step2_;
-  drift.finite = idle_finite_;
   double drift_time = 0;
   const bool timed = sc_.balance && sc_.balance_by_time && threads_ > 1;  // each thread's busy seconds, not its waits
   // Owner computes, each thread over its own part of the sorted awake particles: interior ones while the ghost
@@ -783,24 +794,17 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     if (then_drift) {  // every force read its neighbours' x and v: now they may move (integrate_first<D, true>)
 #pragma omp barrier
       const double td = MPI_Wtime();
-      // (each thread's own slot, merged after the region: a critical section cost a lock's cache line round trip
-      // per thread per step)
-      thread_stats_[t].drift = kick_drift_mine<D, true>(t, nt);
+      thread_stats_[t].drift = kick_drift_mine<D, true>(t, nt);  // (merged_drift, after the region)
       if (t == 0) drift_time = MPI_Wtime() - td;  // the master's share stands for the phase
       if (timed) thread_stats_[t].busy += MPI_Wtime() - td;
     }
   }
-  if (then_drift)
-    for (const auto& c : thread_stats_) {
-      drift.step2 = std::max(drift.step2, c.drift.step2);
-      drift.finite = drift.finite && c.drift.finite;
-    }
   const double total = MPI_Wtime() - t0;
   tm_.add(kComm, wait);
   tm_.add(kForce, total - wait - drift_time);
   if (then_drift) {
     tm_.add(kIntegrate, drift_time);
-    fused_ds_ = drift;
+    fused_ds_ = merged_drift();
     fused_ready_ = true;
   }
   if (overlap) tm_.comm_hidden += wait_start - t0;
@@ -829,20 +833,13 @@ DriftStats Engine::kick_drift_mine(int t, int nt) {
 template <int D, bool Pending>
 DriftStats Engine::integrate_first() {
   Scoped s(tm_, kIntegrate);
-  DriftStats all;  // the idle particles' step is constant: their part was found at the rebuild
-  all.step2 = idle_step2_;
-  all.finite = idle_finite_;
+  for (auto& c : thread_stats_) c.drift = DriftStats{};
 #pragma omp parallel
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const DriftStats mine = kick_drift_mine<D, Pending>(t, nt);
-#pragma omp critical
-    {
-      all.step2 = std::max(all.step2, mine.step2);
-      all.finite = all.finite && mine.finite;
-    }
+    thread_stats_[t].drift = kick_drift_mine<D, Pending>(t, nt);
   }
-  return all;
+  return merged_drift();
 }
 
 template <int D>

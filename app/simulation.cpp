@@ -151,6 +151,7 @@ class Engine {
     in_start_.assign(static_cast<std::size_t>(threads_) * (kWakeBuckets + 1) + 1, 0);
     bnd_start_.assign(static_cast<std::size_t>(threads_) * (kWakeBuckets + 1) + 1, 0);
     thread_stats_.resize(static_cast<std::size_t>(threads_));
+    bar_.resize(threads_);
     p_.dim = sc_.dim;
     with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
     dissipative_ = with_v_;
@@ -187,6 +188,29 @@ class Engine {
   ForceStats forces(bool refresh, bool then_drift = false);
   bool fused_ready_ = false;
   DriftStats fused_ds_;
+  // One rank with threads: the steps that need nothing but the force evaluation, the kick-drift and the waking of
+  // buckets (no rebuild, sample, checkpoint, stop or progress line) run in one parallel region, synchronized by flag
+  // barriers (kernels/team.hpp FlagBarrier), from the state the loop leaves after a fused force region at `step`;
+  // returns the last step done, the state as the loop would leave it after that step's force region. With a fork,
+  // a libgomp barrier and a join per step, two threads spent ~7 us a step on them (a cache line takes ~240 ns
+  // between this machine's two cores); the flag barriers cost ~0.3 us each.
+  template <int D, unsigned F>
+  std::int64_t steady_steps(std::int64_t step);
+  // Whether the loop's step `next` needs only a force evaluation and a kick-drift, with `ds` the kick-drift's
+  // statistics that led to it, `fs` the last force evaluation's, `M` the displacement bound before it, `stop` an
+  // outside reason (signal, wall clock, progress line) as seen by the master
+  bool steady_next(std::int64_t next, const DriftStats& ds, const ForceStats& fs, double M, bool stop) const;
+  // (master) an outside reason to leave the steady steps before step next; progress_every < 0: no progress lines
+  bool steady_stop(std::int64_t next, double progress_every) const;
+  std::int64_t ckpt_index(std::int64_t s) const {
+    return sc_.checkpoint_every > 0 ? static_cast<std::int64_t>(std::floor(static_cast<double>(s) * sc_.dt / sc_.checkpoint_every + 1e-9)) : 0;
+  }
+  struct alignas(64) SteadySlot {
+    ForceStats f;
+    DriftStats d;
+  };
+  std::vector<SteadySlot> steady_slot_;
+  FlagBarrier bar_;
   template <int D, bool Pending>
   DriftStats integrate_first();
   // The kick-drift's statistics of this step: the sleepers' (constant since the rebuild) merged with each thread's
@@ -205,7 +229,9 @@ class Engine {
   }
   // Thread t's part of integrate_first (its segments and boundary groups), inside a parallel region.
   template <int D, bool Pending>
-  DriftStats kick_drift_mine(int t, int nt);
+  DriftStats kick_drift_mine(int t, int nt) { return kick_drift_mine<D, Pending>(t, nt, wake_); }
+  template <int D, bool Pending>
+  DriftStats kick_drift_mine(int t, int nt, int level);
   // The second half kick is deferred into the next step's first pass unless the full-step velocity is needed
   // (analysis, checkpoint, stop): this applies it now.
   template <int D>
@@ -294,9 +320,10 @@ class Engine {
   // a sleeper's v does not change until it wakes, so kinetic_energy adds these for the buckets still asleep
   std::vector<comm::ExactAccumulator> sleep_v2_;
   double active_count_ = 0, owned_count_ = 0;  // sums over steps of awake and owned particles (report.json)
-  std::size_t awake() const {
+  std::size_t awake() const { return awake_at(wake_); }
+  std::size_t awake_at(int level) const {
     std::size_t n = 0;
-    for (int seg = 0; seg < threads_; ++seg) n += ist(seg, wake_) - ist(seg, 0) + bst(seg, wake_) - bst(seg, 0);
+    for (int seg = 0; seg < threads_; ++seg) n += ist(seg, level) - ist(seg, 0) + bst(seg, level) - bst(seg, 0);
     return n;
   }
   // position in bnd_ -> particle index, for the kernels' Idx parameter
@@ -814,7 +841,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
 }
 
 template <int D, bool Pending>
-DriftStats Engine::kick_drift_mine(int t, int nt) {
+DriftStats Engine::kick_drift_mine(int t, int nt, int level) {
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
@@ -822,8 +849,8 @@ DriftStats Engine::kick_drift_mine(int t, int nt) {
   const auto [s0, s1] = segs(t, nt);
   DriftStats mine;
   for (int seg = s0; seg < s1; ++seg) {
-    const DriftStats ms = kick_drift<D, Pending>(x, v, a, ist(seg, 0), ist(seg, wake_), sc_.dt, sc_.L);
-    const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, bst(seg, 0), bst(seg, wake_), sc_.dt, sc_.L);
+    const DriftStats ms = kick_drift<D, Pending>(x, v, a, ist(seg, 0), ist(seg, level), sc_.dt, sc_.L);
+    const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, bst(seg, 0), bst(seg, level), sc_.dt, sc_.L);
     mine.step2 = std::max({mine.step2, ms.step2, mb.step2});
     mine.finite = mine.finite && ms.finite && mb.finite;
   }
@@ -840,6 +867,158 @@ DriftStats Engine::integrate_first() {
     thread_stats_[t].drift = kick_drift_mine<D, Pending>(t, nt);
   }
   return merged_drift();
+}
+
+bool Engine::steady_next(std::int64_t next, const DriftStats& ds, const ForceStats& fs, double M, bool stop) const {
+  // the loop's step `next` with every branch but the force evaluation and the kick-drift not taken: no blow-up, no
+  // rebuild, no sample, checkpoint or stop, not the last step (its kick-drift is not fused)
+  if (stop || !ds.finite || fs.max_overlap > sc_.max_overlap_fraction * sc_.R || ds.step2 > sc_.skin * sc_.skin)
+    return false;
+  if (M + std::sqrt(ds.step2) > 0.5 * sc_.skin || next >= sc_.steps) return false;
+  if (next_sample_ < samples_.size() && samples_[next_sample_] == next) return false;
+  return !((sc_.checkpoint_steps > 0 && next % sc_.checkpoint_steps == 0) || ckpt_index(next) > ckpt_index(next - 1));
+}
+
+bool Engine::steady_stop(std::int64_t next, double progress_every) const {
+  if (g_signal || (next == test_signal_step_ && rank_ == 0)) return true;
+  const double now = MPI_Wtime();
+  if (sc_.checkpoint_wall > 0 && now - last_ckpt_wall_ >= sc_.checkpoint_wall) return true;
+  if (sc_.walltime > 0 && now - wall0_ >= sc_.walltime - std::max(2.0 * last_ckpt_seconds_ + 0.5, 0.05 * sc_.walltime))
+    return true;
+  return progress_every >= 0 && now - last_progress_ >= progress_every;  // the loop prints it
+}
+
+// Each step as the loop does it (wake, then forces(true, true)), every thread deciding alike from the same merged
+// statistics; the master keeps the counters and timers. Per step: the buckets that wake (each thread its own
+// segments' and groups', then a barrier), the ghost copies and forces as in forces() (the copies' flags hold the
+// step), a barrier, the kick-drift, the statistics to the thread's slot, a barrier, and every thread merges all
+// slots. A slot or the stop flag is written only after the next step's first barrier, which no thread passes
+// before all have read them.
+template <int D, unsigned F>
+std::int64_t Engine::steady_steps(std::int64_t step) {
+  if (!slab_.refresh_is_copy()) return step;
+  const double every = opt_.quiet || rank_ != 0 ? -1.0 : isatty(2) ? 0.5 : sc_.progress_seconds;
+  bool halt = steady_stop(step + 1, every);
+  if (!steady_next(step + 1, fused_ds_, fstats_, moved_bound_, halt)) return step;
+  steady_slot_.resize(static_cast<std::size_t>(threads_));
+  double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
+  double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+  const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+  const auto bnd = bnd_at();
+  const bool timed = sc_.balance && sc_.balance_by_time;
+  const double dt = sc_.dt, L = sc_.L;
+  std::atomic<std::int64_t> copied[2];
+  copied[0].store(step);
+  copied[1].store(step);
+  FreeFlight ff0;
+  if (sc_.free_flight) {
+    ff0.steps = nl_.flight.data();
+    ff0.until = fly_until_.data();
+    ff0.nlocal = p_.nlocal;
+    ff0.touched = touched_.data();
+  }
+  // what the master leaves for after the region
+  std::int64_t last = step, ep_out = bar_.epoch();
+  DriftStats ds_out = fused_ds_;
+  ForceStats fs_out = fstats_;
+  double M_out = moved_bound_, t_int = 0;
+  int wk_out = wake_;
+  const std::int64_t ep0 = bar_.epoch();
+  const double t_begin = MPI_Wtime();
+#pragma omp parallel
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    const auto [s0, s1] = segs(t, nt);
+    std::int64_t s = step, ep = ep0;
+    DriftStats ds = fused_ds_;
+    ForceStats fs = fstats_;
+    double M = moved_bound_;
+    int wk = wake_;
+    bool stop = halt;
+    FreeFlight ffs = ff0;
+    const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
+    while (steady_next(s + 1, ds, fs, M, stop)) {
+      M += std::sqrt(ds.step2);
+      ++s;
+      int k = wk;  // (Engine::wake)
+      while (k < kWakeBuckets && M >= wake_h_ * k) ++k;
+      if (k != wk) {
+        const double tw = MPI_Wtime();
+        for (int seg = s0; seg < s1; ++seg) {
+          drift_idle<D>(x, v, Identity{}, ist(seg, wk), ist(seg, k), s - idle_step_, dt, L);
+          drift_idle<D>(x, v, bnd, bst(seg, wk), bst(seg, k), s - idle_step_, dt, L);
+        }
+        wk = k;
+        bar_.wait(t, nt, ++ep);
+        if (t == 0) t_int += MPI_Wtime() - tw;
+      }
+      if (t == 0) {
+        active_count_ += static_cast<double>(awake_at(wk));
+        owned_count_ += static_cast<double>(p_.nlocal);
+      }
+      ForceStats st;
+      ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(s - built_step_, 65535));
+      const double tf = MPI_Wtime();
+      for (int side = 0; side < 2; ++side)
+        if (t == (side == 0 ? 0 : nt - 1)) {
+          slab_.copy_refresh(p_, with_v_, wk, side);
+          copied[side].store(s, std::memory_order_release);
+        }
+      for (int seg = s0; seg < s1; ++seg)
+        compute_accel_at<D, F, Identity, true>(p_, nl_, law_, L, Identity{}, ist(seg, 0), ist(seg, wk), a, st, M, ff);
+      if (timed) thread_stats_[t].busy += MPI_Wtime() - tf;
+      for (auto& c : copied)
+        for (int spin = 0; c.load(std::memory_order_acquire) < s; ++spin)
+          if (spin > 1000) std::this_thread::yield();
+      const double tb = MPI_Wtime();
+      for (int seg = s0; seg < s1; ++seg)
+        compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, L, bnd, bst(seg, 0), bst(seg, wk), a, st, M, ff);
+      if (timed) thread_stats_[t].busy += MPI_Wtime() - tb;
+      bar_.wait(t, nt, ++ep);  // every force read its neighbours' x and v: now they may move
+      const double td = MPI_Wtime();
+      steady_slot_[t].f = st;
+      steady_slot_[t].d = kick_drift_mine<D, true>(t, nt, wk);
+      const double te = MPI_Wtime();
+      if (timed) thread_stats_[t].busy += te - td;
+      if (t == 0) {
+        t_int += te - td;
+        halt = steady_stop(s + 1, every);
+      }
+      bar_.wait(t, nt, ++ep);
+      // (merged_drift and forces()'s merge, over the same slots)
+      ds.step2 = idle_step2_;
+      ds.finite = idle_finite_;
+      fs = ForceStats{};
+      for (int u = 0; u < nt; ++u) {
+        const SteadySlot& c = steady_slot_[static_cast<std::size_t>(u)];
+        fs.merge(c.f);
+        ds.step2 = std::max(ds.step2, c.d.step2);
+        ds.finite = ds.finite && c.d.finite;
+      }
+      stop = halt;
+      if (t == 0) max_overlap_run_ = std::max(max_overlap_run_, fs.max_overlap);
+    }
+    if (t == 0) {
+      last = s;
+      ep_out = ep;
+      ds_out = ds;
+      fs_out = fs;
+      M_out = M;
+      wk_out = wk;
+    }
+  }
+  const double total = MPI_Wtime() - t_begin;
+  tm_.add(kIntegrate, t_int);
+  tm_.add(kForce, total - t_int);
+  bar_.set_epoch(ep_out);
+  moved_bound_ = M_out;
+  wake_ = wk_out;
+  cur_step_ = last;
+  fstats_ = fs_out;
+  fused_ds_ = ds_out;
+  fused_ready_ = true;
+  pending_kick_ = true;
+  return last;
 }
 
 template <int D>
@@ -1022,15 +1201,13 @@ int Engine::loop() {
   std::int64_t step = step0_;
   const double skin2 = sc_.skin * sc_.skin;
   cur_step_ = step;
+  const bool steady = threads_ > 1 && size_ == 1 && !std::getenv("GRANULAR_TEST_NO_STEADY");
   if (!restarted_) fstats_ = forces<D, F>(false);  // a(0); a restart takes a from the checkpoint
   max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
   if (next_sample_ < samples_.size() && samples_[next_sample_] == step) {
     sample(step);
     ++next_sample_;
   }
-  auto ckpt_index = [&](std::int64_t s) {
-    return sc_.checkpoint_every > 0 ? static_cast<std::int64_t>(std::floor(static_cast<double>(s) * sc_.dt / sc_.checkpoint_every + 1e-9)) : 0;
-  };
   while (step < sc_.steps) {
     const DriftStats ds = fused_ready_ ? fused_ds_ : pending_kick_ ? integrate_first<D, true>() : integrate_first<D, false>();
     fused_ready_ = false;
@@ -1109,6 +1286,10 @@ int Engine::loop() {
     }
     if (ckpt_now) write_checkpoint_now(step, "cadence");
     progress(step, false);
+    if (fused_ready_ && steady) {
+      step = steady_steps<D, F>(step);
+      progress(step, false);
+    }
   }
   if (sc_.checkpoint_at_end) write_checkpoint_now(step, "end of run");
   finish(step, "t_end");

@@ -3,7 +3,11 @@
 // speeds (balance.by = "time": a core that runs slower gets less), sets others. Which thread does which positions
 // never changes a bit of any result: each kernel's output is the same for any split.
 #pragma once
+#include <atomic>
 #include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <thread>
 #include <vector>
 
 namespace granular {
@@ -26,5 +30,38 @@ inline std::size_t share_cut(std::size_t n, int t, int nt, const std::vector<dou
 
 // The first position of thread t's share of [0, n) in a team of nt, by the team's shares.
 inline std::size_t team_cut(std::size_t n, int t, int nt) { return share_cut(n, t, nt, team_shares()); }
+
+// A barrier of flags for a team inside one parallel region: each thread stores the barrier's number (its epoch) in
+// a cache line of its own and waits until every other thread's line holds at least that. One line moves per
+// other thread, where libgomp's barrier moved several: on the two cores of the development machine (a line takes
+// ~240 ns from one to the other) 0.3 us against 1.4 us. A release store and acquire loads: what a thread wrote
+// before the barrier is visible to all after it, and no thread writes after it before every thread has read what
+// it read before it. The epochs only grow (never reset), so the flags need no clearing between barriers and
+// regions: every thread counts the same barriers and starts from epoch() read before the region.
+// Waits spin, then yield (oversubscribed, the thread waited for may not be running).
+class FlagBarrier {
+ public:
+  void resize(int threads) {
+    flags_.reset(new Line[static_cast<std::size_t>(threads)]);
+    epoch_ = 0;
+  }
+  std::int64_t epoch() const { return epoch_; }
+  void set_epoch(std::int64_t e) { epoch_ = e; }  // after the region, the epoch its threads reached
+  // thread t of nt: the barrier numbered ep (one more than this thread's last)
+  void wait(int t, int nt, std::int64_t ep) const {
+    flags_[static_cast<std::size_t>(t)].v.store(ep, std::memory_order_release);
+    for (int u = 0; u < nt; ++u)
+      if (u != t)
+        for (int spin = 0; flags_[static_cast<std::size_t>(u)].v.load(std::memory_order_acquire) < ep; ++spin)
+          if (spin > 1000) std::this_thread::yield();
+  }
+
+ private:
+  struct alignas(64) Line {
+    std::atomic<std::int64_t> v{0};
+  };
+  std::unique_ptr<Line[]> flags_;
+  std::int64_t epoch_ = 0;
+};
 
 }  // namespace granular

@@ -4,6 +4,9 @@
 #include <omp.h>
 
 #include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
 
 #include "comm/collective.hpp"
 #include "engine_util.hpp"
@@ -174,6 +177,51 @@ TEST(Engine, FreeFlightGateKeepsTheBits) {
     EXPECT_EQ(on.hash, off.hash) << "variant " << v;
     ++v;
   }
+}
+
+// One rank with threads runs the steps between rebuilds in one parallel region (Engine::steady_steps), leaving it
+// for every rebuild, sample, checkpoint and stop: the same bits, series, counters and stop as the loop's own steps
+// (GRANULAR_TEST_NO_STEADY=1), with analysis samples, a checkpoint every 250 steps, the free-flight gate on and off,
+// and a signal at step 777. (On other layouts both runs take the loop's steps: equal too.)
+TEST(Engine, SteadyStepsKeepTheLoopsResults) {
+  auto slurp = [](const std::string& path) {
+    std::ifstream in(path);
+    return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  };
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  for (const bool flight : {true, false})
+    for (const bool signal : {false, true}) {
+      auto s = busy_scene();
+      s.back() = "output.checkpoint_at_end=true";
+      s.insert(s.end(), {"analysis.enabled=true", "analysis.samples=12", "output.checkpoint_steps=250",
+                         flight ? "neighbor.free_flight=true" : "neighbor.free_flight=false"});
+      if (signal) setenv("GRANULAR_TEST_SIGNAL_AT_STEP", "777", 1);
+      const RunOut steady = run_scene(MPI_COMM_WORLD, s, "steady");
+      setenv("GRANULAR_TEST_NO_STEADY", "1", 1);
+      const RunOut loop = run_scene(MPI_COMM_WORLD, s, "loop");
+      unsetenv("GRANULAR_TEST_NO_STEADY");
+      unsetenv("GRANULAR_TEST_SIGNAL_AT_STEP");
+      const std::string what = std::string(flight ? "free flight" : "no free flight") + (signal ? ", signal" : "");
+      ASSERT_EQ(steady.rc, 0) << what;
+      ASSERT_EQ(loop.rc, 0) << what;
+      EXPECT_EQ(steady.hash, loop.hash) << what;
+      if (rank != 0) continue;
+      const auto a = read_report(steady.dir), b = read_report(loop.dir);
+      for (const char* key : {"steps", "rebuilds", "active_fraction", "stop_reason", "last_checkpoint"}) {
+        const std::string ka = a[key].dump(), kb = b[key].dump();
+        // (the checkpoint's path names its run's folder)
+        if (std::string(key) == "last_checkpoint")
+          EXPECT_EQ(std::filesystem::path(a[key].get<std::string>()).filename(),
+                    std::filesystem::path(b[key].get<std::string>()).filename()) << what;
+        else
+          EXPECT_EQ(ka, kb) << key << ", " << what;
+      }
+      EXPECT_EQ(a["steps"].get<std::int64_t>(), signal ? 777 : 1500) << what;
+      const std::string sa = slurp(steady.dir + "/series.csv"), sb = slurp(loop.dir + "/series.csv");
+      EXPECT_GT(sa.size(), 100u) << what;
+      EXPECT_EQ(sa, sb) << what;
+    }
 }
 
 // Inelastic many-body run: particle count and ids conserved under migration, total momentum zero to round-off.

@@ -751,12 +751,9 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
   const bool split = refresh && !copy && threads_ > 1 && slab_.refresh_gathers();
   if (refresh && !copy && !split) slab_.begin_update(p_, with_v_, wake_);
   const bool overlap = refresh && !copy && (split || slab_.in_flight());
-  std::atomic<int> copied[2] = {0, 0};
-  std::atomic<int> packed{0};
-  auto await = [](const std::atomic<int>& flag) {
-    for (int spin = 0; flag.load(std::memory_order_acquire) == 0; ++spin)
-      if (spin > 1000) std::this_thread::yield();  // (oversubscribed: the thread it waits for may not be running)
-  };
+  std::atomic<std::int64_t> copied[2] = {0, 0};
+  std::atomic<std::int64_t> packed{0};
+  auto await = [](const std::atomic<std::int64_t>& flag) { await_at_least(flag, 1); };
   const double t0 = MPI_Wtime();
   tm_.add(kComm, t0 - t_post);
   double wait = 0, wait_start = t0;
@@ -967,9 +964,7 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
       for (int seg = s0; seg < s1; ++seg)
         compute_accel_at<D, F, Identity, true>(p_, nl_, law_, L, Identity{}, ist(seg, 0), ist(seg, wk), a, st, M, ff);
       if (timed) thread_stats_[t].busy += MPI_Wtime() - tf;
-      for (auto& c : copied)
-        for (int spin = 0; c.load(std::memory_order_acquire) < s; ++spin)
-          if (spin > 1000) std::this_thread::yield();
+      for (auto& c : copied) await_at_least(c, s);
       const double tb = MPI_Wtime();
       for (int seg = s0; seg < s1; ++seg)
         compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, L, bnd, bst(seg, 0), bst(seg, wk), a, st, M, ff);

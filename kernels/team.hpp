@@ -6,6 +6,7 @@
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
+#include <cstdlib>
 #include <memory>
 #include <thread>
 #include <vector>
@@ -31,6 +32,27 @@ inline std::size_t share_cut(std::size_t n, int t, int nt, const std::vector<dou
 // The first position of thread t's share of [0, n) in a team of nt, by the team's shares.
 inline std::size_t team_cut(std::size_t n, int t, int nt) { return share_cut(n, t, nt, team_shares()); }
 
+// How many times a thread that waits for another's flag polls it before it starts yielding its core between polls,
+// as libgomp's own waits do: with OMP_WAIT_POLICY=PASSIVE (scripts/mpirun sets it when ranks x threads exceed the
+// cores, where the thread waited for may need this core to run) a thousand (~1 us), else 2^18 (libgomp spins 300000
+// times before it sleeps). A sched_yield is a system call (~1 us on this VM): with 1000 polls everywhere, 1 x 2 at
+// 64000 spent ~8% of its perf samples in sched_yield and the kernel under it; with 2^18 they are gone (the waiting
+// itself stays: the wall time did not change measurably). Read once.
+inline int spins_before_yield() {
+  static const int n = [] {
+    const char* e = std::getenv("OMP_WAIT_POLICY");
+    return e && (e[0] == 'P' || e[0] == 'p') ? 1000 : 1 << 18;
+  }();
+  return n;
+}
+
+// Waits until flag holds at least `value` (acquire): polls, then yields between polls (spins_before_yield).
+inline void await_at_least(const std::atomic<std::int64_t>& flag, std::int64_t value) {
+  const int spins = spins_before_yield();
+  for (int spin = 0; flag.load(std::memory_order_acquire) < value; ++spin)
+    if (spin > spins) std::this_thread::yield();
+}
+
 // A barrier of flags for a team inside one parallel region: each thread stores the barrier's number (its epoch) in
 // a cache line of its own and waits until every other thread's line holds at least that. One line moves per
 // other thread, where libgomp's barrier moved several: on the two cores of the development machine (a line takes
@@ -38,7 +60,7 @@ inline std::size_t team_cut(std::size_t n, int t, int nt) { return share_cut(n, 
 // before the barrier is visible to all after it, and no thread writes after it before every thread has read what
 // it read before it. The epochs only grow (never reset), so the flags need no clearing between barriers and
 // regions: every thread counts the same barriers and starts from epoch() read before the region.
-// Waits spin, then yield (oversubscribed, the thread waited for may not be running).
+// Waits poll, then yield (await_at_least).
 class FlagBarrier {
  public:
   void resize(int threads) {
@@ -51,9 +73,7 @@ class FlagBarrier {
   void wait(int t, int nt, std::int64_t ep) const {
     flags_[static_cast<std::size_t>(t)].v.store(ep, std::memory_order_release);
     for (int u = 0; u < nt; ++u)
-      if (u != t)
-        for (int spin = 0; flags_[static_cast<std::size_t>(u)].v.load(std::memory_order_acquire) < ep; ++spin)
-          if (spin > 1000) std::this_thread::yield();
+      if (u != t) await_at_least(flags_[static_cast<std::size_t>(u)].v, ep);
   }
 
  private:

@@ -578,6 +578,20 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     Scoped s(tm_, kNeighbor);
     index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_, true);
     build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
+    if (size_ == 1) {
+      // One rank is its own neighbour: every ghost is a copy of one of its own particles, with the same id and
+      // coordinates (unshifted: min_image wraps every pair). The lists name the particle itself instead, so no
+      // ghost copy has to be refreshed between rebuilds (forces() and steady_steps() skip the refresh), the lines
+      // a step reads are the particles' own (1 x 2: the ghost copies cost ~2.4% of the samples, each one written
+      // by one thread and read by the other every step), and the free-flight gate can judge those pairs as owned
+      // ones. Same ids, so each list stays sorted by id; the same values, so the same bits.
+      const std::size_t n = p_.nlocal;
+      std::uint32_t* idx = nl_.index.data();
+      const std::size_t m = nl_.index.size();
+#pragma omp parallel for schedule(static)
+      for (std::size_t q = 0; q < m; ++q)
+        if (idx[q] >= n) idx[q] = static_cast<std::uint32_t>(slab_.ghost_source(idx[q], n));
+    }
     std::vector<std::uint32_t>().swap(nl_.cell_start);  // the partition below reorders the particles: not needed
     moved_bound_ = 0;
     // Gap bounds of the list entries and wake buckets from each particle's nearest one (a margin of 1e-9 R covers the
@@ -731,27 +745,22 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
 
 template <int D, unsigned F>
 ForceStats Engine::forces(bool refresh, bool then_drift) {
+  if (size_ == 1) refresh = false;  // the lists name no ghost (rebuild)
   double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
   for (auto& c : thread_stats_) {
     c.f = ForceStats{};
     c.drift = DriftStats{};
   }
   double t_post = MPI_Wtime();
-  // One rank copies its ghosts itself, inside the parallel region below (its time counts as force time): each side
-  // by the thread whose boundary group holds (most of) its send range, the first for the left and the last for the
-  // right, so the copy reads what that thread has just moved, and no other core holds those particles' lines when
-  // that thread's next kick-drift writes them (1 x 2, 262144: with the master copying both sides, the last thread's
-  // boundary kick-drift ran 5x slower than the first's). Only the boundary forces read ghosts: they wait for the
-  // copies, with a flag per side rather than a barrier, which would also hold every thread until the slowest had
-  // done its interior forces.
-  // Several ranks and threads: the same split for the packing of the messages (the first thread packs the left
-  // side, the last the right; the master posts them once both are packed), instead of the master packing both
-  // before the region while the other threads wait.
-  const bool copy = refresh && slab_.refresh_is_copy();
-  const bool split = refresh && !copy && threads_ > 1 && slab_.refresh_gathers();
-  if (refresh && !copy && !split) slab_.begin_update(p_, with_v_, wake_);
-  const bool overlap = refresh && !copy && (split || slab_.in_flight());
-  std::atomic<std::int64_t> copied[2] = {0, 0};
+  // Several ranks and threads: the packing of the messages is split inside the parallel region below (the first
+  // thread packs the left side, the last the right; the master posts them once both are packed), instead of the
+  // master packing both before the region while the other threads wait; so each side is packed by the thread whose
+  // boundary group holds (most of) its send range, which has just moved those particles (on one rank, when it
+  // still copied its ghosts, with the master copying both sides the last thread's boundary kick-drift ran 5x slower
+  // than the first's: 1 x 2, 262144). One rank refreshes nothing (rebuild: its lists name no ghost).
+  const bool split = refresh && threads_ > 1 && slab_.refresh_gathers();
+  if (refresh && !split) slab_.begin_update(p_, with_v_, wake_);
+  const bool overlap = refresh && (split || slab_.in_flight());
   std::atomic<std::int64_t> packed{0};
   auto await = [](const std::atomic<std::int64_t>& flag) { await_at_least(flag, 1); };
   const double t0 = MPI_Wtime();
@@ -779,13 +788,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     ForceStats& st = thread_stats_[t].f;
     const auto [s0, s1] = segs(t, nt);
     double tb = t0;  // (timed: from the master's start of the region, so that a late start counts)
-    if (copy) {
-      for (int side = 0; side < 2; ++side)
-        if (t == (side == 0 ? 0 : nt - 1)) {
-          slab_.copy_refresh(p_, with_v_, wake_, side);
-          copied[side].store(1, std::memory_order_release);
-        }
-    } else if (split) {
+    if (split) {
       if (t == nt - 1) {
         slab_.gather_refresh(p_, with_v_, wake_, 1);
         packed.store(1, std::memory_order_release);
@@ -799,10 +802,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     for (int seg = s0; seg < s1; ++seg)
       compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M, ff);
     if (timed) thread_stats_[t].busy += MPI_Wtime() - tb;
-    if (copy) {  // both sides copied (long done, as a rule: they were each thread's first work)
-      await(copied[0]);
-      await(copied[1]);
-    } else if (overlap) {
+    if (overlap) {
 #pragma omp master
       {
         wait_start = MPI_Wtime();
@@ -893,7 +893,7 @@ bool Engine::steady_stop(std::int64_t next, double progress_every) const {
 // before all have read them.
 template <int D, unsigned F>
 std::int64_t Engine::steady_steps(std::int64_t step) {
-  if (!slab_.refresh_is_copy()) return step;
+  if (size_ != 1) return step;
   const double every = opt_.quiet || rank_ != 0 ? -1.0 : isatty(2) ? 0.5 : sc_.progress_seconds;
   bool halt = steady_stop(step + 1, every);
   if (!steady_next(step + 1, fused_ds_, fstats_, moved_bound_, halt)) return step;
@@ -904,9 +904,6 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
   const auto bnd = bnd_at();
   const bool timed = sc_.balance && sc_.balance_by_time;
   const double dt = sc_.dt, L = sc_.L;
-  std::atomic<std::int64_t> copied[2];
-  copied[0].store(step);
-  copied[1].store(step);
   FreeFlight ff0;
   if (sc_.free_flight) {
     ff0.steps = nl_.flight.data();
@@ -956,19 +953,11 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
       ForceStats st;
       ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(s - built_step_, 65535));
       const double tf = MPI_Wtime();
-      for (int side = 0; side < 2; ++side)
-        if (t == (side == 0 ? 0 : nt - 1)) {
-          slab_.copy_refresh(p_, with_v_, wk, side);
-          copied[side].store(s, std::memory_order_release);
-        }
-      for (int seg = s0; seg < s1; ++seg)
+      for (int seg = s0; seg < s1; ++seg) {
         compute_accel_at<D, F, Identity, true>(p_, nl_, law_, L, Identity{}, ist(seg, 0), ist(seg, wk), a, st, M, ff);
-      if (timed) thread_stats_[t].busy += MPI_Wtime() - tf;
-      for (auto& c : copied) await_at_least(c, s);
-      const double tb = MPI_Wtime();
-      for (int seg = s0; seg < s1; ++seg)
         compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, L, bnd, bst(seg, 0), bst(seg, wk), a, st, M, ff);
-      if (timed) thread_stats_[t].busy += MPI_Wtime() - tb;
+      }
+      if (timed) thread_stats_[t].busy += MPI_Wtime() - tf;
       bar_.wait(t, nt, ++ep);  // every force read its neighbours' x and v: now they may move
       const double td = MPI_Wtime();
       steady_slot_[t].f = st;

@@ -75,8 +75,13 @@ class Slab {
   bool in_flight() const { return in_flight_; }
   // One rank with a refresh order: the copy begin_update(p, v, level) makes, one side at a time, so that threads can
   // share it (side 0: the left send range into the right ghosts, side 1: the right send range into the left
-  // ghosts; the two write disjoint ghosts). The engine has each side copied by the thread that moved its particles.
+  // ghosts; the two write disjoint ghosts). (The engine on one rank refreshes nothing: its lists name ghost_source.)
   bool refresh_is_copy() const { return size_ == 1 && ordered_; }
+  // One rank, after build_ghosts: the owned particle whose copy ghost g (nlocal <= g < nlocal + nghost) is (the left
+  // ghosts copy the last layer, the right ones the first).
+  std::size_t ghost_source(std::size_t g, std::size_t nlocal) const {
+    return g < nlocal + n_left_ ? send_right_begin_ + (g - nlocal) : g - nlocal - n_left_;
+  }
   void copy_refresh(Particles& p, bool with_velocity, int level, int side) const;
   // Several ranks with a refresh order: begin_update(p, v, level) in two steps, so that threads can share the
   // first: gather_refresh packs one side's send buffer (side 0 the left, 1 the right; the two touch disjoint

@@ -314,6 +314,17 @@ class Engine {
   std::vector<std::uint8_t> touched_;
   std::vector<std::uint16_t> fly_until_;  // per owned particle: the least free-flight steps of its entries
   std::int64_t built_step_ = 0, cur_step_ = 0;
+  // the gate's view for the force evaluation at `step`
+  FreeFlight free_flight_at(std::int64_t step) {
+    FreeFlight f;
+    if (!sc_.free_flight) return f;
+    f.steps = nl_.flight.data();
+    f.until = fly_until_.data();
+    f.nlocal = p_.nlocal;
+    f.touched = touched_.data();
+    f.since = static_cast<std::uint32_t>(std::min<std::int64_t>(step - built_step_, 65535));
+    return f;
+  }
   double idle_step2_ = 0;       // the largest squared step length of those asleep at the rebuild (constant)
   bool idle_finite_ = true;
   // per wake bucket k >= 1, the exact sum of v^2 of its particles, taken when they went to sleep at the rebuild:
@@ -768,14 +779,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
   double wait = 0, wait_start = t0;
   const auto bnd = bnd_at();
   const double M = moved_bound_;
-  FreeFlight ffs;
-  if (sc_.free_flight) {
-    ffs.steps = nl_.flight.data();
-    ffs.until = fly_until_.data();
-    ffs.nlocal = p_.nlocal;
-    ffs.touched = touched_.data();
-    ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(cur_step_ - built_step_, 65535));
-  }
+  const FreeFlight ffs = free_flight_at(cur_step_);
   const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
   double drift_time = 0;
   const bool timed = sc_.balance && sc_.balance_by_time && threads_ > 1;  // each thread's busy seconds, not its waits
@@ -904,19 +908,8 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
   const auto bnd = bnd_at();
   const bool timed = sc_.balance && sc_.balance_by_time;
   const double dt = sc_.dt, L = sc_.L;
-  FreeFlight ff0;
-  if (sc_.free_flight) {
-    ff0.steps = nl_.flight.data();
-    ff0.until = fly_until_.data();
-    ff0.nlocal = p_.nlocal;
-    ff0.touched = touched_.data();
-  }
-  // what the master leaves for after the region
-  std::int64_t last = step, ep_out = bar_.epoch();
-  DriftStats ds_out = fused_ds_;
-  ForceStats fs_out = fstats_;
-  double M_out = moved_bound_, t_int = 0;
-  int wk_out = wake_;
+  std::int64_t last = step;
+  double t_int = 0;  // the master's kick-drift and wake seconds
   const std::int64_t ep0 = bar_.epoch();
   const double t_begin = MPI_Wtime();
 #pragma omp parallel
@@ -929,7 +922,7 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
     double M = moved_bound_;
     int wk = wake_;
     bool stop = halt;
-    FreeFlight ffs = ff0;
+    FreeFlight ffs;
     const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
     while (steady_next(s + 1, ds, fs, M, stop)) {
       M += std::sqrt(ds.step2);
@@ -951,7 +944,7 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
         owned_count_ += static_cast<double>(p_.nlocal);
       }
       ForceStats st;
-      ffs.since = static_cast<std::uint32_t>(std::min<std::int64_t>(s - built_step_, 65535));
+      ffs = free_flight_at(s);
       const double tf = MPI_Wtime();
       for (int seg = s0; seg < s1; ++seg) {
         compute_accel_at<D, F, Identity, true>(p_, nl_, law_, L, Identity{}, ist(seg, 0), ist(seg, wk), a, st, M, ff);
@@ -982,24 +975,21 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
       stop = halt;
       if (t == 0) max_overlap_run_ = std::max(max_overlap_run_, fs.max_overlap);
     }
+    // The master leaves the state as the loop would after step s's force region. (No other thread reads these
+    // after its first barrier, which the master has passed: the first step always runs, steady_next said so.)
     if (t == 0) {
       last = s;
-      ep_out = ep;
-      ds_out = ds;
-      fs_out = fs;
-      M_out = M;
-      wk_out = wk;
+      bar_.set_epoch(ep);
+      moved_bound_ = M;
+      wake_ = wk;
+      cur_step_ = s;
+      fstats_ = fs;
+      fused_ds_ = ds;
     }
   }
   const double total = MPI_Wtime() - t_begin;
   tm_.add(kIntegrate, t_int);
   tm_.add(kForce, total - t_int);
-  bar_.set_epoch(ep_out);
-  moved_bound_ = M_out;
-  wake_ = wk_out;
-  cur_step_ = last;
-  fstats_ = fs_out;
-  fused_ds_ = ds_out;
   fused_ready_ = true;
   pending_kick_ = true;
   return last;

@@ -891,9 +891,8 @@ bool Engine::steady_stop(std::int64_t next, double progress_every) const {
 
 // Each step as the loop does it (wake, then forces(true, true)), every thread deciding alike from the same merged
 // statistics; the master keeps the counters and timers. Per step: the buckets that wake (each thread its own
-// segments' and groups', then a barrier), the ghost copies and forces as in forces() (the copies' flags hold the
-// step), a barrier, the kick-drift, the statistics to the thread's slot, a barrier, and every thread merges all
-// slots. A slot or the stop flag is written only after the next step's first barrier, which no thread passes
+// segments' and groups', then a barrier), the forces as in forces() (one rank: no ghost refresh), a barrier, the
+// kick-drift, the statistics to the thread's slot, a barrier, and every thread merges all slots. A slot or the stop flag is written only after the next step's first barrier, which no thread passes
 // before all have read them.
 template <int D, unsigned F>
 std::int64_t Engine::steady_steps(std::int64_t step) {

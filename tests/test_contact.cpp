@@ -2,9 +2,11 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <map>
+#include <vector>
 
 #include "kernels/cells.hpp"
 #include "kernels/contact.hpp"
@@ -355,6 +357,44 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
 // thread less); the shares change no output. Three threads, equal and very unequal shares, against one thread (whose
 // cell sort is a single pass; the threads' sort goes by layer, then by cell): the cell sort, the lists, the gap pass
 // and the wake partition give the same ids, positions, offsets, entries and gaps.
+// kernels/team.hpp FlagBarrier orders a team as a barrier does: in each round every thread writes its slot, meets
+// the others at a barrier, reads every slot (each must hold this round: written before the barrier, none yet
+// overwritten by the next round), and meets them again; over two regions, the second starting from the epoch the
+// first reached. 3 threads (oversubscribed on 2 cores too). Fails if wait() returns before all have arrived.
+TEST(Team, FlagBarrierOrdersTheTeam) {
+  const int saved = omp_get_max_threads();
+  omp_set_num_threads(3);
+  FlagBarrier bar;
+  bar.resize(3);
+  std::vector<std::atomic<int>> slot(3);
+  for (auto& v : slot) v.store(-1);
+  int wrong = 0, rounds_seen = 0;
+  for (int region = 0; region < 2; ++region) {
+    const std::int64_t ep0 = bar.epoch();
+    std::int64_t ep_end = ep0;
+#pragma omp parallel reduction(+ : wrong, rounds_seen)
+    {
+      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+      std::int64_t ep = ep0;
+      for (int r = 0; r < 3000; ++r) {
+        const int round = region * 3000 + r;
+        slot[static_cast<std::size_t>(t)].store(round, std::memory_order_relaxed);
+        bar.wait(t, nt, ++ep);
+        for (int u = 0; u < nt; ++u) wrong += slot[static_cast<std::size_t>(u)].load(std::memory_order_relaxed) != round;
+        ++rounds_seen;
+        bar.wait(t, nt, ++ep);
+      }
+#pragma omp master
+      ep_end = ep;
+    }
+    bar.set_epoch(ep_end);
+  }
+  omp_set_num_threads(saved);
+  EXPECT_EQ(wrong, 0);
+  EXPECT_GE(rounds_seen, 2 * 3000);
+  EXPECT_EQ(bar.epoch(), 2 * 2 * 3000);
+}
+
 TEST(Neighbors, TeamSharesChangeNoOutput) {
   const int saved = omp_get_max_threads();
   omp_set_num_threads(3);

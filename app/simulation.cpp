@@ -180,6 +180,9 @@ class Engine {
   // Brings the idle particles' positions to `step` (see drift_idle); idempotent, changes no bit of the trajectory.
   void catch_up(std::int64_t step);
   void drift_buckets(int k0, int k1, std::int64_t step);
+  // Thread t's part of drift_buckets (its segments and boundary groups): `steps` drifts of buckets [k0, k1).
+  template <int D>
+  void drift_mine(int t, int nt, int k0, int k1, std::int64_t steps);
   template <int D, unsigned F>
   int loop();
   // then_drift: the next step's first half (integrate_first<D, true>) runs in the same parallel region after a
@@ -202,14 +205,21 @@ class Engine {
   bool steady_next(std::int64_t next, const DriftStats& ds, const ForceStats& fs, double M, bool stop) const;
   // (master) an outside reason to leave the steady steps before step next; progress_every < 0: no progress lines
   bool steady_stop(std::int64_t next, double progress_every) const;
+  // What makes the loop stop at step s for other reasons than forces and the kick-drift (the loop and steady_next
+  // both ask these): a sample at s, a checkpoint by the step or simulated-time cadence at s, and (rank 0, wall clock
+  // now) the wall-clock checkpoint cadence and the wall-time budget.
   std::int64_t ckpt_index(std::int64_t s) const {
     return sc_.checkpoint_every > 0 ? static_cast<std::int64_t>(std::floor(static_cast<double>(s) * sc_.dt / sc_.checkpoint_every + 1e-9)) : 0;
   }
-  struct alignas(64) SteadySlot {
-    ForceStats f;
-    DriftStats d;
-  };
-  std::vector<SteadySlot> steady_slot_;
+  bool sample_due(std::int64_t s) const { return next_sample_ < samples_.size() && samples_[next_sample_] == s; }
+  bool cadence_due(std::int64_t s) const {
+    return (sc_.checkpoint_steps > 0 && s % sc_.checkpoint_steps == 0) || ckpt_index(s) > ckpt_index(s - 1);
+  }
+  bool ckpt_wall_due(double now) const { return sc_.checkpoint_wall > 0 && now - last_ckpt_wall_ >= sc_.checkpoint_wall; }
+  bool budget_due(double now) const {
+    return sc_.walltime > 0 &&
+           now - wall0_ >= sc_.walltime - std::max(2.0 * last_ckpt_seconds_ + 0.5, 0.05 * sc_.walltime);
+  }
   FlagBarrier bar_;
   template <int D, bool Pending>
   DriftStats integrate_first();
@@ -226,6 +236,12 @@ class Engine {
       all.finite = all.finite && c.drift.finite;
     }
     return all;
+  }
+  // The force evaluation's statistics: each thread's slot (thread_stats_[t].f) merged.
+  ForceStats merged_forces() const {
+    ForceStats st;
+    for (const auto& c : thread_stats_) st.merge(c.f);
+    return st;
   }
   // Thread t's part of integrate_first (its segments and boundary groups), inside a parallel region.
   template <int D, bool Pending>
@@ -420,24 +436,23 @@ void Engine::drift_buckets(int k0, int k1, std::int64_t step) {
   for (int seg = 0; seg < threads_; ++seg) count += ist(seg, k1) - ist(seg, k0) + bst(seg, k1) - bst(seg, k0);
   if (count == 0) return;
   Scoped s(tm_, kIntegrate);
-  double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
-  const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
-  const auto bnd = bnd_at();
-  const double dt = sc_.dt, L = sc_.L;
-  const int D = sc_.dim;
 #pragma omp parallel if (count > 2048)
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const auto [s0, s1] = segs(t, nt);
-    for (int seg = s0; seg < s1; ++seg) {
-      if (D == 3) {
-        drift_idle<3>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, dt, L);
-        drift_idle<3>(x, v, bnd, bst(seg, k0), bst(seg, k1), steps, dt, L);
-      } else {
-        drift_idle<2>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, dt, L);
-        drift_idle<2>(x, v, bnd, bst(seg, k0), bst(seg, k1), steps, dt, L);
-      }
-    }
+    if (sc_.dim == 3) drift_mine<3>(t, nt, k0, k1, steps);
+    else drift_mine<2>(t, nt, k0, k1, steps);
+  }
+}
+
+template <int D>
+void Engine::drift_mine(int t, int nt, int k0, int k1, std::int64_t steps) {
+  double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+  const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+  const auto bnd = bnd_at();
+  const auto [s0, s1] = segs(t, nt);
+  for (int seg = s0; seg < s1; ++seg) {
+    drift_idle<D>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, sc_.dt, sc_.L);
+    drift_idle<D>(x, v, bnd, bst(seg, k0), bst(seg, k1), steps, sc_.dt, sc_.L);
   }
 }
 
@@ -684,9 +699,11 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
           0, in_b_, in_e_, n, 0, threads_ * K1,
           [&](std::size_t pos, std::size_t i) { return group(pos) * K1 + wake_key[i]; }, bnd_, bnd_start_.data());
     }
-    const std::size_t srb = std::min(slab_.send_right_begin(), n);
-    by_key(0, std::min(slab_.send_left_end(), n), 0, 0, 0, K1, bucket, lo, ls.data());
-    by_key(srb, n, 0, 0, srb, K1, bucket, ro, rs.data());
+    if (size_ > 1) {  // (one rank refreshes no ghost: its lists name none, above)
+      const std::size_t srb = std::min(slab_.send_right_begin(), n);
+      by_key(0, std::min(slab_.send_left_end(), n), 0, 0, 0, K1, bucket, lo, ls.data());
+      by_key(srb, n, 0, 0, srb, K1, bucket, ro, rs.data());
+    }
     std::vector<std::uint16_t>().swap(wake_key);  // its last use: not held through the rest of the rebuild
     wake_ = 1;
     // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
@@ -750,6 +767,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     }
     ++rebuilds_;
   }
+  if (size_ == 1) return;
   Scoped c(tm_, kComm);
   slab_.set_refresh_order(std::move(lo), std::move(ls), std::move(ro), std::move(rs));
 }
@@ -836,9 +854,7 @@ ForceStats Engine::forces(bool refresh, bool then_drift) {
     fused_ready_ = true;
   }
   if (overlap) tm_.comm_hidden += wait_start - t0;
-  ForceStats st;
-  for (const auto& c : thread_stats_) st.merge(c.f);
-  return st;
+  return merged_forces();
 }
 
 template <int D, bool Pending>
@@ -876,37 +892,35 @@ bool Engine::steady_next(std::int64_t next, const DriftStats& ds, const ForceSta
   if (stop || !ds.finite || fs.max_overlap > sc_.max_overlap_fraction * sc_.R || ds.step2 > sc_.skin * sc_.skin)
     return false;
   if (M + std::sqrt(ds.step2) > 0.5 * sc_.skin || next >= sc_.steps) return false;
-  if (next_sample_ < samples_.size() && samples_[next_sample_] == next) return false;
-  return !((sc_.checkpoint_steps > 0 && next % sc_.checkpoint_steps == 0) || ckpt_index(next) > ckpt_index(next - 1));
+  return !sample_due(next) && !cadence_due(next);
 }
 
 bool Engine::steady_stop(std::int64_t next, double progress_every) const {
   if (g_signal || (next == test_signal_step_ && rank_ == 0)) return true;
   const double now = MPI_Wtime();
-  if (sc_.checkpoint_wall > 0 && now - last_ckpt_wall_ >= sc_.checkpoint_wall) return true;
-  if (sc_.walltime > 0 && now - wall0_ >= sc_.walltime - std::max(2.0 * last_ckpt_seconds_ + 0.5, 0.05 * sc_.walltime))
-    return true;
+  if (ckpt_wall_due(now) || budget_due(now)) return true;
   return progress_every >= 0 && now - last_progress_ >= progress_every;  // the loop prints it
 }
 
 // Each step as the loop does it (wake, then forces(true, true)), every thread deciding alike from the same merged
 // statistics; the master keeps the counters and timers. Per step: the buckets that wake (each thread its own
 // segments' and groups', then a barrier), the forces as in forces() (one rank: no ghost refresh), a barrier, the
-// kick-drift, the statistics to the thread's slot, a barrier, and every thread merges all slots. A slot or the stop flag is written only after the next step's first barrier, which no thread passes
-// before all have read them.
+// kick-drift, the statistics to the thread's slot (thread_stats_), a barrier, and every thread merges all slots
+// (merged_drift, merged_forces). A slot or the stop flag is written only after the next step's first barrier, which
+// no thread passes before all have read them. One rank only (the loop's `steady`).
 template <int D, unsigned F>
 std::int64_t Engine::steady_steps(std::int64_t step) {
-  if (size_ != 1) return step;
   const double every = opt_.quiet || rank_ != 0 ? -1.0 : isatty(2) ? 0.5 : sc_.progress_seconds;
   bool halt = steady_stop(step + 1, every);
   if (!steady_next(step + 1, fused_ds_, fstats_, moved_bound_, halt)) return step;
-  steady_slot_.resize(static_cast<std::size_t>(threads_));
+  for (auto& c : thread_stats_) {  // (a smaller team leaves the other slots empty)
+    c.f = ForceStats{};
+    c.drift = DriftStats{};
+  }
   double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
-  const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const auto bnd = bnd_at();
   const bool timed = sc_.balance && sc_.balance_by_time;
-  const double dt = sc_.dt, L = sc_.L;
+  const double L = sc_.L;
   std::int64_t last = step;
   double t_int = 0;  // the master's kick-drift and wake seconds
   const std::int64_t ep0 = bar_.epoch();
@@ -930,10 +944,7 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
       while (k < kWakeBuckets && M >= wake_h_ * k) ++k;
       if (k != wk) {
         const double tw = MPI_Wtime();
-        for (int seg = s0; seg < s1; ++seg) {
-          drift_idle<D>(x, v, Identity{}, ist(seg, wk), ist(seg, k), s - idle_step_, dt, L);
-          drift_idle<D>(x, v, bnd, bst(seg, wk), bst(seg, k), s - idle_step_, dt, L);
-        }
+        drift_mine<D>(t, nt, wk, k, s - idle_step_);
         wk = k;
         bar_.wait(t, nt, ++ep);
         if (t == 0) t_int += MPI_Wtime() - tw;
@@ -942,7 +953,7 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
         active_count_ += static_cast<double>(awake_at(wk));
         owned_count_ += static_cast<double>(p_.nlocal);
       }
-      ForceStats st;
+      ForceStats st;  // (to the slot after the barrier: others may still be merging the last step's)
       ffs = free_flight_at(s);
       const double tf = MPI_Wtime();
       for (int seg = s0; seg < s1; ++seg) {
@@ -952,8 +963,8 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
       if (timed) thread_stats_[t].busy += MPI_Wtime() - tf;
       bar_.wait(t, nt, ++ep);  // every force read its neighbours' x and v: now they may move
       const double td = MPI_Wtime();
-      steady_slot_[t].f = st;
-      steady_slot_[t].d = kick_drift_mine<D, true>(t, nt, wk);
+      thread_stats_[t].f = st;
+      thread_stats_[t].drift = kick_drift_mine<D, true>(t, nt, wk);
       const double te = MPI_Wtime();
       if (timed) thread_stats_[t].busy += te - td;
       if (t == 0) {
@@ -961,16 +972,8 @@ std::int64_t Engine::steady_steps(std::int64_t step) {
         halt = steady_stop(s + 1, every);
       }
       bar_.wait(t, nt, ++ep);
-      // (merged_drift and forces()'s merge, over the same slots)
-      ds.step2 = idle_step2_;
-      ds.finite = idle_finite_;
-      fs = ForceStats{};
-      for (int u = 0; u < nt; ++u) {
-        const SteadySlot& c = steady_slot_[static_cast<std::size_t>(u)];
-        fs.merge(c.f);
-        ds.step2 = std::max(ds.step2, c.d.step2);
-        ds.finite = ds.finite && c.d.finite;
-      }
+      ds = merged_drift();
+      fs = merged_forces();
       stop = halt;
       if (t == 0) max_overlap_run_ = std::max(max_overlap_run_, fs.max_overlap);
     }
@@ -1177,7 +1180,7 @@ int Engine::loop() {
   const bool steady = threads_ > 1 && size_ == 1 && !std::getenv("GRANULAR_TEST_NO_STEADY");
   if (!restarted_) fstats_ = forces<D, F>(false);  // a(0); a restart takes a from the checkpoint
   max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
-  if (next_sample_ < samples_.size() && samples_[next_sample_] == step) {
+  if (sample_due(step)) {
     sample(step);
     ++next_sample_;
   }
@@ -1191,9 +1194,8 @@ int Engine::loop() {
     double loc[7] = {0.0, ds.step2, ds.finite ? 0.0 : 1.0, g_signal ? 1.0 : 0.0, 0.0, 0.0, fstats_.max_overlap};
     if (rank_ == 0) {
       const double now = MPI_Wtime();
-      if (sc_.checkpoint_wall > 0 && now - last_ckpt_wall_ >= sc_.checkpoint_wall) loc[4] = 1.0;
-      if (sc_.walltime > 0 && now - wall0_ >= sc_.walltime - std::max(2.0 * last_ckpt_seconds_ + 0.5, 0.05 * sc_.walltime))
-        loc[5] = 1.0;
+      if (ckpt_wall_due(now)) loc[4] = 1.0;
+      if (budget_due(now)) loc[5] = 1.0;
     }
     double glob[7];
     {
@@ -1237,9 +1239,8 @@ int Engine::loop() {
     owned_count_ += static_cast<double>(p_.nlocal);
     cur_step_ = step;
     const bool by_signal = glob[3] > 0, by_budget = glob[5] > 0;
-    const bool sample_now = next_sample_ < samples_.size() && samples_[next_sample_] == step;
-    const bool ckpt_now = step < sc_.steps && ((sc_.checkpoint_steps > 0 && step % sc_.checkpoint_steps == 0) ||
-                                               ckpt_index(step) > ckpt_index(step - 1) || glob[4] > 0);
+    const bool sample_now = sample_due(step);
+    const bool ckpt_now = step < sc_.steps && (cadence_due(step) || glob[4] > 0);
     // with threads, the next step's kick-drift joins this force region unless something needs the state of this
     // step first (a sample, a checkpoint, a stop, the end)
     const bool then_drift =

@@ -101,6 +101,20 @@ gr_find_python() {
   return 1
 }
 
+# gr_paper_scene N STEPS [SEED] [SKIN] [JITTER]: the paper's scene (alpha = 0.074, Y = 1e5, gamma = 102, gamma_s =
+# 51, dt = 4e-4, the velocity variance and conventions of bench/lammps/in.granular) as granular's --set arguments,
+# into the array GR_SCENE, for N particles and STEPS steps (seed 12345, skin 0.6, initial.perturbation 0.1 unless
+# given; no analysis, no final checkpoint). bench/vs_lammps, bench/scaling_2core and bench/floor run it.
+gr_paper_scene() {
+  local n=$1 steps=$2 seed=${3:-12345} skin=${4:-0.6} jitter=${5:-0.1}
+  # shellcheck disable=SC2034  # (read by the caller)
+  GR_SCENE=(--set system.dimension=3 --set "system.particles=$n" --set system.volume_fraction=0.074
+    --set contact.stiffness=1e5 --set contact.normal_damping=102 --set contact.tangential_damping=51
+    --set contact.convention=paper --set contact.damping=half_step --set initial.velocity_variance=4
+    --set "initial.seed=$seed" --set run.dt=4e-4 --set "run.steps=$steps" --set analysis.enabled=false
+    --set "neighbor.skin=$skin" --set "initial.perturbation=$jitter" --set output.checkpoint_at_end=false)
+}
+
 # gr_json FILE KEY.PATH: prints the value (numbers and strings as is, null/missing as empty, objects as JSON).
 gr_json() {
   local py

@@ -5,6 +5,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -51,6 +52,12 @@ inline RunOut run_scene(MPI_Comm comm, const std::vector<std::string>& sets, con
   o.final_hash = &r.hash;
   r.rc = run_simulation(comm, o);
   return r;
+}
+
+// A file's bytes (empty if it cannot be read).
+inline std::vector<char> file_bytes(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return std::vector<char>(std::istreambuf_iterator<char>(f), {});
 }
 
 inline nlohmann::json read_report(const std::string& dir) {

@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "engine_util.hpp"
 #include "io/checkpoint.hpp"
 
 using namespace granular;
@@ -157,10 +158,6 @@ void guarded(F&& f) {
   }
 }
 
-std::vector<char> slurp(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  return std::vector<char>(std::istreambuf_iterator<char>(f), {});
-}
 
 }  // namespace
 
@@ -254,7 +251,7 @@ TEST(Checkpoint, FileIndependentOfRankCount) {
   }
   MPI_Barrier(MPI_COMM_WORLD);
   if (world_rank() == 0) {
-    std::vector<char> fa = slurp(a), fb = slurp(b);
+    std::vector<char> fa = granular::testing::file_bytes(a), fb = granular::testing::file_bytes(b);
     EXPECT_GT(fa.size(), static_cast<std::size_t>(n) * (8 + 3 * 8 * dim));
     EXPECT_TRUE(fa == fb) << a << " (" << fa.size() << " bytes) differs from " << b << " (" << fb.size()
                           << " bytes)";
@@ -277,7 +274,7 @@ TEST(Checkpoint, FileIndependentOfRankCount) {
   read_checkpoint(MPI_COMM_WORLD, a, q);
   const std::string c = write_checkpoint(MPI_COMM_WORLD, dir_r.path, q, meta, 0);
   if (world_rank() == 0) {
-    EXPECT_TRUE(slurp(a) == slurp(c)) << "rewriting a restarted state changed the file";
+    EXPECT_TRUE(granular::testing::file_bytes(a) == granular::testing::file_bytes(c)) << "rewriting a restarted state changed the file";
   }
 }
 
@@ -290,7 +287,7 @@ TEST(Checkpoint, FailedWriteLeavesPreviousIntact) {
   Particles p = make_particles(MPI_COMM_WORLD, n, dim, box);
   const CheckpointMeta m10 = make_meta(10, n, dim);
   const std::string good = write_checkpoint(MPI_COMM_WORLD, dir.path, p, m10, 3);
-  const std::vector<char> good_bytes = world_rank() == 0 ? slurp(good) : std::vector<char>();
+  const std::vector<char> good_bytes = world_rank() == 0 ? granular::testing::file_bytes(good) : std::vector<char>();
 
   setenv("GRANULAR_TEST_FAIL_CHECKPOINT_WRITE", "1", 1);
   // a new step, and a rewrite of the same step (over the existing final name)
@@ -311,7 +308,7 @@ TEST(Checkpoint, FailedWriteLeavesPreviousIntact) {
   EXPECT_FALSE(fs::exists(dir / (checkpoint_name(10) + ".tmp")));
   EXPECT_EQ(newest_checkpoint(dir.path), good);
   if (world_rank() == 0) {
-    EXPECT_TRUE(slurp(good) == good_bytes);
+    EXPECT_TRUE(granular::testing::file_bytes(good) == good_bytes);
   }
   Particles q;
   expect_meta(read_checkpoint(MPI_COMM_WORLD, good, q), m10);
@@ -414,7 +411,7 @@ TEST(Checkpoint, BadFilesAreInputErrorsOnEveryRank) {
   };
   if (world_rank() == 0)
     guarded([&] {
-      const std::vector<char> bytes = slurp(good);
+      const std::vector<char> bytes = granular::testing::file_bytes(good);
       auto put = [&](const std::string& name, const std::vector<char>& b) {
         std::ofstream(dir / name, std::ios::binary).write(b.data(), static_cast<std::streamsize>(b.size()));
       };

@@ -5,8 +5,6 @@
 
 #include <cmath>
 #include <filesystem>
-#include <fstream>
-#include <iterator>
 
 #include "comm/collective.hpp"
 #include "engine_util.hpp"
@@ -184,10 +182,6 @@ TEST(Engine, FreeFlightGateKeepsTheBits) {
 // (GRANULAR_TEST_NO_STEADY=1), with analysis samples, a checkpoint every 250 steps, the free-flight gate on and off,
 // and a signal at step 777. (On other layouts both runs take the loop's steps: equal too.)
 TEST(Engine, SteadyStepsKeepTheLoopsResults) {
-  auto slurp = [](const std::string& path) {
-    std::ifstream in(path);
-    return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
-  };
   int rank = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   for (const bool flight : {true, false})
@@ -218,9 +212,9 @@ TEST(Engine, SteadyStepsKeepTheLoopsResults) {
           EXPECT_EQ(ka, kb) << key << ", " << what;
       }
       EXPECT_EQ(a["steps"].get<std::int64_t>(), signal ? 777 : 1500) << what;
-      const std::string sa = slurp(steady.dir + "/series.csv"), sb = slurp(loop.dir + "/series.csv");
+      const std::vector<char> sa = file_bytes(steady.dir + "/series.csv"), sb = file_bytes(loop.dir + "/series.csv");
       EXPECT_GT(sa.size(), 100u) << what;
-      EXPECT_EQ(sa, sb) << what;
+      EXPECT_TRUE(sa == sb) << "series.csv differs, " << what;
     }
 }
 

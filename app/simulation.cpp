@@ -330,6 +330,11 @@ class Engine {
   std::vector<std::uint8_t> touched_;
   std::vector<std::uint16_t> fly_until_;  // per owned particle: the least free-flight steps of its entries
   std::int64_t built_step_ = 0, cur_step_ = 0;
+  // The rounding margin of the displacement bound M: it covers the rounding of M's sum and of the distances it is
+  // compared with, in the gap bounds and in the Verlet criterion alike.
+  double bound_margin() const { return 1e-9 * sc_.R; }
+  // The lists stay complete while no particle can have moved half the skin since they were built (less the margin).
+  bool lists_expire(double M) const { return M > 0.5 * sc_.skin - bound_margin(); }
   // the gate's view for the force evaluation at `step`
   FreeFlight free_flight_at(std::int64_t step) {
     FreeFlight f;
@@ -632,7 +637,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     {
       EntryBounds eb;
       eb.two_r = 2.0 * sc_.R;
-      eb.margin = 1e-9 * sc_.R;
+      eb.margin = bound_margin();
       eb.dt = sc_.dt;
       eb.flight = sc_.free_flight;
       const double rho = free_flight_radius(eb.two_r, sc_.L, sc_.dim);
@@ -725,6 +730,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
           p_.v[k][i] += 0.0;
           const double st = p_.v[k][i] * sc_.dt;
           s2 += st * st;
+          s2 += 0.0 * p_.x[k][i];  // (a non-finite position fails the check too)
           v2 += p_.v[k][i] * p_.v[k][i];  // as kinetic_energy sums it
         }
         v2acc.add(v2);
@@ -891,7 +897,7 @@ bool Engine::steady_next(std::int64_t next, const DriftStats& ds, const ForceSta
   // rebuild, no sample, checkpoint or stop, not the last step (its kick-drift is not fused)
   if (stop || !ds.finite || fs.max_overlap > sc_.max_overlap_fraction * sc_.R || ds.step2 > sc_.skin * sc_.skin)
     return false;
-  if (M + std::sqrt(ds.step2) > 0.5 * sc_.skin || next >= sc_.steps) return false;
+  if (lists_expire(M + std::sqrt(ds.step2)) || next >= sc_.steps) return false;
   return !sample_due(next) && !cadence_due(next);
 }
 
@@ -1230,9 +1236,8 @@ int Engine::loop() {
           "step {} (t = {:.6g}): a particle moved {:.3g} in one step, more than the neighbour skin {:g}: contacts "
           "would be missed; reduce run.dt (now {:g}) or raise neighbor.skin",
           step, t, std::sqrt(glob[1]), sc_.skin, sc_.dt));
-    // lists stay complete while no particle can have moved more than half the skin since they were built
     moved_bound_ += std::sqrt(glob[1]);
-    const bool rb = moved_bound_ > 0.5 * sc_.skin;
+    const bool rb = lists_expire(moved_bound_);
     if (rb) rebuild(step, false);
     else wake(step);
     active_count_ += static_cast<double>(awake());

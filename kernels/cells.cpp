@@ -540,7 +540,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
                     trv = _mm512_set1_pd(eb.two_r), mgv = _mm512_set1_pd(eb.margin), halfv = _mm512_set1_pd(0.5),
                     dtv = _mm512_set1_pd(eb.dt), rho2v = _mm512_set1_pd(eb.rho2), zero = _mm512_setzero_pd(),
                     big = _mm512_set1_pd(1e300), shrink = _mm512_set1_pd(1.0 - 1e-6), one = _mm512_set1_pd(1.0),
-                    cap = _mm512_set1_pd(65000.0);
+                    cap = _mm512_set1_pd(65535.0);
       const __m256i nv = _mm256_set1_epi32(static_cast<int>(n));
       while (i0 < hi) {
         std::size_t i1 = i0;
@@ -594,9 +594,9 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
           __m512d first = _mm512_mask_blend_pd(root, big, ns);
           first = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(c0, zero, _CMP_GT_OQ), zero, first);
           __m512d lo = _mm512_sub_pd(_mm512_maskz_roundscale_pd(0xFF, _mm512_mul_pd(first, shrink), _MM_FROUND_TO_NEG_INF), one);
-          lo = _mm512_maskz_max_pd(0xFF, lo, zero);
-          const __mmask8 near = _mm512_cmp_pd_mask(first, cap, _CMP_LT_OQ);
-          __m256i s32 = _mm512_mask_cvttpd_epi32(_mm256_set1_epi32(65535), near, lo);
+          lo = _mm512_maskz_max_pd(0xFF, lo, zero);  // (vmaxpd gives its second operand for a NaN: 0)
+          lo = _mm512_maskz_min_pd(0xFF, lo, cap);
+          __m256i s32 = _mm512_maskz_cvttpd_epi32(0xFF, lo);
           // a ghost neighbour: 0
           s32 = _mm256_mask_blend_epi32(_mm256_cmpge_epu32_mask(jv, nv), s32, _mm256_setzero_si256());
           _mm_mask_storeu_epi16(fl + qb + c, lanes, _mm256_cvtepi32_epi16(s32));

@@ -46,9 +46,10 @@ struct FreeFlight {
 // the wrap's x + L; u = 2^-53). With rho = 2R + 1e-9 R + 65535 * 8 u L sqrt(D) (free_flight_radius), |r0 + n w| >
 // rho for every n below the smaller root n* of |r0 + n w|^2 = rho^2, so the pair cannot touch at the evaluations
 // 0 .. n* - 1, as long as n |w| stays below L - |r0| - 2R (no other periodic image of the pair comes near: in the
-// engine the relative displacement stays below the skin, and L >= 3 (2R + skin)). Returns floor(n* (1 - 1e-6)) - 1
-// (room for the rounding of n*), at most 65535; 65535 without a root (moving apart, or passing wide); 0 within rho
-// now. No branches (the signs of b and disc are coin flips).
+// engine the relative displacement stays below the skin, and L >= 3 (2R + skin)). Returns min(65535,
+// floor(n* (1 - 1e-6)) - 1) (room for the rounding of n*; the radius covers 65535 drifts, and the claim is never
+// more than n* allows); 65535 without a root (moving apart, or passing wide); 0 within rho now or for a non-finite
+// n*. No branches (the signs of b and disc are coin flips).
 // Marks particle i as touched (bit 0) at its first contact, and each owned list neighbour as having a touched
 // neighbour (bit 1). Relaxed atomics: the force loop's threads call it concurrently.
 inline void mark_touched(std::uint8_t* touched, const std::uint32_t* off, const std::uint32_t* idx, std::size_t nlocal,
@@ -77,7 +78,8 @@ inline std::uint16_t free_flight_steps(const double* r0, const double* w, double
   double first = (b < 0.0) & (disc >= 0.0) ? ns : 1e300;
   first = c0 > 0.0 ? first : 0.0;
   const double lo = std::floor(first * (1.0 - 1e-6)) - 1.0;
-  return first < 65000.0 ? static_cast<std::uint16_t>(lo > 0.0 ? lo : 0.0) : std::uint16_t{65535};
+  const double claim = lo > 0.0 ? lo : 0.0;  // (a NaN goes to 0: no claim)
+  return static_cast<std::uint16_t>(claim < 65535.0 ? claim : 65535.0);
 }
 
 // Accelerations of the particles idx(b) .. idx(e - 1) (idx: the identity, or the engine's list of particles that

@@ -69,8 +69,10 @@ inline DriftStats kick_drift_at(double* const* x, double* const* v, const double
       vk += h * a[k][i];
       v[k][i] = vk;
       const double step = vk * dt;
+      const double xn = wrap_select(x[k][i] + step, L);
       s2 += step * step;
-      x[k][i] = wrap_select(x[k][i] + step, L);
+      s2 += 0.0 * xn;  // NaN for a non-finite position, else no change: the finite check covers x too
+      x[k][i] = xn;
     }
     std::uint64_t bits;
     std::memcpy(&bits, &s2, sizeof bits);
@@ -90,8 +92,10 @@ inline void kick_drift_component(double* __restrict x, double* __restrict v, con
     vk += h * a[j];
     v[j] = vk;
     const double step = vk * dt;
+    const double xn = wrap_select(x[j] + step, L);
     s2[j] += step * step;
-    x[j] = wrap_select(x[j] + step, L);
+    s2[j] += 0.0 * xn;  // (as in kick_drift_at)
+    x[j] = xn;
   }
 }
 }  // namespace detail

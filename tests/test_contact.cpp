@@ -563,6 +563,105 @@ TEST(FreeFlight, StepsNeverPassAContact) {
   }
 }
 
+// Near the claim's cap: head-on pairs whose first touch n* lies just below, at and above 65000 and 65535 (and far
+// beyond). The claim never reaches an evaluation at which the pair touches (drifted with the integrator's own
+// arithmetic), stays within 3 of it below the cap, and is the cap (65535) only where n* allows it. The same through
+// entry_bounds (its AVX-512 path where built).
+TEST(FreeFlight, ClaimIsTrueNearTheCap) {
+  const double dt = 4e-4, two_r = 2.0, L = 40.0, hL = 0.5 * L;
+  const double rho = free_flight_radius(two_r, L, 3), rho2 = rho * rho;
+  const double speed = 5e-3;  // each particle's, towards the other: the gap closes by 2 speed dt a drift
+  const double w = 2.0 * speed * dt;
+  const std::vector<double> targets = {64990.4, 64999.7, 65000.0, 65000.6, 65100.2, 65400.9, 65533.5, 65534.8,
+                                       65535.0, 65535.5, 65536.2, 65537.0, 66000.3, 70000.0};
+  Particles p;
+  p.dim = 3;
+  p.reserve_total(2 * targets.size());
+  std::vector<std::uint16_t> want(targets.size());
+  for (std::size_t c = 0; c < targets.size(); ++c) {
+    const double d = rho + targets[c] * w;  // the pair's distance now
+    double xi[3] = {5.0 + 2.5 * static_cast<double>(c), 10.0, 20.0}, xj[3] = {xi[0], 10.0 + d, 20.0};
+    const double vi[3] = {0, speed, 0}, vj[3] = {0, -speed, 0};
+    const double si[3] = {0, vi[1] * dt, 0}, sj[3] = {0, vj[1] * dt, 0};
+    double r0[3], wv[3];
+    for (int k = 0; k < 3; ++k) {
+      r0[k] = min_image(xi[k] - xj[k], L, hL);
+      wv[k] = si[k] - sj[k];
+    }
+    const std::uint16_t claim = free_flight_steps<3>(r0, wv, rho2);
+    want[c] = claim;
+    for (std::size_t e = 0; e < 2; ++e) {
+      const std::size_t q = 2 * c + e;
+      p.id[q] = q;
+      for (int k = 0; k < 3; ++k) {
+        p.x[k][q] = e == 0 ? xi[k] : xj[k];
+        p.v[k][q] = e == 0 ? vi[k] : vj[k];
+        p.a[k][q] = 0.0;
+      }
+    }
+    int first = -1;
+    for (int n = 0; n < 80000 && first < 0; ++n) {
+      double r2 = 0;
+      for (int k = 0; k < 3; ++k) {
+        const double dk = min_image(xi[k] - xj[k], L, hL);
+        r2 += dk * dk;
+      }
+      if (r2 < two_r * two_r) first = n;
+      for (int k = 0; k < 3; ++k) {
+        xi[k] = wrap_select(xi[k] + si[k], L);
+        xj[k] = wrap_select(xj[k] + sj[k], L);
+      }
+    }
+    ASSERT_GE(first, 0) << "target " << targets[c];
+    EXPECT_LE(claim, first) << "n* " << targets[c] << ": claimed " << claim << ", touched at " << first;
+    EXPECT_GE(claim + 3, std::min(first, 65535)) << "n* " << targets[c] << ": not tight";
+    if (first < 65535) {
+      EXPECT_LT(claim, 65535) << "n* " << targets[c] << ": the cap claims past the touch";
+    }
+  }
+  p.nlocal = 2 * targets.size();
+  // the pairs' lists: entry (2c, 2c + 1) and its mirror
+  NeighborLists nl;
+  nl.offset.assign(p.nlocal + 1, 0);
+  for (std::size_t q = 0; q < p.nlocal; ++q) nl.offset[q + 1] = static_cast<std::uint32_t>(q + 1);
+  nl.index.resize(p.nlocal);
+  for (std::size_t q = 0; q < p.nlocal; ++q) nl.index[q] = static_cast<std::uint32_t>(q ^ 1u);
+  EntryBounds eb;
+  eb.two_r = two_r;
+  eb.margin = 1e-9;
+  eb.dt = dt;
+  eb.flight = true;
+  eb.rho2 = rho2;
+  eb.wake_h = 0.3 / 16;
+  eb.buckets = 16;
+  std::vector<std::uint16_t> key(p.nlocal);
+  entry_bounds(p, L, nl, eb, key.data());
+  for (std::size_t c = 0; c < targets.size(); ++c) {
+    EXPECT_EQ(nl.flight[2 * c], want[c]) << "entry_bounds, n* " << targets[c];
+    EXPECT_EQ(nl.flight[2 * c + 1], want[c]) << "entry_bounds (mirror), n* " << targets[c];
+  }
+}
+
+// The kick-drift's finite flag catches a non-finite position as well as a non-finite velocity, in both loops, and
+// leaves the largest step of finite particles bit for bit what it is.
+TEST(Integrator, KickDriftFlagsNonFinitePositions) {
+  for (const double bad : {NAN, INFINITY, -INFINITY}) {
+    for (std::size_t at : {0u, 5u, 300u}) {
+      std::vector<double> x0(301), x1(301), x2(301), v0(301, 0.5), v1(301, -0.25), v2(301, 0.125), a0(301, 0.0);
+      for (std::size_t i = 0; i < x0.size(); ++i) x0[i] = x1[i] = x2[i] = 0.01 * static_cast<double>(i);
+      double* x[3] = {x0.data(), x1.data(), x2.data()};
+      double* v[3] = {v0.data(), v1.data(), v2.data()};
+      const double* a[3] = {a0.data(), a0.data(), a0.data()};
+      const DriftStats good = kick_drift<3>(x, v, a, 0, x0.size(), 1e-3, 10.0);
+      EXPECT_TRUE(good.finite);
+      EXPECT_EQ(good.step2, (0.5e-3 * 0.5e-3 + 0.25e-3 * 0.25e-3) + 0.125e-3 * 0.125e-3);
+      x1[at] = bad;
+      EXPECT_FALSE((kick_drift<3>(x, v, a, 0, x0.size(), 1e-3, 10.0).finite)) << bad << " at " << at;
+      EXPECT_FALSE((kick_drift_at<3, false>(x, v, a, Identity{}, 0, x0.size(), 1e-3, 10.0).finite)) << bad;
+    }
+  }
+}
+
 // Catching up the particles with no neighbours (drift_idle, n drifts at once) is bit for bit what n steps of the
 // integrator do to them (a = 0), wraps across the periodic boundary included.
 TEST(Integrator, IdleDriftEqualsSteppedDrift) {

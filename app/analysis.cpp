@@ -53,13 +53,20 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
   density::touched_planes(grid_, cfg_.cic, x[0], n, planes_);
   slot_.assign(static_cast<std::size_t>(grid_.g), -1);
   for (std::size_t s = 0; s < planes_.size(); ++s) slot_[planes_[s]] = static_cast<int>(s);
-  partial_.assign(planes_.size() * width, 0.0);
-  density::deposit(grid_, cfg_.cic, x, v, n, slot_.data(), fields, partial_.data());
+  // in fixed point, so that every cell's sums, and all that is measured from them, are the same bits on any
+  // decomposition and in any particle order
+  partial_.assign(planes_.size() * width, 0);
+  int bad = density::deposit_fixed(grid_, cfg_.cic, x, v, n, slot_.data(), fields, partial_.data()) ? 0 : 1, anybad = 0;
+  comm::check_mpi(MPI_Allreduce(&bad, &anybad, 1, MPI_INT, MPI_MAX, comm_), "Analyzer::measure");
+  if (anybad)
+    throw UnstableError(fmt::format("t = {:g}: a velocity of 2^40 or more (or not finite) reached the density grid", t));
 
   // gather onto the FFT slabs
   const std::size_t local = fft_->local_cells();
+  slab_fixed_.resize(local * fields);
+  comm::sum_planes_to_owners(comm_, fft_->layout(), planes_, partial_.data(), width, slab_fixed_.data());
   slab_.resize(local * fields);
-  comm::sum_planes_to_owners(comm_, fft_->layout(), planes_, partial_.data(), width, slab_.data());
+  for (std::size_t c = 0; c < slab_.size(); ++c) slab_[c] = fixed::to_double(slab_fixed_[c]);
 
   // reduce: rho, E_k, drho2, max
   const double rho_m = static_cast<double>(ntot) / cells;

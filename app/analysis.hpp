@@ -99,7 +99,8 @@ class Analyzer {
   std::unique_ptr<io::FieldsWriter> writer_;
   // buffers reused across measurements
   std::vector<int> planes_, slot_;
-  std::vector<double> partial_, slab_, rho_, fluct_;
+  std::vector<fixed::int128> partial_, slab_fixed_;
+  std::vector<double> slab_, rho_, fluct_;
   std::vector<std::uint8_t> occupied_;
   std::vector<float> rho_f_;
 };

@@ -1,7 +1,5 @@
 #include "comm/collective.hpp"
 
-#include <cmath>
-#include <cstring>
 
 namespace granular::comm {
 
@@ -34,25 +32,7 @@ void agree(MPI_Comm comm, const Error* local) {
   throw Error(code, msg);
 }
 
-void ExactAccumulator::add(double x) {
-  // 2^-60 units; |x| < 2^40 keeps |x| * 2^60 below 2^100 and sums of up to 2^26 terms inside int128.
-  if (!(std::fabs(x) < 1099511627776.0)) {
-    overflow = true;
-    return;
-  }
-  // trunc(x * 2^60) straight from the bits (no double -> int128 conversion call: this runs once per particle):
-  // x = m 2^(ex - 1075) with the 53-bit significand m, so x 2^60 = m 2^(ex - 1015).
-  std::uint64_t b;
-  std::memcpy(&b, &x, sizeof b);
-  const int ex = static_cast<int>((b >> 52) & 0x7ff);
-  if (ex == 0) return;  // zero or subnormal: below 2^-60 in magnitude, truncates to 0
-  const std::uint64_t m = (b & ((std::uint64_t{1} << 52) - 1)) | (std::uint64_t{1} << 52);
-  const int sh = ex - 1015;  // at most 1023 + 39 - 1015 = 47: m 2^47 < 2^100
-  int128 v = 0;
-  if (sh >= 0) v = static_cast<int128>(m) << sh;
-  else if (sh > -64) v = static_cast<int128>(m >> -sh);
-  acc += (b >> 63) != 0 ? -v : v;
-}
+void ExactAccumulator::add(double x) { acc += fixed::from_double(x, overflow); }
 
 double ExactAccumulator::global(MPI_Comm comm) const {
   int size = 1;
@@ -65,13 +45,7 @@ double ExactAccumulator::global(MPI_Comm comm) const {
             "exact_sum");
   int128 total = 0;
   for (auto t : all) total += t;  // integer addition: associative, so every rank gets the same bits
-  // back to double: split to keep precision
-  bool neg = total < 0;
-  uint128 u = neg ? static_cast<uint128>(-total) : static_cast<uint128>(total);
-  double hi = static_cast<double>(static_cast<std::uint64_t>(u >> 64));
-  double lo = static_cast<double>(static_cast<std::uint64_t>(u));
-  double r = std::ldexp(hi, 64 - 60) + std::ldexp(lo, -60);
-  return neg ? -r : r;
+  return fixed::to_double(total);
 }
 
 double exact_sum(MPI_Comm comm, const double* terms, std::size_t n) {

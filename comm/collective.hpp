@@ -7,11 +7,12 @@
 #include <vector>
 
 #include "kernels/errors.hpp"
+#include "kernels/fixed_point.hpp"
 
 namespace granular::comm {
 
-__extension__ typedef __int128 int128;
-__extension__ typedef unsigned __int128 uint128;
+using fixed::int128;
+using fixed::uint128;
 
 // Aborts with a message if an MPI call failed (MPI_ERRORS_RETURN is set on the world communicator at start).
 void check_mpi(int rc, const char* what);

@@ -18,8 +18,10 @@ int PlaneLayout::owner(std::int64_t plane) const {
   return static_cast<int>(it - start.begin()) - 1;
 }
 
-void sum_planes_to_owners(MPI_Comm comm, const PlaneLayout& layout, const std::vector<int>& planes,
-                          const double* data, std::size_t width, double* out) {
+namespace {
+template <class T>
+void sum_planes(MPI_Comm comm, const PlaneLayout& layout, const std::vector<int>& planes, const T* data,
+                std::size_t width, T* out) {
   int rank = 0, size = 1;
   check_mpi(MPI_Comm_rank(comm, &rank), "sum_planes_to_owners");
   check_mpi(MPI_Comm_size(comm, &size), "sum_planes_to_owners");
@@ -37,23 +39,35 @@ void sum_planes_to_owners(MPI_Comm comm, const PlaneLayout& layout, const std::v
                           rdisp.data(), MPI_INT, comm),
             "sum_planes_to_owners");
   // one plane as the unit of the data exchange keeps the int counts small for any grid
-  if (width > static_cast<std::size_t>(INT_MAX)) throw IOError("sum_planes_to_owners: plane too large for MPI");
+  if (width * sizeof(T) > static_cast<std::size_t>(INT_MAX))
+    throw IOError("sum_planes_to_owners: plane too large for MPI");
   MPI_Datatype plane_t;
-  check_mpi(MPI_Type_contiguous(static_cast<int>(width), MPI_DOUBLE, &plane_t), "sum_planes_to_owners");
+  check_mpi(MPI_Type_contiguous(static_cast<int>(width * sizeof(T)), MPI_BYTE, &plane_t), "sum_planes_to_owners");
   check_mpi(MPI_Type_commit(&plane_t), "sum_planes_to_owners");
-  std::vector<double> rdata(static_cast<std::size_t>(rdisp[size]) * width);
+  std::vector<T> rdata(static_cast<std::size_t>(rdisp[size]) * width);
   int rc = MPI_Alltoallv(data, scount.data(), sdisp.data(), plane_t, rdata.data(), rcount.data(), rdisp.data(),
                          plane_t, comm);
   MPI_Type_free(&plane_t);
   check_mpi(rc, "sum_planes_to_owners");
   const std::int64_t first = layout.start[rank];
   const std::size_t owned = static_cast<std::size_t>(layout.start[rank + 1] - first);
-  std::fill(out, out + owned * width, 0.0);
+  std::fill(out, out + owned * width, T{0});
   for (int i = 0; i < rdisp[size]; ++i) {  // in source-rank order: a fixed summation order
-    double* dst = out + static_cast<std::size_t>(rplanes[i] - first) * width;
-    const double* src = rdata.data() + static_cast<std::size_t>(i) * width;
+    T* dst = out + static_cast<std::size_t>(rplanes[i] - first) * width;
+    const T* src = rdata.data() + static_cast<std::size_t>(i) * width;
     for (std::size_t j = 0; j < width; ++j) dst[j] += src[j];
   }
+}
+}  // namespace
+
+void sum_planes_to_owners(MPI_Comm comm, const PlaneLayout& layout, const std::vector<int>& planes,
+                          const double* data, std::size_t width, double* out) {
+  sum_planes(comm, layout, planes, data, width, out);
+}
+
+void sum_planes_to_owners(MPI_Comm comm, const PlaneLayout& layout, const std::vector<int>& planes,
+                          const fixed::int128* data, std::size_t width, fixed::int128* out) {
+  sum_planes(comm, layout, planes, data, width, out);
 }
 
 namespace {
@@ -73,17 +87,28 @@ FftGrid::FftGrid(MPI_Comm comm, int dim, int g, bool spectrum) : dim_(dim), g_(g
   int rank = 0, size = 1;
   check_mpi(MPI_Comm_rank(comm_, &rank), "FftGrid");
   check_mpi(MPI_Comm_size(comm_, &size), "FftGrid");
-  const ptrdiff_t nz = g / 2 + 1;
   if (spectrum) {
     fftw_mpi_init_once();
-    ptrdiff_t alloc = dim == 3 ? fftw_mpi_local_size_3d(g, g, nz, comm_, &nx_, &x0_)
-                               : fftw_mpi_local_size_2d(g, nz, comm_, &nx_, &x0_);
-    buf_ = fftw_alloc_real(2 * static_cast<std::size_t>(std::max<ptrdiff_t>(alloc, 1)));
-    if (!buf_) throw IOError("FftGrid: cannot allocate the FFT buffer");
-    auto* out = reinterpret_cast<fftw_complex*>(buf_);
-    plan_ = dim == 3 ? fftw_mpi_plan_dft_r2c_3d(g, g, g, buf_, out, comm_, FFTW_ESTIMATE)
-                     : fftw_mpi_plan_dft_r2c_2d(g, g, buf_, out, comm_, FFTW_ESTIMATE);
-    if (!plan_) throw IOError("FftGrid: FFTW could not plan the r2c transform");
+    // rows: the x-planes' transforms, one plan for all of them; columns: the M = g^(d-2) (g/2 + 1) lines along x
+    const ptrdiff_t n[2] = {g, static_cast<ptrdiff_t>(cols())};
+    ptrdiff_t n1 = 0, c0 = 0;
+    const ptrdiff_t alloc = fftw_mpi_local_size_many_transposed(2, n, 2, FFTW_MPI_DEFAULT_BLOCK,
+                                                                FFTW_MPI_DEFAULT_BLOCK, comm_, &nx_, &x0_, &n1, &c0);
+    ncol_ = n1;
+    col0_ = c0;
+    const std::size_t words = 2 * static_cast<std::size_t>(std::max<ptrdiff_t>(alloc, 1));
+    buf_ = fftw_alloc_real(words);
+    tbuf_ = fftw_alloc_real(words);
+    row_in_ = fftw_alloc_real(plane());
+    if (!buf_ || !tbuf_ || !row_in_) throw IOError("FftGrid: cannot allocate the FFT buffers");
+    auto* rows = reinterpret_cast<fftw_complex*>(buf_);
+    auto* lines = reinterpret_cast<fftw_complex*>(tbuf_);
+    constexpr unsigned flags = FFTW_ESTIMATE | FFTW_UNALIGNED;  // one algorithm for every row and line
+    row_plan_ = dim == 3 ? fftw_plan_dft_r2c_2d(g, g, row_in_, rows, flags) : fftw_plan_dft_r2c_1d(g, row_in_, rows, flags);
+    line_plan_ = fftw_plan_dft_1d(g, lines, lines, FFTW_FORWARD, flags);
+    transpose_ = fftw_mpi_plan_many_transpose(g, n[1], 2, FFTW_MPI_DEFAULT_BLOCK, FFTW_MPI_DEFAULT_BLOCK, buf_, tbuf_,
+                                              comm_, FFTW_ESTIMATE);
+    if (!row_plan_ || !line_plan_ || !transpose_) throw IOError("FftGrid: FFTW could not plan the transforms");
   } else {
     // FFTW's default block distribution, without FFTW
     ptrdiff_t block = (g + size - 1) / size;
@@ -103,25 +128,43 @@ FftGrid::FftGrid(MPI_Comm comm, int dim, int g, bool spectrum) : dim_(dim), g_(g
 }
 
 FftGrid::~FftGrid() {
-  if (plan_) fftw_destroy_plan(plan_);
-  if (buf_) fftw_free(buf_);
+  for (fftw_plan p : {row_plan_, line_plan_, transpose_})
+    if (p) fftw_destroy_plan(p);
+  for (double* b : {buf_, tbuf_, row_in_})
+    if (b) fftw_free(b);
   if (comm_ != MPI_COMM_NULL) MPI_Comm_free(&comm_);
 }
 
 std::vector<double> FftGrid::spectrum(const double* slab) {
-  if (!plan_) throw InputError("FftGrid::spectrum: the grid was built without a spectrum");
-  const std::size_t rowp = 2 * static_cast<std::size_t>(g_ / 2 + 1);  // padded row of the in-place r2c
-  const std::size_t rows = static_cast<std::size_t>(nx_) * (dim_ == 3 ? g_ : 1);
-  for (std::size_t r = 0; r < rows; ++r) {
-    std::memcpy(buf_ + r * rowp, slab + r * g_, sizeof(double) * g_);
-    std::fill(buf_ + r * rowp + g_, buf_ + (r + 1) * rowp, 0.0);
+  if (!row_plan_) throw InputError("FftGrid::spectrum: the grid was built without a spectrum");
+  const std::size_t P = plane(), M = cols();
+  auto* rows = reinterpret_cast<fftw_complex*>(buf_);
+  for (std::ptrdiff_t i = 0; i < nx_; ++i) {  // each x-plane's r2c over (y, z)
+    std::memcpy(row_in_, slab + static_cast<std::size_t>(i) * P, sizeof(double) * P);
+    fftw_execute_dft_r2c(row_plan_, row_in_, rows + static_cast<std::size_t>(i) * M);
   }
-  fftw_execute(plan_);
-  std::vector<double> local(density::spectrum_shells(dim_, g_), 0.0), E(local.size(), 0.0);
-  const double scale = std::pow(static_cast<double>(g_), -2.0 * dim_);
-  density::add_shell_power(dim_, g_, x0_, nx_, buf_, scale, local.data());
-  check_mpi(MPI_Allreduce(local.data(), E.data(), static_cast<int>(E.size()), MPI_DOUBLE, MPI_SUM, comm_),
-            "FftGrid::spectrum");
+  fftw_execute(transpose_);  // now ncol_ lines (columns col0_ ..) of g values along x each
+  auto* lines = reinterpret_cast<fftw_complex*>(tbuf_);
+  const int g = g_, nz = g / 2 + 1;
+  const double scale = std::pow(static_cast<double>(g), -2.0 * dim_);
+  std::vector<ExactAccumulator> shells(static_cast<std::size_t>(density::spectrum_shells(dim_, g)));
+  for (std::ptrdiff_t c = 0; c < ncol_; ++c) {
+    fftw_complex* line = lines + static_cast<std::size_t>(c) * g;
+    fftw_execute_dft(line_plan_, line, line);
+    const std::ptrdiff_t m = col0_ + c;  // column m = j nz + l: ky index j (3D), kz index l
+    const int l = static_cast<int>(m % nz), j = static_cast<int>(m / nz);
+    const double ky = dim_ == 3 ? density::wavenumber(j, g) : 0.0;
+    // the last axis holds 0..g/2; all but 0 and (for even g) g/2 stand for a conjugate pair
+    const double mult = (l == 0 || 2 * l == g) ? 1.0 : 2.0;
+    for (int i = 0; i < g; ++i) {
+      const double kx = density::wavenumber(i, g);
+      const double kmag = std::sqrt(kx * kx + ky * ky + static_cast<double>(l) * l);
+      const double p = line[i][0] * line[i][0] + line[i][1] * line[i][1];
+      shells[static_cast<std::size_t>(density::shell_of(kmag))].add(mult * scale * p);
+    }
+  }
+  std::vector<double> E(shells.size());
+  for (std::size_t K = 0; K < E.size(); ++K) E[K] = shells[K].global(comm_);
   return E;
 }
 

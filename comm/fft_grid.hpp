@@ -14,6 +14,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "kernels/fixed_point.hpp"
+
 namespace granular::comm {
 
 // Contiguous blocks of planes in rank order: rank r owns planes [start[r], start[r + 1]).
@@ -28,6 +30,9 @@ struct PlaneLayout {
 // result depends on the decomposition only through floating-point rounding (not at all for integer-valued data).
 void sum_planes_to_owners(MPI_Comm comm, const PlaneLayout& layout, const std::vector<int>& planes,
                           const double* data, std::size_t width, double* out);
+// The same for fixed-point data (kernels/fixed_point.hpp): integer sums, independent of the decomposition.
+void sum_planes_to_owners(MPI_Comm comm, const PlaneLayout& layout, const std::vector<int>& planes,
+                          const fixed::int128* data, std::size_t width, fixed::int128* out);
 
 class FftGrid {
  public:
@@ -60,8 +65,16 @@ class FftGrid {
   int dim_, g_;
   std::ptrdiff_t x0_ = 0, nx_ = 0;
   PlaneLayout layout_;
-  double* buf_ = nullptr;  // in-place r2c buffer, rows padded to 2 (g/2 + 1)
-  fftw_plan plan_ = nullptr;
+  // The spectrum's transform, row by column: each owned x-plane's r2c (one plan for all), FFTW-MPI's transpose,
+  // then the 1D transform of each line along x (one plan for all). Every mode is computed by the same operations
+  // on any rank count, and the shells are summed in fixed point: the spectrum has the same bits on any
+  // decomposition (FFTW-MPI's own r2c picks its algorithm by the process count).
+  std::size_t cols() const { return (dim_ == 3 ? static_cast<std::size_t>(g_) : 1) * static_cast<std::size_t>(g_ / 2 + 1); }
+  std::ptrdiff_t ncol_ = 0, col0_ = 0;  // this rank's lines after the transpose
+  double* buf_ = nullptr;   // the planes' transforms: nx_ rows of cols() complex values
+  double* tbuf_ = nullptr;  // transposed: ncol_ lines of g complex values
+  double* row_in_ = nullptr;
+  fftw_plan row_plan_ = nullptr, line_plan_ = nullptr, transpose_ = nullptr;
 };
 
 }  // namespace granular::comm

@@ -85,17 +85,20 @@ void touched_planes(const Grid& grid, bool cic, const double* x0, std::size_t n,
     if (hit[p]) planes.push_back(p);
 }
 
-void deposit(const Grid& grid, bool cic, const double* const* x, const double* const* v, std::size_t n,
-             const int* slot_of_plane, int fields, double* buf) {
+namespace {
+// deposit() and deposit_fixed(): Acc(c, w) adds the value w to the accumulator c.
+template <class T, class Acc>
+void deposit_with(const Grid& grid, bool cic, const double* const* x, const double* const* v, std::size_t n,
+                  const int* slot_of_plane, int fields, T* buf, Acc acc) {
   const int d = grid.dim, g = grid.g;
   const std::size_t plane = grid.plane();
   // stride of axis k in the cell index (x's stride is the plane block, resolved through slot_of_plane)
   const std::size_t stride[3] = {0, d == 3 ? static_cast<std::size_t>(g) : 1, 1};
   auto add = [&](int ix, std::size_t rest, double w, std::size_t i) {
-    double* c = buf + (static_cast<std::size_t>(slot_of_plane[ix]) * plane + rest) * fields;
-    c[0] += w;
+    T* c = buf + (static_cast<std::size_t>(slot_of_plane[ix]) * plane + rest) * fields;
+    acc(c[0], w);
     if (v)
-      for (int k = 0; k < d; ++k) c[1 + k] += w * v[k][i];
+      for (int k = 0; k < d; ++k) acc(c[1 + k], w * v[k][i]);
   };
   for (std::size_t i = 0; i < n; ++i) {
     if (!cic) {
@@ -121,6 +124,20 @@ void deposit(const Grid& grid, bool cic, const double* const* x, const double* c
       add(idx[0], rest, w, i);
     }
   }
+}
+}  // namespace
+
+void deposit(const Grid& grid, bool cic, const double* const* x, const double* const* v, std::size_t n,
+             const int* slot_of_plane, int fields, double* buf) {
+  deposit_with(grid, cic, x, v, n, slot_of_plane, fields, buf, [](double& c, double w) { c += w; });
+}
+
+bool deposit_fixed(const Grid& grid, bool cic, const double* const* x, const double* const* v, std::size_t n,
+                   const int* slot_of_plane, int fields, fixed::int128* buf) {
+  bool bad = false;
+  deposit_with(grid, cic, x, v, n, slot_of_plane, fields, buf,
+               [&](fixed::int128& c, double w) { c += fixed::from_double(w, bad); });
+  return !bad;
 }
 
 void histogram(const double* values, std::size_t n, double hi, int bins, std::int64_t* counts) {

@@ -12,6 +12,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "kernels/fixed_point.hpp"
+
 namespace granular {
 
 // y = prefactor * t^exponent fitted by least squares of log y on log t over the points with t_lo <= t <= t_hi
@@ -49,6 +51,11 @@ void touched_planes(const Grid& grid, bool cic, const double* x0, std::size_t n,
 // centre puts all its weight in that cell; otherwise it shares it over the 2^d nearest cells.
 void deposit(const Grid& grid, bool cic, const double* const* x, const double* const* v, std::size_t n,
              const int* slot_of_plane, int fields, double* buf);
+// The same sums in fixed point (kernels/fixed_point.hpp), each term truncated to 2^-60 units: the cells' totals do
+// not depend on the order of the particles, nor (summed with the other ranks' in integers) on the decomposition.
+// False if a term was not finite or reached 2^40 in magnitude (it then added nothing).
+bool deposit_fixed(const Grid& grid, bool cic, const double* const* x, const double* const* v, std::size_t n,
+                   const int* slot_of_plane, int fields, fixed::int128* buf);
 
 // Adds to counts[b] (b < bins) the values in [b * hi / bins, (b + 1) * hi / bins); values outside [0, hi) are
 // not counted (the caller normalizes by the total, so the PDF then integrates to the fraction inside).

@@ -6,8 +6,12 @@
 #include <cmath>
 #include <filesystem>
 
+#include <fmt/core.h>
+
 #include "comm/collective.hpp"
 #include "engine_util.hpp"
+#include "io/checkpoint.hpp"
+#include "kernels/force.hpp"
 
 using namespace granular;
 using namespace granular::testing;
@@ -74,6 +78,39 @@ TEST(Engine, StateHashIndependentOfDecomposition) {
   if (rank == 0) {
     EXPECT_EQ(read_report(world.dir)["state_hash"].get<std::string>(), world.hash);
   }
+}
+
+// Every column of series.csv (the energies, the density statistics, the spectrum's lambda and K_max, the PDF's
+// tail, the fractal dimensions) is the same text on this run's ranks x threads as on one rank with one thread:
+// the density grid's sums and the spectrum's shells are exact sums. Nearest-grid-point and cloud-in-cell, 3D and
+// 2D.
+TEST(Engine, SeriesIndependentOfDecomposition) {
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  const std::vector<std::vector<std::string>> variants = {
+      {}, {"analysis.density=cic"}, {"system.dimension=2", "system.volume_fraction=0.3", "analysis.grid=24"}};
+  MPI_Comm solo;
+  MPI_Comm_split(MPI_COMM_WORLD, rank == 0 ? 0 : MPI_UNDEFINED, 0, &solo);
+  int v = 0;
+  for (const auto& extra : variants) {
+    auto s = busy_scene();
+    s.insert(s.end(), {"analysis.enabled=true", "analysis.samples=10", "analysis.grid=12"});
+    s.insert(s.end(), extra.begin(), extra.end());
+    const RunOut world = run_scene(MPI_COMM_WORLD, s, "series_world");
+    ASSERT_EQ(world.rc, 0) << "variant " << v;
+    if (rank == 0) {
+      const int threads = omp_get_max_threads();
+      omp_set_num_threads(1);
+      const RunOut one = run_scene(solo, s, "series_one");
+      omp_set_num_threads(threads);
+      ASSERT_EQ(one.rc, 0) << "variant " << v;
+      const std::vector<char> a = file_bytes(world.dir + "/series.csv"), b = file_bytes(one.dir + "/series.csv");
+      EXPECT_GT(a.size(), 500u) << "variant " << v;
+      EXPECT_TRUE(a == b) << "series.csv differs from one rank's, variant " << v;
+    }
+    ++v;
+  }
+  if (rank == 0) MPI_Comm_free(&solo);
 }
 
 // Moving the slab boundaries (rebalancing at every rebuild that can improve the split, by particle count or by
@@ -280,4 +317,65 @@ TEST(Engine, ElasticGasKeepsItsEnergy) {
   EXPECT_LT(worst, 0.01);
   EXPECT_LT(worst_total, 2e-4);  // measured 2.3e-5
   EXPECT_GT(total_contacts, 0) << "the test needs collisions to mean anything";
+}
+
+// A cold gas whose lists outlive the free-flight claim's cap: pairs closing head-on so slowly (each particle 2e-6
+// a step) that the displacement bound stays below half the skin for all 66000 steps (one list for the whole run),
+// with first touches n* from 64990 to 65600 evaluations after the rebuild, across the cap of 65535. The gate must
+// not skip one of those contacts: the same bits with the gate on and off, and every pair has collided (its
+// particles move apart at the end). The state is written as a checkpoint and continued.
+TEST(Engine, FreeFlightGateKeepsTheBitsPastItsCap) {
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  const std::string dir = temp_dir(MPI_COMM_WORLD, "ff_cold");
+  const double L = 40.0, dt = 4e-4, speed = 5e-3, two_r = 2.0;
+  const double rho = free_flight_radius(two_r, L, 3);
+  const std::vector<double> targets = {64990.3, 65020.1, 65090.7, 65250.2, 65400.5, 65500.9, 65534.4, 65600.8};
+  Particles p;
+  p.dim = 3;
+  if (rank == 0) {  // rank 0 holds them all; the writer puts them in id order
+    p.reserve_total(2 * targets.size());
+    for (std::size_t c = 0; c < targets.size(); ++c) {
+      const double d = rho + targets[c] * 2.0 * speed * dt;
+      const double x = 5.0 + 10.0 * static_cast<double>(c % 4), y = c < 4 ? 10.0 : 30.0;
+      for (std::size_t e = 0; e < 2; ++e) {
+        const std::size_t q = 2 * c + e;
+        p.id[q] = q;
+        p.x[0][q] = x;
+        p.x[1][q] = e == 0 ? y : y + d;
+        p.x[2][q] = 20.0;
+        p.v[0][q] = p.v[2][q] = 0.0;
+        p.v[1][q] = e == 0 ? speed : -speed;
+        for (int k = 0; k < 3; ++k) p.a[k][q] = 0.0;
+      }
+    }
+    p.nlocal = 2 * targets.size();
+  }
+  CheckpointMeta meta;
+  meta.step = 0;
+  meta.dim = 3;
+  meta.box = L;
+  meta.particles = static_cast<std::int64_t>(2 * targets.size());
+  meta.scene_toml = fmt::format("[system]\nparticles = {}\nbox = {}\n[run]\ndt = {}\n", meta.particles, L, dt);
+  const std::string ckpt = write_checkpoint(MPI_COMM_WORLD, dir + "/start", p, meta, 0);
+  const std::vector<std::string> s = {"run.steps=66000", "analysis.enabled=false", "output.checkpoint_at_end=false"};
+  auto with = [&](const char* flight) {
+    auto v = s;
+    v.push_back(flight);
+    return v;
+  };
+  const RunOut on = run_scene(MPI_COMM_WORLD, with("neighbor.free_flight=true"), dir + "/on", ckpt);
+  const RunOut off = run_scene(MPI_COMM_WORLD, with("neighbor.free_flight=false"), dir + "/off", ckpt);
+  ASSERT_EQ(on.rc, 0);
+  ASSERT_EQ(off.rc, 0);
+  EXPECT_EQ(on.hash, off.hash);
+  if (rank == 0) {
+    EXPECT_EQ(read_report(on.dir)["rebuilds"].get<long>(), 1) << "the lists must live the whole run";
+  }
+  // every pair has met: its lower particle (even id) now moves down
+  for (std::size_t i = 0; i < off.state.nlocal; ++i) {
+    if (off.state.id[i] % 2 == 0) {
+      EXPECT_LT(off.state.v[1][i], 0.0) << "particle " << off.state.id[i];
+    }
+  }
 }

@@ -20,6 +20,7 @@
 #include "app/analysis.hpp"
 #include "app/timers.hpp"
 #include "comm/collective.hpp"
+#include "comm/placement.hpp"
 #include "comm/slab.hpp"
 #include "io/checkpoint.hpp"
 #include "io/report.hpp"
@@ -390,6 +391,7 @@ class Engine {
   std::string out_;
   bool restarted_ = false;
   std::string restart_note_;
+  comm::Placement placement_;
   // GRANULAR_TEST_SIGNAL_AT_STEP: rank 0 behaves as if SIGUSR1 arrived at that step (deterministic signal tests)
   std::int64_t test_signal_step_ = [] {
     const char* e = std::getenv("GRANULAR_TEST_SIGNAL_AT_STEP");
@@ -1331,6 +1333,7 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   r["scene_source"] = sc_.source;
   r["ranks"] = size_;
   r["threads"] = threads_;
+  r["placement"] = {{"cpus_per_rank_min", placement_.min_cpus}, {"ranks_sharing_cpus", placement_.ranks_short}};
   r["particles"] = sc_.particles;
   r["steps"] = step;
   r["steps_this_run"] = step - step0_;
@@ -1473,6 +1476,9 @@ int Engine::run() {
     }
     comm::agree(comm_, e.get());
   }
+  placement_ = comm::check_placement(comm_, threads_);
+  if (const std::string w = comm::placement_warning(placement_); rank_ == 0 && !opt_.quiet && !w.empty())
+    std::fprintf(stderr, "%s\n", w.c_str());
   exact_ = sc_.exact();
   const double limit = stability_limit_dt(exact_.omega0, exact_.b);
   if (sc_.dt >= limit)

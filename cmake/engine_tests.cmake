@@ -36,4 +36,14 @@ if(GRANULAR_BUILD_TESTS)
     add_test(NAME ${name} COMMAND ${CMAKE_SOURCE_DIR}/tests/${name}.sh $<TARGET_FILE:granular>)
     set_tests_properties(${name} PROPERTIES TIMEOUT ${limit})
   endforeach()
+
+  # two threads confined to one CPU: the run says so in one line, with the fix
+  find_program(TASKSET_EXECUTABLE taskset)
+  if(TASKSET_EXECUTABLE)
+    add_test(NAME placement_warning
+             COMMAND ${TASKSET_EXECUTABLE} -c 0 $<TARGET_FILE:granular> run --set system.particles=1000
+                     --set run.t_end=0.004 --set analysis.enabled=false --out ${CMAKE_CURRENT_BINARY_DIR}/placement_warning)
+    set_tests_properties(placement_warning PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2;${GRANULAR_MPI_ENV}" TIMEOUT 120
+                         PASS_REGULAR_EXPRESSION "warning: 2 OpenMP threads per rank, but 1 rank\\(s\\) .* --map-by slot:PE=2 --bind-to core")
+  endif()
 endif()

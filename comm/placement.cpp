@@ -1,0 +1,40 @@
+#include "comm/placement.hpp"
+
+#include <sched.h>
+
+#include <fmt/core.h>
+
+#include "comm/collective.hpp"
+
+namespace granular::comm {
+
+Placement check_placement(MPI_Comm comm, int threads) {
+  int rank = 0;
+  MPI_Comm_rank(comm, &rank);
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  int cpus = sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : threads;  // unknown: assume it fits
+  if (cpus < 1) cpus = 1;
+  const int shorts = cpus < threads ? 1 : 0;
+  int loc[4] = {threads, -cpus, shorts, shorts ? -rank : -2147483647}, glob[4] = {0, 0, 0, 0};
+  check_mpi(MPI_Allreduce(loc, glob, 2, MPI_INT, MPI_MAX, comm), "check_placement");
+  check_mpi(MPI_Allreduce(loc + 2, glob + 2, 1, MPI_INT, MPI_SUM, comm), "check_placement");
+  check_mpi(MPI_Allreduce(loc + 3, glob + 3, 1, MPI_INT, MPI_MAX, comm), "check_placement");
+  Placement p;
+  p.threads = glob[0];
+  p.min_cpus = -glob[1];
+  p.ranks_short = glob[2];
+  p.first_short = glob[2] > 0 ? -glob[3] : -1;
+  return p;
+}
+
+std::string placement_warning(const Placement& p) {
+  if (p.ranks_short == 0) return {};
+  return fmt::format(
+      "warning: {} OpenMP threads per rank, but {} rank(s) (the first: rank {}) may run on only {} CPU(s): threads "
+      "share cores and the run slows by up to {}x; start with scripts/mpirun, or give each rank its cores: mpirun "
+      "--map-by slot:PE={} --bind-to core",
+      p.threads, p.ranks_short, p.first_short, p.min_cpus, p.threads / p.min_cpus, p.threads);
+}
+
+}  // namespace granular::comm

@@ -19,15 +19,21 @@ Analyzer::Analyzer(MPI_Comm comm, const AnalysisConfig& cfg) : cfg_(cfg) {
   if (!(cfg.L > 0)) throw InputError(fmt::format("analysis: the box side must be positive, not {}", cfg.L));
   if (cfg.pdf && cfg.pdf_bins < 1) throw InputError(fmt::format("analysis.pdf_bins must be >= 1, not {}", cfg.pdf_bins));
   if (cfg.pdf && cfg.pdf_max < 0) throw InputError(fmt::format("analysis.pdf_max must be >= 0, not {}", cfg.pdf_max));
+  if (cfg.fractal_grid != 0 && cfg.fractal_grid < 2)
+    throw InputError(fmt::format("analysis.fractal_grid must be at least 2 (or 0), not {}", cfg.fractal_grid));
   comm::check_mpi(MPI_Comm_dup(comm, &comm_), "Analyzer");
   grid_ = density::Grid{cfg.dim, cfg.grid, cfg.L};
+  fgrid_ = density::Grid{cfg.dim, cfg.fractal_grid > 0 ? cfg.fractal_grid : cfg.grid, cfg.L};
   fft_ = std::make_unique<comm::FftGrid>(comm_, cfg.dim, cfg.grid, cfg.spectrum);
+  if (cfg.fractal && fgrid_.g != grid_.g) ffft_ = std::make_unique<comm::FftGrid>(comm_, cfg.dim, fgrid_.g, false);
   if (cfg.fields && !cfg.fields_path.empty())
-    writer_ = std::make_unique<io::FieldsWriter>(comm_, cfg.fields_path, cfg.dim, cfg.grid, cfg.L, cfg.fields_append);
+    writer_ = std::make_unique<io::FieldsWriter>(comm_, cfg.fields_path, cfg.dim, cfg.grid, cfg.L, cfg.fields_append,
+                                                 ffft_ ? fgrid_.g : 0);
 }
 
 Analyzer::~Analyzer() {
   writer_.reset();
+  ffft_.reset();
   fft_.reset();
   if (comm_ != MPI_COMM_NULL) MPI_Comm_free(&comm_);
 }
@@ -81,10 +87,34 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
   f.E_k = ek.global(comm_);
   f.E_f = E_total - f.E_k;
   f.drho2 = var.global(comm_) / cells;
+  // independent particles: the count of a cell is binomial, variance (1 - 1/cells) n_bar ~ n_bar, so
+  // <(rho - 1)^2> = 1/n_bar; cloud-in-cell shares a particle over 2^d cells, <w^2> = (2/3) per axis
+  f.shot_noise = (cfg_.cic ? std::pow(2.0 / 3.0, d) : 1.0) / rho_m;
+  f.drho2_excess = f.drho2 - f.shot_noise;
   double gmax = 0;
   comm::check_mpi(MPI_Allreduce(&rmax, &gmax, 1, MPI_DOUBLE, MPI_MAX, comm_), "Analyzer::measure");
 
-  if (cfg_.pdf) {
+  if (cfg_.pdf && !cfg_.cic) {
+    // counts are integers: bins of m whole counts with edges half-way between counts, (b m - 1/2) / rho_m, so no
+    // bin holds one count more than its neighbour (a comb) and a lattice of equal counts fills one bin. Counts
+    // n < top are binned: top = max count + 1, or the counts below pdf_max.
+    const std::int64_t top = cfg_.pdf_max > 0 ? static_cast<std::int64_t>(std::ceil(cfg_.pdf_max * rho_m))
+                                              : static_cast<std::int64_t>(std::llround(gmax * rho_m)) + 1;
+    const std::int64_t m = std::max<std::int64_t>(1, (top + cfg_.pdf_bins - 1) / cfg_.pdf_bins);
+    const int bins = static_cast<int>(std::max<std::int64_t>(1, (top + m - 1) / m));
+    std::vector<std::int64_t> lc(bins, 0), gc(bins, 0);
+    for (std::size_t c = 0; c < local; ++c) {
+      const std::int64_t cnt = std::llround(slab_[c * fields]);
+      if (cnt < top) lc[static_cast<std::size_t>(cnt / m)] += 1;
+    }
+    comm::check_mpi(MPI_Allreduce(lc.data(), gc.data(), bins, MPI_INT64_T, MPI_SUM, comm_), "Analyzer::measure");
+    const double w = static_cast<double>(m) / rho_m;
+    f.pdf_edges.resize(bins + 1);
+    for (int b = 0; b <= bins; ++b) f.pdf_edges[b] = (static_cast<double>(b * m) - 0.5) / rho_m;
+    f.pdf.resize(bins);
+    for (int b = 0; b < bins; ++b) f.pdf[b] = static_cast<double>(gc[b]) / (cells * w);
+    f.pdf_tail_slope = density::exp_tail_slope(f.pdf_edges, gc, 1 + std::sqrt(f.drho2));
+  } else if (cfg_.pdf) {
     const int bins = cfg_.pdf_bins;
     const double hi = cfg_.pdf_max > 0 ? cfg_.pdf_max : (gmax > 0 ? std::nextafter(gmax, INFINITY) : 1.0);
     std::vector<std::int64_t> lc(bins, 0), gc(bins, 0);
@@ -105,37 +135,63 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
     f.spectrum = fft_->spectrum(fluct_.data());
     f.spectrum_k.resize(f.spectrum.size());
     for (std::size_t K = 0; K < f.spectrum.size(); ++K) f.spectrum_k[K] = static_cast<double>(K);
-    f.lambda = density::mean_cluster_size(f.spectrum);
+    f.lambda = density::mean_cluster_size(f.spectrum, static_cast<std::size_t>(grid_.g / 2));
     f.K_max = density::peak_wavenumber(f.spectrum);
   }
 
   if (cfg_.fractal) {
-    const std::vector<int> sizes = boxcount::box_sizes(grid_.g);
-    occupied_.resize(local);
+    // the box counting's grid: the density grid, or its own g_f^d counts binned and gathered like the density
+    const comm::FftGrid& fg = ffft_ ? *ffft_ : *fft_;
+    const std::size_t flocal = fg.local_cells();
+    if (ffft_) {
+      density::touched_planes(fgrid_, cfg_.cic, x[0], n, planes_);
+      slot_.assign(static_cast<std::size_t>(fgrid_.g), -1);
+      for (std::size_t s = 0; s < planes_.size(); ++s) slot_[planes_[s]] = static_cast<int>(s);
+      partial_.assign(planes_.size() * fgrid_.plane(), 0.0);
+      density::deposit(fgrid_, cfg_.cic, x, nullptr, n, slot_.data(), 1, partial_.data());
+      frho_.resize(flocal);
+      comm::sum_planes_to_owners(comm_, fg.layout(), planes_, partial_.data(), fgrid_.plane(), frho_.data());
+      const double frho_m = static_cast<double>(ntot) / static_cast<double>(fgrid_.cells());
+      for (double& r : frho_) r /= frho_m;
+    }
+    const std::vector<double>& rf = ffft_ ? frho_ : rho_;
+    const std::vector<int> sizes = boxcount::box_sizes(fgrid_.g);
+    f.df_grid = fgrid_.g;
+    for (int s : sizes) f.df_box_sizes.push_back(s * fgrid_.L / fgrid_.g);
+    occupied_.resize(flocal);
     for (double c : cfg_.fractal_thresholds) {
-      for (std::size_t i = 0; i < local; ++i) occupied_[i] = rho_[i] >= c;
-      PowerFit fit = boxcount::dimension_fit(sizes, fft_->box_counts(occupied_.data(), sizes), grid_.g, grid_.L);
+      for (std::size_t i = 0; i < flocal; ++i) occupied_[i] = rf[i] >= c;
+      const std::vector<std::int64_t> counts = fg.box_counts(occupied_.data(), sizes);
+      PowerFit fit = boxcount::dimension_fit(sizes, counts, fgrid_.g, fgrid_.L);
       f.df.push_back(fit.exponent);
       f.df_err.push_back(fit.exponent_stderr);
       f.df_eps_lo.push_back(fit.t_lo);
       f.df_eps_hi.push_back(fit.t_hi);
+      f.df_counts.push_back(counts);
     }
   }
 
   if (writer_) {
     rho_f_.resize(local);
     for (std::size_t c = 0; c < local; ++c) rho_f_[c] = static_cast<float>(rho_[c]);
+    if (ffft_) {
+      frho_f_.resize(frho_.size());
+      for (std::size_t c = 0; c < frho_.size(); ++c) frho_f_[c] = static_cast<float>(frho_[c]);
+    }
   }
+  last_ = f;
+  has_last_ = true;
   return f;
 }
 
 void Analyzer::write_frame(const Frame& f) {
   if (!writer_) throw InputError("analysis: write_frame without a fields file (analysis.fields with a path)");
-  writer_->write(f.t, f.step, rho_f_.data(), fft_->x0(), fft_->nx(), f.pdf_edges, f.pdf, f.spectrum_k, f.spectrum);
+  writer_->write(f.t, f.step, rho_f_.data(), fft_->x0(), fft_->nx(), f.pdf_edges, f.pdf, f.spectrum_k, f.spectrum,
+                 ffft_ ? frho_f_.data() : nullptr, ffft_ ? ffft_->x0() : 0, ffft_ ? ffft_->nx() : 0);
 }
 
 std::vector<std::string> Analyzer::columns() const {
-  std::vector<std::string> c{"E_k", "E_f", "drho2"};
+  std::vector<std::string> c{"E_k", "E_f", "drho2", "drho2_excess"};
   if (cfg_.spectrum) {
     c.push_back("lambda");
     c.push_back("K_max");
@@ -150,7 +206,7 @@ std::vector<std::string> Analyzer::columns() const {
 }
 
 std::vector<double> Analyzer::row(const Frame& f) const {
-  std::vector<double> r{f.E_k, f.E_f, f.drho2};
+  std::vector<double> r{f.E_k, f.E_f, f.drho2, f.drho2_excess};
   if (cfg_.spectrum) {
     r.push_back(f.lambda);
     r.push_back(f.K_max);

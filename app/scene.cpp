@@ -76,6 +76,9 @@ const std::vector<Key>& schema() {
       {"analysis.pdf_bins", T::Int, "60", 2, 1e5, false, false, "", "PDF bins", false},
       {"analysis.spectrum", T::Bool, "true", 0, 0, false, false, "", "density power spectrum (FFTW-MPI)", false},
       {"analysis.fractal", T::Bool, "true", 0, 0, false, false, "", "box-counting dimension", false},
+      {"analysis.fractal_grid", T::Int, "0", 0, 1024, false, false, "",
+       "g_f: the box counting's own g_f^d grid (0: round((N/8)^(1/d)), about 8 particles per cell: 50^3 for the "
+       "paper's 1e6 particles, its Fig. 2 resolution); analysis.grid stays the PDF's and the spectrum's", false},
       {"analysis.fractal_thresholds", T::FloatArray, "[1.0, 3.5]", 0, kInf, true, true, "",
        "thresholds c of {rho >= c rho_m}", false},
       {"analysis.fields", T::Bool, "true", 0, 0, false, false, "", "write fields.h5", false},
@@ -83,6 +86,8 @@ const std::vector<Key>& schema() {
        false},
       {"analysis.fit_start", T::Float, "-1.0", -1, kInf, false, true, "", "start of the energy-fit window (-1: auto)",
        false},
+      {"analysis.growth_start", T::Float, "-1.0", -1, kInf, false, true, "",
+       "start of the growth fits' window (drho2, lambda, E_k; -1: each from where it left its noise floor)", false},
       {"analysis.fit_end", T::Float, "-1.0", -1, kInf, false, true, "", "end of the energy-fit window (-1: t_end)",
        false},
       {"analysis.restitution_phases", T::Int, "16", 1, 4096, false, false, "",
@@ -347,7 +352,16 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   if (r != -1.0) {
     if (!(r > 0.0 && r <= 1.0)) fail(src, "contact.restitution", "must be in (0, 1] (or -1 for unset), got " + fmt_num(r));
     const double ratio = F("contact.tangential_ratio");
-    sc.gamma = gamma_for_restitution(r, ratio, sc.Y, sc.s);
+    const double floor = restitution_floor(ratio);
+    if (!(r > floor))
+      fail(src, "contact.restitution",
+           "= " + fmt_num(r) + " cannot be reached with contact.tangential_ratio = " + fmt_num(ratio) +
+               ": without tangential damping r_s = 1 and r = sqrt((r_n^2 + 2) / 3) > " + fmt_num(floor) +
+               "; give a larger restitution or a tangential_ratio > 0");
+    sc.gamma = sc.clamp ? gamma_for_restitution_clamped(r, ratio, sc.Y, sc.s) : gamma_for_restitution(r, ratio, sc.Y, sc.s);
+    if (!std::isfinite(sc.gamma))
+      fail(src, "contact.restitution", "= " + fmt_num(r) + " cannot be reached with contact.tangential_ratio = " +
+                                           fmt_num(ratio) + " (the normal restitution it needs underflows)");
     sc.gamma_s = ratio * sc.gamma;
     if (given.count("contact.normal_damping") || given.count("contact.tangential_damping")) {
       // both given: only when they agree (a resolved scene carries both; its dampings are then the exact ones)
@@ -391,10 +405,20 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   sc.spectrum = B("analysis.spectrum");
   sc.fractal = B("analysis.fractal");
   sc.fractal_thresholds = vals.at("analysis.fractal_thresholds").arr;
+  sc.fractal_grid = static_cast<int>(I("analysis.fractal_grid"));
+  if (sc.fractal_grid == 0) {
+    // about 8 particles per cell: fine enough for >= 4 box sizes at the paper's size, coarse enough that
+    // {rho >= 3.5 rho_m} is not shot noise
+    sc.fractal_grid = static_cast<int>(std::max(2.0, std::min(1024.0, std::round(std::pow(N / 8.0, 1.0 / sc.dim)))));
+    vals["analysis.fractal_grid"].i = sc.fractal_grid;
+  } else if (sc.fractal_grid < 2) {
+    fail(src, "analysis.fractal_grid", "must be 0 (automatic) or at least 2, got " + std::to_string(sc.fractal_grid));
+  }
   sc.fields = B("analysis.fields");
   sc.snapshot = B("analysis.snapshot");
   sc.fit_start = F("analysis.fit_start");
   sc.fit_end = F("analysis.fit_end");
+  sc.growth_start = F("analysis.growth_start");
   sc.restitution_phases = static_cast<int>(I("analysis.restitution_phases"));
   sc.out_dir = S("output.dir");
   sc.progress_seconds = F("output.progress");
@@ -424,6 +448,8 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
              "the limit is " + fmt_num(sc.alpha * std::pow(spacing * (1.0 - sc.perturbation) / (2.0 * sc.R), sc.dim)));
   if (sc.fit_end > 0 && sc.fit_start >= 0 && sc.fit_end <= sc.fit_start)
     fail(src, "analysis.fit_end", "must be after analysis.fit_start");
+  if (sc.fit_end > 0 && sc.growth_start >= 0 && sc.fit_end <= sc.growth_start)
+    fail(src, "analysis.fit_end", "must be after analysis.growth_start");
 
   std::ostringstream t, j;
   std::string section;
@@ -513,7 +539,7 @@ dt = 4e-4
 t_end = 100.0
 
 [analysis]
-grid = 10    # about 33 particles per sub-box, as the paper's 32^3 sub-boxes of 1e6 particles hold
+grid = 16    # divides the 32^3 start lattice: 8 sites per sub-box, so the t = 0 PDF is one bin (delta rho^2 = 0)
 )";
 }
 

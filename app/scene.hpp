@@ -36,10 +36,11 @@ struct Scene {
   std::string spacing = "log";
   double t_first = 0.1;
   int grid = 32;
+  int fractal_grid = 0;  // resolved: never 0 after load_scene
   bool cic = false, pdf = true, spectrum = true, fractal = true, fields = true, snapshot = true;
   int pdf_bins = 60, restitution_phases = 16;
   std::vector<double> fractal_thresholds;
-  double fit_start = -1, fit_end = -1;
+  double fit_start = -1, fit_end = -1, growth_start = -1;
   // output
   std::string out_dir = "out";
   double progress_seconds = 10;
@@ -68,7 +69,8 @@ struct Scene {
     if (trapezoidal) c.set_trapezoidal(dt);
     return c;
   }
-  ExactRestitution exact() const { return exact_restitution(Y, gamma, gamma_s, s); }
+  // the clamped model's own exact values with contact.clamp (restitution.hpp)
+  ExactRestitution exact() const { return exact_restitution(Y, gamma, gamma_s, s, clamp); }
 };
 
 // Parses and validates. file empty: the embedded default scene. sets: "section.key=value" strings.

@@ -56,10 +56,13 @@ double collision_frequency(const Scene& sc, double T) {
   return sc.dim == 3 ? 16.0 * std::sqrt(kPi) * n * sc.R * sc.R * chi * std::sqrt(T / sc.mass)
                      : 4.0 * sc.R * n * chi * std::sqrt(kPi * T / sc.mass);
 }
-// Energy lost per collision in units of the normal relative energy (PHYSICS.md): (1 - r_n^2) + (1 - r_s^2).
+// Energy lost per collision in units of the normal relative energy (docs/PHYSICS.md): (1 - r_n^2) + w (1 - r_s^2),
+// w the flux-weighted ratio of the tangential to the normal relative energy: 1 in 3D (two tangential axes), 1/2 in
+// 2D (one). With contact.clamp, r_n and r_s are the clamped model's (Scene::exact).
 double eps_loss(const Scene& sc) {
   const auto e = sc.exact();
-  return (1.0 - e.normal * e.normal) + (1.0 - e.tangential * e.tangential);
+  const double w = sc.dim == 2 ? 0.5 : 1.0;
+  return (1.0 - e.normal * e.normal) + w * (1.0 - e.tangential * e.tangential);
 }
 // Haff time t0 (T = T_s / (1 + t/t0)^2): t0 = 2 d / (eps omega(T_s)); in 3D this is PHYSICS.md's formula.
 double haff_t0(const Scene& sc, double T) { return 2.0 * sc.dim / (eps_loss(sc) * collision_frequency(sc, T)); }
@@ -1344,7 +1347,8 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
                       {"effective_measured", measured_.effective},
                       {"normal_measured_min", measured_.normal_min},
                       {"normal_measured_max", measured_.normal_max},
-                      {"overdamped", exact_.overdamped}};
+                      {"overdamped", exact_.overdamped},
+                      {"clamped", exact_.clamped}};
   r["error_estimate"] = {{"restitution_error", measured_.normal - exact_.normal},
                          {"effective_restitution_error", measured_.effective - exact_.effective},
                          {"max_overlap_over_R", mo_all / sc_.R},
@@ -1382,32 +1386,104 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
       fj["t_c_haff_beta2"] = haff_t0(sc_, 2.0 * f2.E_s / (sc_.dim * static_cast<double>(sc_.particles)));
     }
   }
+  // the paper's beta is the late-stage exponent of its Eq. (1): beside the free-window fit, the log-log slope of E
+  // over the last decade of the run (-> beta only once t >> t_c), and Eq. (1) fitted from t = 0 with E(0) held
+  auto opt = [](double x) { return std::isfinite(x) ? json(x) : json(nullptr); };
+  {
+    const double te = t_hi;
+    const PowerFit ld = fit_power_law(series_t_, series_E_, te / 10.0, te);
+    fj["last_decade"] = {{"beta", opt(-ld.exponent)}, {"beta_stderr", opt(ld.exponent_stderr)},
+                         {"window", {opt(ld.t_lo), opt(ld.t_hi)}}, {"points", ld.points}};
+    json e1 = {{"beta", nullptr}, {"beta_stderr", nullptr}, {"t_c", nullptr}, {"t_c_stderr", nullptr},
+               {"E0", nullptr}, {"window", {0.0, te}}, {"points", 0}};
+    if (!series_t_.empty() && series_t_.front() == 0.0 && series_E_.front() > 0) {
+      const CoolingFit f0 = fit_cooling(series_t_, series_E_, 0.0, te, NAN, series_E_.front());
+      e1["points"] = f0.points;
+      e1["E0"] = series_E_.front();
+      if (f0.ok) {
+        e1["beta"] = f0.beta;
+        e1["beta_stderr"] = f0.beta_stderr;
+        e1["t_c"] = f0.t_c;
+        e1["t_c_stderr"] = f0.t_c_stderr;
+        e1["window"] = {f0.t_lo, f0.t_hi};
+      }
+    }
+    fj["eq1_from_zero"] = e1;
+  }
   r["fit"] = fj;
-  // growth laws of the paper's measurements
+  // growth laws of the paper's measurements, each over its own window: from analysis.growth_start, or (default)
+  // from the first analysis time after the quantity was last at its noise floor, to the energy fit's end
   json growth = json::object();
   if (analyzer_ && !analysis_rows_.empty()) {
+    const std::size_t off = series_t_.size() - analysis_rows_.size();
     auto col = [&](const std::string& name) {
-      std::vector<double> ts, ys;
+      std::vector<double> ys;
       for (std::size_t q = 0; q < analysis_columns_.size(); ++q)
         if (analysis_columns_[q] == name)
-          for (std::size_t rr = 0; rr < analysis_rows_.size(); ++rr) {
-            ts.push_back(series_t_[series_t_.size() - analysis_rows_.size() + rr]);
-            ys.push_back(analysis_rows_[rr][q]);
-          }
-      return std::make_pair(ts, ys);
+          for (const auto& row : analysis_rows_) ys.push_back(row[q]);
+      return ys;
     };
-    for (const char* name : {"drho2", "lambda"}) {
-      auto [ts, ys] = col(name);
-      if (ts.empty()) continue;
-      const PowerFit pf = fit_power_law(ts, ys, t_lo, t_hi);
-      growth[name] = {{"exponent", std::isfinite(pf.exponent) ? json(pf.exponent) : json(nullptr)},
-                      {"exponent_stderr", std::isfinite(pf.exponent_stderr) ? json(pf.exponent_stderr) : json(nullptr)},
-                      {"window", {t_lo, t_hi}},
-                      {"points", pf.points}};
+    std::vector<double> ts(series_t_.begin() + static_cast<std::ptrdiff_t>(off), series_t_.end());
+    // the first time after the last sample at which above(i) fails (ts.front() if it never fails)
+    auto left_floor = [&](auto above) {
+      double start = ts.front();
+      for (std::size_t i = 0; i < ts.size(); ++i)
+        if (!above(i)) start = i + 1 < ts.size() ? ts[i + 1] : INFINITY;
+      return start;
+    };
+    auto fit_growth = [&](const std::vector<double>& ys, double start, const char* rule, double sign) {
+      const double lo = sc_.growth_start >= 0 ? sc_.growth_start : start;
+      const PowerFit pf = fit_power_law(ts, ys, lo, t_hi);
+      return json{{"exponent", opt(sign * pf.exponent)},
+                  {"exponent_stderr", opt(pf.exponent_stderr)},
+                  {"window", {opt(std::isfinite(pf.t_lo) ? pf.t_lo : lo), t_hi}},
+                  {"window_rule", sc_.growth_start >= 0 ? "analysis.growth_start" : rule},
+                  {"points", pf.points}};
+    };
+    const std::vector<double> d2 = col("drho2"), d2x = col("drho2_excess"), lam = col("lambda"), ek = col("E_k");
+    double d2start = ts.front();
+    if (d2.size() == ts.size() && d2x.size() == ts.size()) {
+      // the shot noise 1/n_bar is drho2 - drho2_excess; the clustered part dominates once the excess exceeds it
+      d2start = left_floor([&](std::size_t i) { return d2x[i] > d2[i] - d2x[i]; });
+      const char* rule = "drho2_excess > shot noise 1/n_bar";
+      growth["drho2"] = fit_growth(d2, d2start, rule, 1.0);
+      growth["drho2"]["shot_noise"] = d2[0] - d2x[0];
+      growth["drho2_excess"] = fit_growth(d2x, d2start, rule, 1.0);
+    }
+    if (lam.size() == ts.size()) {
+      // a noise-dominated field has the flat spectrum's lambda, set by the grid: start with drho2's window
+      growth["lambda"] = fit_growth(lam, d2start, "with drho2 (the spectrum is shot noise before)", 1.0);
+      growth["lambda"]["units"] = "L (lambda L = L / <K>, the wavelength of the mean wavenumber; complete shells K <= g/2)";
+    }
+    if (ek.size() == ts.size() && series_E_[off] > 0) {
+      // E_k of uncorrelated velocities is about E / n_bar (one thermal energy per cell): the t = 0 ratio E_k/E is
+      // the floor, left once the mean flow holds twice that share
+      const double floor = ek[0] / series_E_[off];
+      const double start = left_floor([&](std::size_t i) { return ek[i] > 2.0 * floor * series_E_[off + i]; });
+      json j = fit_growth(ek, start, "E_k / E > 2 (E_k / E)(t = 0)", 1.0);
+      // Eq. (2): E_k ~ t^(-D/2)
+      j["D"] = j["exponent"].is_null() ? json(nullptr) : json(-2.0 * j["exponent"].get<double>());
+      j["D_stderr"] = j["exponent_stderr"].is_null() ? json(nullptr) : json(2.0 * j["exponent_stderr"].get<double>());
+      growth["E_k"] = j;
     }
   }
   r["growth"] = growth;
-  r["haff"] = {{"t0_initial", haff_t0(sc_, T0)}, {"collision_frequency_initial", omega}, {"eps", eps_loss(sc_)}};
+  // box counting of the last analysis time, per threshold, on the fractal grid
+  json fr = nullptr;
+  if (analyzer_ && analyzer_->last() && sc_.fractal) {
+    const Frame& lf = *analyzer_->last();
+    fr = {{"t", lf.t}, {"grid", lf.df_grid}, {"per_threshold", json::array()}};
+    for (std::size_t i = 0; i < lf.df.size() && i < sc_.fractal_thresholds.size(); ++i)
+      fr["per_threshold"].push_back({{"threshold", sc_.fractal_thresholds[i]},
+                                     {"box_sizes", lf.df_box_sizes},
+                                     {"counts", lf.df_counts[i]},
+                                     {"d_f", opt(lf.df[i])},
+                                     {"d_f_err", opt(lf.df_err[i])},
+                                     {"fit_range", {opt(lf.df_eps_lo[i]), opt(lf.df_eps_hi[i])}}});
+  }
+  r["fractal"] = fr;
+  r["haff"] = {{"t0_initial", haff_t0(sc_, T0)}, {"collision_frequency_initial", omega}, {"eps", eps_loss(sc_)},
+               {"restitution_model", exact_.clamped ? "clamped" : "unclamped"}};
   r["timers"] = timers;
   r["rebuilds"] = rebuilds_;
   // awake particles (those that may touch something, see kWakeBuckets) over owned ones, averaged over the steps:
@@ -1476,7 +1552,7 @@ int Engine::run() {
         "({} convention); use run.dt <= {:.3g}",
         sc_.source, sc_.dt, limit, sc_.Y, sc_.gamma, sc_.convention, std::min(exact_.t_coll / 25.0, 0.5 * limit)));
   if (rank_ == 0 && !opt_.quiet) {
-    if (exact_.overdamped)
+    if (exact_.overdamped && !exact_.clamped)
       std::fprintf(stderr, "warning: gamma = %g is at or past the critical damping %g: contacts do not rebound (r_n = 0)\n",
                    sc_.gamma, exact_.critical_gamma);
     else if (exact_.t_coll / sc_.dt < 10.0)
@@ -1505,6 +1581,7 @@ int Engine::run() {
     ac.pdf_bins = sc_.pdf_bins;
     ac.spectrum = sc_.spectrum;
     ac.fractal = sc_.fractal;
+    ac.fractal_grid = sc_.fractal_grid;
     ac.fractal_thresholds = sc_.fractal_thresholds;
     ac.fields = sc_.fields;
     ac.fields_path = sc_.fields ? out_ + "/fields.h5" : std::string();

@@ -92,13 +92,15 @@ void collectively(MPI_Comm comm, F&& f) {
 
 }  // namespace
 
-FieldsWriter::FieldsWriter(MPI_Comm comm, std::string path, int dim, int g, double L, bool append)
-    : path_(std::move(path)), dim_(dim), g_(g), L_(L) {
+FieldsWriter::FieldsWriter(MPI_Comm comm, std::string path, int dim, int g, double L, bool append, int fractal_g)
+    : path_(std::move(path)), dim_(dim), g_(g), fg_(fractal_g), L_(L) {
   comm::check_mpi(MPI_Comm_dup(comm, &comm_), "FieldsWriter");
   auto dot = path_.rfind('.');
   auto slash = path_.rfind('/');
-  xdmf_ = (dot != std::string::npos && (slash == std::string::npos || dot > slash) ? path_.substr(0, dot) : path_) +
-          ".xdmf";
+  const std::string stem =
+      dot != std::string::npos && (slash == std::string::npos || dot > slash) ? path_.substr(0, dot) : path_;
+  xdmf_ = stem + ".xdmf";
+  if (fg_ > 0) fxdmf_ = stem + "_fractal.xdmf";
   // a restart into a new output folder has nothing to append to: start the file there
   int exists = 0, rank = 0;
   comm::check_mpi(MPI_Comm_rank(comm_, &rank), "FieldsWriter");
@@ -114,6 +116,7 @@ FieldsWriter::FieldsWriter(MPI_Comm comm, std::string path, int dim, int g, doub
       write_attr(ck, file, "dimension", H5T_NATIVE_INT, &dim_);
       write_attr(ck, file, "grid", H5T_NATIVE_INT, &g_);
       write_attr(ck, file, "box", H5T_NATIVE_DOUBLE, &L_);
+      if (fg_ > 0) write_attr(ck, file, "fractal_grid", H5T_NATIVE_INT, &fg_);
       return;
     }
     H5Id frames(ck(H5Gopen2(file, "/frames", H5P_DEFAULT), "open /frames"), H5Gclose);
@@ -136,7 +139,8 @@ FieldsWriter::~FieldsWriter() {
 
 void FieldsWriter::write(double t, std::int64_t step, const float* slab, std::int64_t x0, std::int64_t nx,
                          const std::vector<double>& pdf_edges, const std::vector<double>& pdf,
-                         const std::vector<double>& spectrum_k, const std::vector<double>& spectrum) {
+                         const std::vector<double>& spectrum_k, const std::vector<double>& spectrum,
+                         const float* fslab, std::int64_t xf0, std::int64_t nxf) {
   int rank = 0;
   comm::check_mpi(MPI_Comm_rank(comm_, &rank), "FieldsWriter::write");
   // rank 0's scalars and vector lengths, so every rank makes the same collective HDF5 calls
@@ -157,26 +161,30 @@ void FieldsWriter::write(double t, std::int64_t step, const float* slab, std::in
     H5Id dxpl(ck(H5Pcreate(H5P_DATASET_XFER), "create a transfer list"), H5Pclose);
     ck.ok(H5Pset_dxpl_mpio(dxpl, H5FD_MPIO_COLLECTIVE), "select collective transfers");
 
-    const int rnk = dim_;
-    hsize_t dims[3] = {static_cast<hsize_t>(g_), static_cast<hsize_t>(g_), static_cast<hsize_t>(g_)};
-    H5Id fspace(ck(H5Screate_simple(rnk, dims, nullptr), "create the density dataspace"), H5Sclose);
-    H5Id ds(ck(H5Dcreate2(group, "density", H5T_IEEE_F32LE, fspace, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT),
-               "create the density dataset"),
-            H5Dclose);
-    hsize_t start[3] = {static_cast<hsize_t>(x0), 0, 0};
-    hsize_t count[3] = {static_cast<hsize_t>(nx), static_cast<hsize_t>(g_), static_cast<hsize_t>(g_)};
-    hsize_t one = 1;
-    H5Id mspace(ck(nx > 0 ? H5Screate_simple(rnk, count, nullptr) : H5Screate_simple(1, &one, nullptr),
-                   "create the density memory space"),
-                H5Sclose);
-    if (nx > 0) {
-      ck.ok(H5Sselect_hyperslab(fspace, H5S_SELECT_SET, start, nullptr, count, nullptr), "select the slab");
-    } else {
-      ck.ok(H5Sselect_none(fspace), "select");
-      ck.ok(H5Sselect_none(mspace), "select");
-    }
-    static const float dummy = 0;
-    ck.ok(H5Dwrite(ds, H5T_NATIVE_FLOAT, mspace, fspace, dxpl, nx > 0 ? slab : &dummy), "write the density");
+    auto write_grid = [&](const char* name, int g, const float* data, std::int64_t xs, std::int64_t n) {
+      const int rnk = dim_;
+      hsize_t dims[3] = {static_cast<hsize_t>(g), static_cast<hsize_t>(g), static_cast<hsize_t>(g)};
+      H5Id fspace(ck(H5Screate_simple(rnk, dims, nullptr), "create the density dataspace"), H5Sclose);
+      H5Id ds(ck(H5Dcreate2(group, name, H5T_IEEE_F32LE, fspace, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT),
+                 "create the density dataset"),
+              H5Dclose);
+      hsize_t start[3] = {static_cast<hsize_t>(xs), 0, 0};
+      hsize_t count[3] = {static_cast<hsize_t>(n), static_cast<hsize_t>(g), static_cast<hsize_t>(g)};
+      hsize_t one = 1;
+      H5Id mspace(ck(n > 0 ? H5Screate_simple(rnk, count, nullptr) : H5Screate_simple(1, &one, nullptr),
+                     "create the density memory space"),
+                  H5Sclose);
+      if (n > 0) {
+        ck.ok(H5Sselect_hyperslab(fspace, H5S_SELECT_SET, start, nullptr, count, nullptr), "select the slab");
+      } else {
+        ck.ok(H5Sselect_none(fspace), "select");
+        ck.ok(H5Sselect_none(mspace), "select");
+      }
+      static const float dummy = 0;
+      ck.ok(H5Dwrite(ds, H5T_NATIVE_FLOAT, mspace, fspace, dxpl, n > 0 ? data : &dummy), "write the density");
+    };
+    write_grid("density", g_, slab, x0, nx);
+    if (fg_ > 0) write_grid("fractal_density", fg_, fslab, xf0, nxf);
 
     write_vector(ck, group, "pdf_edges", pdf_edges, static_cast<hsize_t>(meta[1]), rank, dxpl);
     write_vector(ck, group, "pdf", pdf, static_cast<hsize_t>(meta[2]), rank, dxpl);
@@ -185,17 +193,18 @@ void FieldsWriter::write(double t, std::int64_t step, const float* slab, std::in
   });
   times_.push_back(tt);
   collectively(comm_, [&] {
-    if (rank == 0) write_xdmf();
+    if (rank == 0) write_xdmf(xdmf_, "density", g_);
+    if (rank == 0 && fg_ > 0) write_xdmf(fxdmf_, "fractal_density", fg_);
   });
 }
 
-void FieldsWriter::write_xdmf() const {
+void FieldsWriter::write_xdmf(const std::string& xdmf, const char* dataset, int g) const {
   // the HDF5 file is named relative to the XDMF file, so the output folder can be moved
   auto slash = path_.rfind('/');
   const std::string h5name = slash == std::string::npos ? path_ : path_.substr(slash + 1);
-  const double h = L_ / g_;
-  const int n = g_ + 1;
-  std::string cells = dim_ == 3 ? fmt::format("{0} {0} {0}", g_) : fmt::format("{0} {0}", g_);
+  const double h = L_ / g;
+  const int n = g + 1;
+  std::string cells = dim_ == 3 ? fmt::format("{0} {0} {0}", g) : fmt::format("{0} {0}", g);
   std::string nodes = dim_ == 3 ? fmt::format("{0} {0} {0}", n) : fmt::format("{0} {0}", n);
   std::string zero = dim_ == 3 ? "0 0 0" : "0 0";
   std::string step = dim_ == 3 ? fmt::format("{0} {0} {0}", h) : fmt::format("{0} {0}", h);
@@ -210,18 +219,18 @@ void FieldsWriter::write_xdmf() const {
     out += fmt::format("     <DataItem Dimensions=\"{}\" Format=\"XML\">{}</DataItem>\n", dim_, zero);
     out += fmt::format("     <DataItem Dimensions=\"{}\" Format=\"XML\">{}</DataItem>\n", dim_, step);
     out += "    </Geometry>\n";
-    out += "    <Attribute Name=\"density\" AttributeType=\"Scalar\" Center=\"Cell\">\n";
+    out += fmt::format("    <Attribute Name=\"{}\" AttributeType=\"Scalar\" Center=\"Cell\">\n", dataset);
     out += fmt::format(
-        "     <DataItem Dimensions=\"{}\" NumberType=\"Float\" Precision=\"4\" Format=\"HDF\">{}:{}/density"
+        "     <DataItem Dimensions=\"{}\" NumberType=\"Float\" Precision=\"4\" Format=\"HDF\">{}:{}/{}"
         "</DataItem>\n",
-        cells, h5name, frame_name(static_cast<int>(i)));
+        cells, h5name, frame_name(static_cast<int>(i)), dataset);
     out += "    </Attribute>\n   </Grid>\n";
   }
   out += "  </Grid>\n </Domain>\n</Xdmf>\n";
-  std::ofstream f(xdmf_, std::ios::trunc);
+  std::ofstream f(xdmf, std::ios::trunc);
   f << out;
   f.close();
-  if (!f) throw IOError(xdmf_ + ": cannot write the XDMF file");
+  if (!f) throw IOError(xdmf + ": cannot write the XDMF file");
 }
 
 }  // namespace granular::io

@@ -5,8 +5,12 @@
 namespace granular::boxcount {
 
 std::vector<int> box_sizes(int g) {
-  const int base = g % 2 == 0 ? 2 : (g % 3 == 0 ? 3 : 2);
   std::vector<int> s;
+  for (int b = 1; 4 * b <= g; ++b)
+    if (g % b == 0) s.push_back(b);
+  if (s.size() >= 4) return s;
+  s.clear();
+  const int base = g % 2 == 0 ? 2 : (g % 3 == 0 ? 3 : 2);
   for (long b = 1; 4 * b <= g; b *= base) s.push_back(static_cast<int>(b));
   if (s.empty()) s.push_back(1);
   return s;

@@ -1,7 +1,8 @@
-// Box-counting dimension of a set of grid cells (PHYSICS.md: N(eps) occupied boxes of side eps, D = -dlog N /
-// dlog eps, fitted from the cell size up to about L/4). Works on any g^d grid (x-planes, layout of
-// kernels/density.hpp): box sides are powers of a base that divides g when one of 2, 3 does, so 81^3 and 32^3 grids
-// are counted exactly; otherwise boxes at the upper edge are partial (ceil(g / s) boxes per axis).
+// Box-counting dimension of a set of grid cells (docs/PHYSICS.md: N(eps) occupied boxes of side eps, D = -dlog N /
+// dlog eps, fitted from the cell size up to L/4). Works on any g^d grid (x-planes, layout of kernels/density.hpp).
+// Box sides are the divisors of g up to g/4 when there are at least 4 of them (48^3: 1 2 3 4 6 8 12; 50^3:
+// 1 2 5 10), so every box is whole; otherwise powers of 2 (or 3) up to g/4, and boxes at the upper edge are partial
+// (ceil(g / s) boxes per axis), which biases the largest sizes' counts up by at most one layer of boxes.
 // No MPI: comm/fft_grid.hpp counts a distributed grid with coarsen() and a reduction of the partial coarse planes.
 #pragma once
 #include <cstddef>
@@ -12,8 +13,8 @@
 
 namespace granular::boxcount {
 
-// Box sides in cells: base^j for j = 0, 1, ... while 4 base^j <= g (base 2 if g is even, else 3 if 3 divides g,
-// else 2).
+// Box sides in cells: the divisors s of g with 4 s <= g if there are at least 4; else base^j for j = 0, 1, ...
+// while 4 base^j <= g (base 2 if g is even, else 3 if 3 divides g, else 2).
 std::vector<int> box_sizes(int g);
 // Number of boxes per axis for side s.
 inline int boxes_per_axis(int g, int s) { return (g + s - 1) / s; }

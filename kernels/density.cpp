@@ -182,9 +182,9 @@ void add_shell_power(int dim, int g, std::ptrdiff_t x0, std::ptrdiff_t nx, const
   }
 }
 
-double mean_cluster_size(const std::vector<double>& E) {
+double mean_cluster_size(const std::vector<double>& E, std::size_t K_hi) {
   double s = 0, sk = 0;
-  for (std::size_t K = 0; K < E.size(); ++K) {
+  for (std::size_t K = 0; K < E.size() && K <= K_hi; ++K) {
     s += E[K];
     sk += static_cast<double>(K) * E[K];
   }

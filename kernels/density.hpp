@@ -73,8 +73,10 @@ inline int wavenumber(std::ptrdiff_t i, int g) { return static_cast<int>(2 * i <
 void add_shell_power(int dim, int g, std::ptrdiff_t x0, std::ptrdiff_t nx, const double* c, double scale,
                      double* E);
 
-// lambda = sum_K E(K) / sum_K K E(K) (the mean cluster size, in units of L; NaN if the sums vanish).
-double mean_cluster_size(const std::vector<double>& E);
+// lambda = sum_K E(K) / sum_K K E(K) over K <= K_hi (the mean cluster size, in units of L: the wavelength of the
+// mean wavenumber is lambda L, its inverse lambda L / 2 pi; NaN if the sums vanish). The analysis passes
+// K_hi = g/2, the last complete shell: beyond it a shell holds only the corners of the k-cube.
+double mean_cluster_size(const std::vector<double>& E, std::size_t K_hi = static_cast<std::size_t>(-1));
 // The K >= 1 of the largest E(K) (the lowest such K on ties; NaN if there is none or E vanishes).
 double peak_wavenumber(const std::vector<double>& E);
 

@@ -52,8 +52,9 @@ bool invert3(const double A[3][3], double inv[3][3]) {
 }  // namespace
 
 CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& E, double t_lo, double t_hi,
-                       double fixed_beta) {
+                       double fixed_beta, double fixed_E_s) {
   const bool fix = std::isfinite(fixed_beta);
+  const bool fix_e = std::isfinite(fixed_E_s) && fixed_E_s > 0;
   CoolingFit f;
   std::vector<double> ts, ys;
   for (std::size_t i = 0; i < t.size() && i < E.size(); ++i)
@@ -68,9 +69,10 @@ CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& 
   f.t_lo = t_s;
   f.t_hi = ts.back();
   // start: beta = 2, t_c from the half-life of E between the window ends
-  double p[3] = {ys.front(), fix ? fixed_beta : 2.0, std::log(std::max(1e-12, (ts.back() - t_s) / 4.0))};
+  const double y0 = fix_e ? std::log(fixed_E_s) : ys.front();
+  double p[3] = {y0, fix ? fixed_beta : 2.0, std::log(std::max(1e-12, (ts.back() - t_s) / 4.0))};
   {
-    const double ratio = std::exp((ys.front() - ys.back()) / p[1]);  // (1 + T/t_c) for the starting beta
+    const double ratio = std::exp((y0 - ys.back()) / p[1]);  // (1 + T/t_c) for the starting beta
     if (ratio > 1.0 + 1e-9) p[2] = std::log((ts.back() - t_s) / (ratio - 1.0));
   }
   auto residuals = [&](const double q[3], std::vector<double>& r) {
@@ -94,14 +96,15 @@ CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& 
     const double tc = std::exp(p[2]);
     for (int i = 0; i < n; ++i) {
       const double u = (ts[i] - t_s) / tc;
-      // d model / d (lnE_s, beta, ln t_c); a fixed beta has no column
-      const double J[3] = {1.0, fix ? 0.0 : -std::log1p(u), p[1] * u / (1.0 + u)};
+      // d model / d (lnE_s, beta, ln t_c); a fixed parameter has no column
+      const double J[3] = {fix_e ? 0.0 : 1.0, fix ? 0.0 : -std::log1p(u), p[1] * u / (1.0 + u)};
       for (int a = 0; a < 3; ++a) {
         g[a] += J[a] * r[i];
         for (int b = 0; b < 3; ++b) JTJ[a][b] += J[a] * J[b];
       }
     }
     if (fix) JTJ[1][1] = 1.0;  // decouples the held parameter: its step is 0, the other covariances unchanged
+    if (fix_e) JTJ[0][0] = 1.0;
     bool improved = false;
     for (int tries = 0; tries < 20 && !improved; ++tries) {
       double A[3][3], step[3], gg[3] = {g[0], g[1], g[2]};
@@ -130,7 +133,7 @@ CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& 
   }
   double cov[3][3];
   if (!invert3(JTJ, cov)) return f;
-  const int free_params = fix ? 2 : 3;
+  const int free_params = 3 - (fix ? 1 : 0) - (fix_e ? 1 : 0);
   const double s2 = n > free_params ? ss / (n - free_params) : 0.0;
   f.ok = true;
   f.E_s = std::exp(p[0]);

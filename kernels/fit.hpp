@@ -19,7 +19,8 @@ struct CoolingFit {
 // samples with t_lo <= t <= t_hi, t_s = t_lo. Standard errors from the residual variance times (J^T J)^-1.
 // Needs at least 5 points with positive E; returns ok = false otherwise.
 // With fixed_beta finite, beta is held at that value and only E_s and t_c are fitted (Haff's law: beta = 2).
+// With fixed_E_s finite (> 0), E_s is held at that value (the paper's Eq. (1) from t = 0 with E(0) measured).
 CoolingFit fit_cooling(const std::vector<double>& t, const std::vector<double>& E, double t_lo, double t_hi,
-                       double fixed_beta = NAN);
+                       double fixed_beta = NAN, double fixed_E_s = NAN);
 
 }  // namespace granular

@@ -22,14 +22,41 @@ ContactLaw make_contact_law(double R, double Y, double gamma, double gamma_s, do
   return c;
 }
 
-ExactRestitution exact_restitution(double Y, double gamma, double gamma_s, double s) {
+ExactRestitution exact_restitution(double Y, double gamma, double gamma_s, double s, bool clamp) {
   // relative coordinate (reduced mass m/2): xi'' + 2 s gamma xi' + 2 s Y xi = 0
   ExactRestitution e;
   e.omega0 = std::sqrt(2.0 * s * Y);
   e.b = s * gamma;
   e.critical_gamma = e.omega0 / s;
+  e.clamped = clamp;
   const double wd2 = e.omega0 * e.omega0 - e.b * e.b;
-  if (wd2 <= 0.0) {
+  if (clamp) {
+    // force ~ omega0^2 xi + 2 b xi'; with xi(0) = 0, xi'(0) = v0 = 1 find t* where it vanishes, the outgoing speed
+    // r_n = -xi'(t*) and the overlap left xi(t*), coasted off at speed r_n
+    double tstar = 0, rn = 0, xi = 0;
+    if (wd2 > 1e-12 * e.omega0 * e.omega0) {
+      const double wd = std::sqrt(wd2), phi = std::atan(e.b / wd);
+      tstar = (kPi - 2.0 * phi) / wd;
+      rn = std::exp(-e.b * tstar);
+      xi = std::exp(-e.b * tstar) * std::sin(wd * tstar) / wd;
+    } else if (wd2 < -1e-12 * e.omega0 * e.omega0) {
+      // roots r1 > r2 of r^2 + 2 b r + omega0^2: xi = (e^{r1 t} - e^{r2 t}) / (r1 - r2), the force
+      // ~ r2^2 e^{r2 t} - r1^2 e^{r1 t} vanishes at t* = 2 ln(r2 / r1) / (r1 - r2), and -xi'(t*) = (r1 / r2) e^{r1 t*}
+      const double q = std::sqrt(-wd2), r1 = -e.b + q, r2 = -e.b - q;
+      tstar = 2.0 * std::log(r2 / r1) / (r1 - r2);
+      rn = r1 / r2 * std::exp(r1 * tstar);
+      xi = (std::exp(r1 * tstar) - std::exp(r2 * tstar)) / (r1 - r2);
+    } else {
+      // critical: xi = t e^{-omega0 t}, force ~ e^{-omega0 t} (2 - omega0 t)
+      tstar = 2.0 / e.omega0;
+      rn = std::exp(-2.0);
+      xi = tstar * rn;
+    }
+    e.overdamped = wd2 <= 0.0;
+    e.normal = rn;
+    e.t_coll = tstar + xi / rn;
+    e.tangential = std::exp(-2.0 * s * gamma_s * e.t_coll);
+  } else if (wd2 <= 0.0) {
     // overdamped or critical: the unclamped contact never separates; no imaginary frequency is formed
     e.overdamped = true;
     e.normal = 0.0;
@@ -45,8 +72,11 @@ ExactRestitution exact_restitution(double Y, double gamma, double gamma_s, doubl
   return e;
 }
 
+double restitution_floor(double ratio) { return ratio > 0.0 ? 0.0 : std::sqrt(2.0 / 3.0); }
+
 double gamma_for_restitution(double r_eff, double ratio, double Y, double s) {
   if (r_eff >= 1.0) return 0.0;
+  if (!(r_eff > restitution_floor(ratio))) return NAN;
   // With gamma_s = ratio * gamma, r_s = r_n^(2 ratio); r_eff is increasing in r_n: bisect for r_n in (0, 1),
   // then invert r_n exactly: q = -ln(r_n)/pi, b = q omega0 / sqrt(1 + q^2), gamma = b / s.
   auto eff = [&](double rn) {
@@ -59,9 +89,25 @@ double gamma_for_restitution(double r_eff, double ratio, double Y, double s) {
     (eff(mid) < r_eff ? lo : hi) = mid;
   }
   const double rn = 0.5 * (lo + hi);
+  if (!(rn > 0.0)) return NAN;
   const double q = -std::log(rn) / kPi;
   const double omega0 = std::sqrt(2.0 * s * Y);
   return q * omega0 / std::sqrt(1.0 + q * q) / s;
+}
+
+double gamma_for_restitution_clamped(double r_eff, double ratio, double Y, double s) {
+  if (r_eff >= 1.0) return 0.0;
+  if (!(r_eff > restitution_floor(ratio))) return NAN;
+  // the clamped r_n and r_s both fall as gamma grows (r_n -> 0 as gamma -> infinity): bracket, then bisect
+  auto eff = [&](double g) { return exact_restitution(Y, g, ratio * g, s, true).effective; };
+  double lo = 0.0, hi = std::sqrt(2.0 * s * Y) / s;
+  for (int k = 0; k < 200 && eff(hi) > r_eff; ++k) hi *= 2.0;
+  if (eff(hi) > r_eff) return NAN;
+  for (int it = 0; it < 200; ++it) {
+    const double mid = 0.5 * (lo + hi);
+    (eff(mid) > r_eff ? lo : hi) = mid;
+  }
+  return 0.5 * (lo + hi);
 }
 
 double stability_limit_dt(double omega0, double b) {

@@ -15,11 +15,24 @@ struct ExactRestitution {
   double t_coll = 0;      // pi / sqrt(omega0^2 - b^2); pi / omega0 as the time scale if overdamped
   bool overdamped = false;
   double critical_gamma = 0;  // gamma at which b = omega0
+  bool clamped = false;       // the values are the clamped model's (below)
 };
-ExactRestitution exact_restitution(double Y, double gamma, double gamma_s, double s);
+// clamp = false: the linear spring-dashpot as written, whose force turns attractive before the overlap ends.
+// clamp = true: the force max(0, k xi + c xi'). It reaches zero at t* while the spheres still overlap
+// (b < omega0: omega_d t* = pi - 2 atan(b / omega_d), and then r_n = exp(-b t*) exactly; b >= omega0: from the two
+// real roots, see restitution.cpp), and they coast apart with the velocity of t*, which is r_n. The tangential
+// dashpot acts for the whole overlap, t* plus the coasting xi(t*) / (r_n v0), so r_s = exp(-2 s gamma_s t_coll)
+// with that longer t_coll. Clamped contacts always separate: r_n > 0 even when overdamped.
+ExactRestitution exact_restitution(double Y, double gamma, double gamma_s, double s, bool clamp = false);
 
-// gamma (and gamma_s = ratio * gamma) giving the effective restitution r in (0, 1]; exact inverse.
+// The effective restitution cannot go below this with gamma_s = ratio * gamma: 0 when ratio > 0 (r_s -> 0 with
+// r_n), sqrt(2/3) when ratio = 0 (r_s = 1 whatever gamma). Both models, clamped or not.
+double restitution_floor(double ratio);
+// gamma (and gamma_s = ratio * gamma) giving the effective restitution r in (restitution_floor(ratio), 1]; exact
+// inverse (NaN when r is at or below the floor, or needs an r_n that underflows).
 double gamma_for_restitution(double r_eff, double ratio, double Y, double s);
+// The same for the clamped model (bisection on gamma of exact_restitution(..., true), to round-off).
+double gamma_for_restitution_clamped(double r_eff, double ratio, double Y, double s);
 
 struct MeasuredRestitution {
   double normal = 0, tangential = 0, effective = 0;

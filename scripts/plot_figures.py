@@ -6,10 +6,12 @@
 Reads OUTDIR/report.json, series.csv, fields.h5 and snapshot*.h5 (as CONTRACT.md describes them) and writes
 into DIR (default OUTDIR):
   fig1_particles.png  3D scatter of the particles of the snapshot (datasets /position or /particles/position)
-  fig2_isosurface.png iso-surface rho = 3.5 rho_m of the last density grid (skimage marching cubes if importable,
-                      else a 3D scatter of the cells at or above the threshold)
+  fig2_isosurface.png iso-surface rho = 3.5 rho_m of the last box-counting grid (fractal_density, g_f^3, as the
+                      paper's 50^3; the density grid when a frame has none), with d_f from report.json (skimage
+                      marching cubes if importable, else a 3D scatter of the cells at or above the threshold)
   fig3_energy.png     E(t) on log axes with the fit E_s / (1 + (t - t_s)/t_c)^beta over report.json's window
-  fig4_pdf.png        density PDFs at several times (log y), beside them delta rho^2(t) on log-log axes
+  fig4_pdf.png        density PDFs at several times (log y), beside them delta rho^2(t) on log-log axes, raw and
+                      with the shot noise 1/n_bar subtracted (series.csv drho2_excess)
   fig5_lambda.png     mean cluster size lambda(t) on log-log axes, inset spectra E(K) at several times
 A figure whose inputs are missing is skipped with a message; the script fails only if it can draw none.
 Needs numpy and matplotlib; h5py for figures 1, 2, 4 and 5's inset (run it with /usr/bin/python3 on Debian).
@@ -165,8 +167,9 @@ def fig4_pdf(outdir, dest, **_):
     try:
         s = read_series(outdir)
         t, d = valid(s.get("t", np.array([])), s.get("drho2", np.array([])))
+        tx, dx = valid(s.get("t", np.array([])), s.get("drho2_excess", np.array([])))
     except Skip:
-        t = d = np.array([])
+        t = d = tx = dx = np.array([])
     # delta rho^2(t) in a panel beside the PDFs: as an inset it hides the PDFs' low-density wings, which fill every
     # corner once the PDF widens
     if len(t) >= 2:
@@ -185,7 +188,10 @@ def fig4_pdf(outdir, dest, **_):
     ax.set_title("Density PDF (Fig. 4)")
     ax.legend(fontsize=7, loc="upper right")
     if ins is not None:
-        ins.loglog(t, d, "k.-", ms=3, lw=0.8)
+        ins.loglog(t, d, "k.-", ms=3, lw=0.8, label="raw")
+        if len(tx) >= 2:
+            ins.loglog(tx, dx, "r.-", ms=3, lw=0.8, label="minus shot noise")
+            ins.legend(fontsize=7)
         log_ticks_readable(ins, d, "y")
         ins.set_xlabel("t")
         ins.set_ylabel(r"$\delta\rho^2 = \langle(\rho-\rho_m)^2\rangle$")
@@ -236,12 +242,12 @@ def fig5_lambda(outdir, dest, **_):
     plt.close(fig)
 
 
-def fig2_isosurface(outdir, dest, iso=3.5, **_):
-    frames = [(t, g) for t, g in read_frames(outdir) if "density" in g]
+def fig2_isosurface(outdir, dest, iso=3.5, rep=None, **_):
+    frames = [(t, g) for t, g in read_frames(outdir) if "density" in g or "fractal_density" in g]
     if not frames:
         raise Skip("no frame has a density grid")
     t, g = frames[-1]
-    rho = np.asarray(g["density"], dtype=float)
+    rho = np.asarray(g["fractal_density"] if "fractal_density" in g else g["density"], dtype=float)
     if rho.ndim != 3:
         raise Skip(f"density grid is {rho.ndim}-dimensional; the iso-surface needs 3")
     fig = plt.figure(figsize=(5.5, 5))
@@ -267,7 +273,11 @@ def fig2_isosurface(outdir, dest, iso=3.5, **_):
     ax.set_xlim(0, n)
     ax.set_ylim(0, rho.shape[1])
     ax.set_zlim(0, rho.shape[2])
-    ax.set_title(f"rho = {iso} rho_m at t = {t:.3g}, {n}^3 grid\n{how}", fontsize=9)
+    df = ""
+    for p in ((rep or {}).get("fractal") or {}).get("per_threshold") or []:
+        if p.get("d_f") is not None and abs(p.get("threshold", -1) - iso) < 1e-9:
+            df = f", d_f = {p['d_f']:.2f} +- {p.get('d_f_err') or 0:.2f}"
+    ax.set_title(f"rho = {iso} rho_m at t = {t:.3g}, {n}^3 grid{df}\n{how}", fontsize=9)
     fig.tight_layout()
     fig.savefig(os.path.join(dest, "fig2_isosurface.png"), dpi=120)
     plt.close(fig)

@@ -33,6 +33,8 @@ cases=(
   "1|2|contact\.stiffness must be finite|run --set contact.stiffness=inf"
   "1|2|contact\.convention must be one of paper.literal|run --set contact.convention=sideways"
   "1|2|contact\.restitution must be in|run --set contact.restitution=1.5"
+  "1|2|contact\.restitution = 0\.5 cannot be reached with contact\.tangential_ratio = 0|run --set contact.restitution=0.5 --set contact.tangential_ratio=0"
+  "1|2|analysis\.fractal_grid must be 0 \(automatic\) or at least 2|run --set analysis.fractal_grid=1"
   "1|2|expected SECTION\.KEY=VALUE|run --set system.particles"
   "1|2|cannot open the scene file|run $tmp/missing.toml"
   "1|2|syntax\.toml:2:|run $tmp/syntax.toml"

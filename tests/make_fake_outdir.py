@@ -4,9 +4,10 @@
     make_fake_outdir.py DIR [--grid 16] [--no-h5]
     make_fake_outdir.py --scaling DIR      # report.json files of a fake 1/2/4-core sweep under DIR/r<R>_t<T>/
 
-Writes DIR/report.json (fit: beta = 1.5), series.csv (E = E0/(1+t/t_c)^1.5, drho2 ~ t^0.55, lambda ~ t^0.13),
-fields.h5 (/frames/NNNNNN with attribute t and density, pdf_edges, pdf, spectrum_k, spectrum: Gaussian clusters
-that sharpen with time, the last with cells above 3.5 rho_m) and snapshot.h5 (/position, /velocity, /id).
+Writes DIR/report.json (fit: beta = 1.5; fractal: d_f per threshold), series.csv (E = E0/(1+t/t_c)^1.5,
+drho2 ~ t^0.55 and drho2_excess = drho2 - 1/27, lambda ~ t^0.13), fields.h5 (/frames/NNNNNN with attribute t and
+density, fractal_density (a 2x finer grid), pdf_edges, pdf, spectrum_k, spectrum: Gaussian clusters that sharpen
+with time, the last with cells above 3.5 rho_m) and snapshot.h5 (/position, /velocity, /id).
 Deterministic (fixed seed). Needs numpy, and h5py unless --no-h5.
 """
 import argparse
@@ -59,10 +60,11 @@ def make_run(d, grid, with_h5):
         lam = math.nan if t < 0.2 else 2.0 * t**0.13
         rows.append((t, e, 0.9 * e, 0.1 * e, int(0.01 * n), 0.02, drho2, lam))
     with open(os.path.join(d, "series.csv"), "w") as f:
-        f.write("t,E,E_k,E_f,contacts,max_overlap,drho2,lambda,step\n")
+        f.write("t,E,E_k,E_f,contacts,max_overlap,drho2,drho2_excess,lambda,step\n")
         for i, r in enumerate(rows):
             lam = "" if math.isnan(r[7]) else f"{r[7]:.8g}"
-            f.write(f"{r[0]:.8g},{r[1]:.10g},{r[2]:.10g},{r[3]:.10g},{r[4]},{r[5]},{r[6]:.8g},{lam},{i * 100}\n")
+            f.write(f"{r[0]:.8g},{r[1]:.10g},{r[2]:.10g},{r[3]:.10g},{r[4]},{r[5]},{r[6]:.8g},{r[6] - 1 / 27:.8g},"
+                    f"{lam},{i * 100}\n")
     timers = {ph: {"min": v * 0.9, "avg": v, "max": v * 1.1}
               for ph, v in dict(force=10.0, neighbor=1.0, comm=2.0, integrate=3.0, analysis=0.5, io=0.2,
                                 other=0.1).items()}
@@ -75,6 +77,10 @@ def make_run(d, grid, with_h5):
         "energy": {"initial": e0, "final": rows[-1][1]},
         # E0/(1+t/tc)^beta = E_s/(1+(t-t_s)/(tc+t_s))^beta: the fit form about the window start t_s = 1
         "fit": {"beta": beta, "beta_stderr": 0.01, "t_c": tc + 1.0, "window": [1.0, 200.0]},
+        "fractal": {"t": 200.0, "grid": 2 * grid, "per_threshold": [
+            {"threshold": c, "box_sizes": [30.0 / (2 * grid) * s for s in (1, 2, 4, 8)], "counts": [800, 150, 30, 6],
+             "d_f": df, "d_f_err": 0.1, "fit_range": [30.0 / (2 * grid), 240.0 / (2 * grid)]}
+            for c, df in ((1.0, 2.2), (3.5, 1.3))]},
         "timers": timers, "state_hash": "0" * 32,
     }
     with open(os.path.join(d, "report.json"), "w") as f:
@@ -91,6 +97,7 @@ def make_run(d, grid, with_h5):
             g = fr.create_group(f"{i:06d}")
             g.attrs["t"] = t
             g["density"] = rho
+            g["fractal_density"] = density_grid(rng, 2 * grid, t, centres)
             edges = np.linspace(0, max(6.0, rho.max()), 41)
             pdf, _ = np.histogram(rho, bins=edges, density=True)
             g["pdf_edges"] = edges

@@ -180,8 +180,10 @@ TEST(Analysis, PdfIsNormalizedAndMatchesVariance) {
     cfg.spectrum = false;
     cfg.fractal = false;
     Frame f = run(MPI_COMM_WORLD, cfg, share(all, L, 0), all.energy(1));
-    ASSERT_EQ(f.pdf.size(), 60u);
-    ASSERT_EQ(f.pdf_edges.size(), 61u);
+    if (cic) ASSERT_EQ(f.pdf.size(), 60u);
+    else ASSERT_LE(f.pdf.size(), 60u);  // whole counts per bin: at most pdf_bins bins
+    ASSERT_GT(f.pdf.size(), 10u);
+    ASSERT_EQ(f.pdf_edges.size(), f.pdf.size() + 1);
     EXPECT_TRUE(f.spectrum.empty());
     EXPECT_TRUE(std::isnan(f.lambda));
     double integral = 0, mean = 0, var = 0;
@@ -262,19 +264,100 @@ TEST(Analysis, FractalDimensionOfSponge) {
   EXPECT_TRUE(std::isnan(f.df[1]));
 }
 
+// A start lattice that the density boxes divide (12^3 sites with jitter on 4^3 boxes: 27 sites each) gives every
+// box the same count: drho2 is 0 exactly, the count-mode PDF has one non-empty bin, the one holding rho = 1, and
+// its edges lie half-way between counts; drho2_excess is then minus the shot noise 1/27. The same lattice on 5^3
+// boxes (misaligned) has several bins and drho2 > 0.
+TEST(Analysis, AlignedLatticeHasOnePdfBin) {
+  const int side = 12;
+  const double L = 24, a = L / side;
+  const int rank = world_rank(), size = world_size();
+  std::mt19937_64 rng(9);
+  std::uniform_real_distribution<double> jit(-0.05, 0.05);
+  Set s;
+  int q = 0;
+  for (int i = 0; i < side; ++i)
+    for (int j = 0; j < side; ++j)
+      for (int l = 0; l < side; ++l, ++q) {
+        double x[3] = {(i + 0.5 + jit(rng)) * a, (j + 0.5 + jit(rng)) * a, (l + 0.5 + jit(rng)) * a}, v[3] = {0, 0, 0};
+        if (q % size == rank) s.push(x, v);
+      }
+  AnalysisConfig cfg;
+  cfg.L = L;
+  cfg.grid = 4;
+  cfg.fractal = false;
+  Frame f = run(MPI_COMM_WORLD, cfg, s, 0);
+  EXPECT_EQ(f.drho2, 0.0);
+  EXPECT_NEAR(f.drho2_excess, -1.0 / 27, 1e-15);
+  int nonempty = 0;
+  for (std::size_t b = 0; b < f.pdf.size(); ++b)
+    if (f.pdf[b] > 0) {
+      ++nonempty;
+      EXPECT_LT(f.pdf_edges[b], 1.0);
+      EXPECT_GT(f.pdf_edges[b + 1], 1.0);
+    }
+  EXPECT_EQ(nonempty, 1);
+  for (std::size_t b = 0; b < f.pdf_edges.size(); ++b) {
+    const double c = f.pdf_edges[b] * 27 + 0.5;  // a whole count
+    EXPECT_NEAR(c, std::round(c), 1e-9);
+  }
+  cfg.grid = 5;
+  Frame g = run(MPI_COMM_WORLD, cfg, s, 0);
+  EXPECT_GT(g.drho2, 0.01);
+  int several = 0;
+  for (double p : g.pdf) several += p > 0;
+  EXPECT_GT(several, 1);
+}
+
+// The box counting's own grid: particles on the plane x = 100.5 of a box of side 384 on a 48^3 fractal grid
+// (beside a coarse 8^3 density grid) have D = 2 over the 7 whole-box sizes 1..12 cells, with their counts.
+TEST(Analysis, FractalGridOfItsOwn) {
+  const double L = 384;
+  const int rank = world_rank(), size = world_size();
+  Set s;
+  int q = 0;
+  for (int j = 0; j < 96; ++j)
+    for (int l = 0; l < 96; ++l, ++q) {
+      double x[3] = {100.5, (j + 0.5) * 4, (l + 0.5) * 4}, v[3] = {0, 0, 0};
+      if (q % size == rank) s.push(x, v);
+    }
+  AnalysisConfig cfg;
+  cfg.L = L;
+  cfg.grid = 8;
+  cfg.fractal_grid = 48;
+  cfg.spectrum = false;
+  cfg.fractal_thresholds = {1.0};
+  Frame f = run(MPI_COMM_WORLD, cfg, s, 0);
+  EXPECT_EQ(f.df_grid, 48);
+  ASSERT_EQ(f.df_box_sizes.size(), 7u);
+  EXPECT_NEAR(f.df_box_sizes.front(), 8.0, 1e-12);
+  EXPECT_NEAR(f.df_box_sizes.back(), 96.0, 1e-12);
+  ASSERT_EQ(f.df_counts.size(), 1u);
+  EXPECT_EQ(f.df_counts[0].front(), 48 * 48);
+  EXPECT_EQ(f.df_counts[0].back(), 4 * 4);
+  EXPECT_NEAR(f.df[0], 2.0, 1e-12);
+  EXPECT_NEAR(f.df_eps_lo[0], 8.0, 1e-12);
+  EXPECT_NEAR(f.df_eps_hi[0], 96.0, 1e-12);
+  // on the 8^3 density grid the same plane has only 2 box sizes
+  cfg.fractal_grid = 0;
+  Frame g = run(MPI_COMM_WORLD, cfg, s, 0);
+  EXPECT_EQ(g.df_grid, 8);
+  EXPECT_EQ(g.df_box_sizes.size(), 2u);
+}
+
 TEST(Analysis, ColumnsMatchRow) {
   AnalysisConfig cfg;
   cfg.L = 10;
   cfg.grid = 4;
   cfg.fields = false;
   Analyzer an(MPI_COMM_WORLD, cfg);
-  EXPECT_EQ(an.columns(), (std::vector<std::string>{"E_k", "E_f", "drho2", "lambda", "K_max", "pdf_slope", "df_1",
-                                                    "df_1_err", "df_3.5", "df_3.5_err"}));
+  EXPECT_EQ(an.columns(), (std::vector<std::string>{"E_k", "E_f", "drho2", "drho2_excess", "lambda", "K_max",
+                                                    "pdf_slope", "df_1", "df_1_err", "df_3.5", "df_3.5_err"}));
   Frame f;
   EXPECT_EQ(an.row(f).size(), an.columns().size());
   cfg.spectrum = cfg.pdf = cfg.fractal = false;
   Analyzer bare(MPI_COMM_WORLD, cfg);
-  EXPECT_EQ(bare.columns(), (std::vector<std::string>{"E_k", "E_f", "drho2"}));
+  EXPECT_EQ(bare.columns(), (std::vector<std::string>{"E_k", "E_f", "drho2", "drho2_excess"}));
   EXPECT_THROW(bare.write_frame(f), InputError);
   cfg.grid = 1;
   EXPECT_THROW(Analyzer(MPI_COMM_WORLD, cfg), InputError);

@@ -215,7 +215,31 @@ std::vector<std::uint8_t> make3(int g, F keep) {
 TEST(BoxCount, Sizes) {
   EXPECT_EQ(boxcount::box_sizes(32), (std::vector<int>{1, 2, 4, 8}));
   EXPECT_EQ(boxcount::box_sizes(81), (std::vector<int>{1, 3, 9}));
-  EXPECT_EQ(boxcount::box_sizes(20), (std::vector<int>{1, 2, 4}));
+  EXPECT_EQ(boxcount::box_sizes(20), (std::vector<int>{1, 2, 4, 5}));  // divisors up to g/4
+  EXPECT_EQ(boxcount::box_sizes(48), (std::vector<int>{1, 2, 3, 4, 6, 8, 12}));
+  EXPECT_EQ(boxcount::box_sizes(50), (std::vector<int>{1, 2, 5, 10}));
+  EXPECT_EQ(boxcount::box_sizes(49), (std::vector<int>{1, 2, 4, 8}));  // 1, 7 only: powers of 2, partial boxes
+}
+
+// The fractal grid's sizes (48^3, 50^3: the paper's Fig. 2 resolution) count whole boxes over >= 4 sizes: a plane
+// has D = 2, a line D = 1, the full cube D = 3, exactly (every box holds the same share of the set).
+TEST(BoxCount, PlaneAndLineOverAtLeastFourSizes) {
+  const double L = 384;
+  for (int g : {48, 50}) {
+    auto line = make3(g, [](int, int j, int l) { return j == 7 && l == 11; });
+    auto plane = make3(g, [](int i, int, int) { return i == 13; });
+    auto cube = make3(g, [](int, int, int) { return true; });
+    const PowerFit fl = boxcount::box_dimension(3, g, L, line.data());
+    const PowerFit fp = boxcount::box_dimension(3, g, L, plane.data());
+    const PowerFit fc = boxcount::box_dimension(3, g, L, cube.data());
+    EXPECT_GE(fp.points, 4) << g;
+    EXPECT_NEAR(fl.exponent, 1.0, 1e-12) << g;
+    EXPECT_NEAR(fp.exponent, 2.0, 1e-12) << g;
+    EXPECT_NEAR(fc.exponent, 3.0, 1e-12) << g;
+    EXPECT_NEAR(fp.exponent_stderr, 0.0, 1e-9) << g;
+    EXPECT_NEAR(fp.t_lo, L / g, 1e-9) << g;
+    EXPECT_NEAR(fp.t_hi, boxcount::box_sizes(g).back() * L / g, 1e-9) << g;
+  }
 }
 
 // Known sets, 0.05 tolerance (exact sets on 3^4 and 2^6 grids give the exact dimension; the diagonal line only

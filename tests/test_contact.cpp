@@ -10,6 +10,7 @@
 
 #include "kernels/cells.hpp"
 #include "kernels/contact.hpp"
+#include "kernels/density.hpp"
 #include "kernels/force.hpp"
 #include "kernels/fit.hpp"
 #include "kernels/rng.hpp"
@@ -639,6 +640,72 @@ TEST(Fit, CoolingLawRecovered) {
   }
   // too few points: no fit
   EXPECT_FALSE(fit_cooling({1, 2, 3}, {3, 2, 1}, 0, 10).ok);
+}
+
+// The paper's Eq. (1) from t = 0 with E(0) held: log-spaced samples of E0 / (1 + t/t_c)^beta with 1% noise give
+// beta and t_c within 3 stderr, and E_s is the held value exactly; the log-log slope over the last decade is
+// -beta t/(t + t_c) averaged there, so it approaches beta only for t >> t_c (here t_c = 3, last decade from 100:
+// 0.96 beta to 1.0 beta).
+TEST(Fit, EquationOneFromZeroWithEnergyHeld) {
+  CounterRng rng(5, 0, 0);
+  for (double beta : {1.5, 2.0}) {
+    std::vector<double> t{0.0}, E{600.0};
+    for (int i = 0; i < 60; ++i) {
+      const double ti = 0.05 * std::pow(1000.0 / 0.05, i / 59.0);
+      t.push_back(ti);
+      E.push_back(600.0 / std::pow(1.0 + ti / 3.0, beta) * (1.0 + 0.01 * rng.normal(i)));
+    }
+    const CoolingFit f = fit_cooling(t, E, 0.0, 1000.0, NAN, 600.0);
+    ASSERT_TRUE(f.ok);
+    EXPECT_EQ(f.E_s, 600.0);
+    EXPECT_EQ(f.t_lo, 0.0);
+    EXPECT_LT(std::fabs(f.beta - beta), 3 * f.beta_stderr + 1e-9) << f.beta << " +- " << f.beta_stderr;
+    EXPECT_LT(std::fabs(f.t_c - 3.0), 3 * f.t_c_stderr + 1e-9) << f.t_c << " +- " << f.t_c_stderr;
+    // a wrong E(0) held fixed biases the fit: it must not be ignored
+    const CoolingFit w = fit_cooling(t, E, 0.0, 1000.0, NAN, 900.0);
+    ASSERT_TRUE(w.ok);
+    EXPECT_GT(std::fabs(w.t_c - 3.0), 5 * f.t_c_stderr);
+    const PowerFit ld = fit_power_law(t, E, 100.0, 1000.0);
+    EXPECT_GT(-ld.exponent, 0.95 * beta);
+    EXPECT_LT(-ld.exponent, 1.0 * beta);
+  }
+}
+
+// The clamped model (force max(0, k xi + c xi')): the force vanishes at omega_d t* = pi - 2 atan(b / omega_d)
+// with r_n = exp(-b t*): 0.631 for the paper's gamma = 102 (unclamped 0.5985, PHYSICS notes). The run's own kernel
+// with the clamp and a small step measures the same r_n and r_s (contact time t* plus the coasting overlap), and
+// clamped contacts separate even past critical damping, where the unclamped model has r_n = 0.
+TEST(Restitution, ClampedModelIsExact) {
+  const auto u = exact_restitution(1e5, 102, 51, 0.5);
+  const auto c = exact_restitution(1e5, 102, 51, 0.5, true);
+  EXPECT_TRUE(c.clamped);
+  EXPECT_NEAR(u.normal, 0.5985, 5e-4);
+  EXPECT_NEAR(c.normal, 0.631, 5e-4);
+  EXPECT_GT(c.t_coll, u.t_coll * 0.9);
+  for (double gamma : {102.0, 400.0, 632.45553203367586, 900.0}) {
+    const auto ex = exact_restitution(1e5, gamma, gamma / 2, 0.5, true);
+    ContactLaw law = make_contact_law(1.0, 1e5, gamma, gamma / 2, 0.5, true);
+    law.set_trapezoidal(2.5e-6);
+    const MeasuredRestitution m = measure_restitution(law, 3, 2.5e-6, 4, 4);
+    EXPECT_GT(ex.normal, 0.0) << gamma;
+    EXPECT_NEAR(m.normal, ex.normal, 2e-3) << gamma;
+    EXPECT_NEAR(m.tangential, ex.tangential, 0.01) << gamma;
+  }
+  // the clamped inverse
+  const double g = gamma_for_restitution_clamped(c.effective, 0.5, 1e5, 0.5);
+  EXPECT_NEAR(g, 102.0, 1e-9 * 102.0);
+}
+
+// Without tangential damping r_s = 1 and the effective restitution cannot go below sqrt(2/3): the inverse refuses
+// (NaN) instead of returning a nearly critical gamma, in both models; any r > 0 is reachable with ratio > 0.
+TEST(Restitution, UnreachableRestitutionIsRefused) {
+  EXPECT_NEAR(restitution_floor(0.0), std::sqrt(2.0 / 3.0), 1e-15);
+  EXPECT_EQ(restitution_floor(0.5), 0.0);
+  EXPECT_TRUE(std::isnan(gamma_for_restitution(0.5, 0.0, 1e5, 0.5)));
+  EXPECT_TRUE(std::isnan(gamma_for_restitution_clamped(0.5, 0.0, 1e5, 0.5)));
+  const double g = gamma_for_restitution(0.9, 0.0, 1e5, 0.5);
+  EXPECT_NEAR(exact_restitution(1e5, g, 0.0, 0.5).effective, 0.9, 1e-12);
+  EXPECT_TRUE(std::isfinite(gamma_for_restitution(0.05, 0.5, 1e5, 0.5)));
 }
 
 // Trapezoidal damping removes the first-order restitution bias: at dt = 4e-4 the phase-averaged error is a few

@@ -47,7 +47,7 @@ const std::vector<Key>& schema() {
       {"contact.tangential_ratio", T::Float, "0.5", 0, kInf, false, true, "",
        "gamma_s / gamma when contact.restitution is given", true},
       {"contact.convention", T::String, "'paper'", 0, 0, false, false, "paper|literal",
-       "how Y and gamma enter the pair force (PHYSICS.md)", true},
+       "how Y and gamma enter the pair force (docs/PHYSICS.md)", true},
       {"contact.damping", T::String, "'trapezoidal'", 0, 0, false, false, "half_step|trapezoidal",
        "dashpot trapezoidal (second order in dt; default: 10x smaller restitution error at the same cost) or at the "
        "half-step velocity (first order, as LAMMPS)", true},

@@ -64,7 +64,7 @@ double eps_loss(const Scene& sc) {
   const double w = sc.dim == 2 ? 0.5 : 1.0;
   return (1.0 - e.normal * e.normal) + w * (1.0 - e.tangential * e.tangential);
 }
-// Haff time t0 (T = T_s / (1 + t/t0)^2): t0 = 2 d / (eps omega(T_s)); in 3D this is PHYSICS.md's formula.
+// Haff time t0 (T = T_s / (1 + t/t0)^2): t0 = 2 d / (eps omega(T_s)); docs/PHYSICS.md.
 double haff_t0(const Scene& sc, double T) { return 2.0 * sc.dim / (eps_loss(sc) * collision_frequency(sc, T)); }
 
 double peak_rss_bytes() {

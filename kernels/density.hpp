@@ -1,4 +1,4 @@
-// Density measurements on a g^d grid of sub-boxes (PHYSICS.md, "The paper's results"): particle binning, the PDF
+// Density measurements on a g^d grid of sub-boxes (docs/PHYSICS.md, "Density measurements"): particle binning, the PDF
 // of rho/rho_m and its exponential tail, the shell sums of an r2c power spectrum, and least-squares power-law fits.
 // Pure per-rank compute: no MPI. comm/fft_grid.hpp moves the partial grids between ranks; app/analysis.hpp puts
 // the pieces together.

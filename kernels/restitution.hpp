@@ -1,4 +1,4 @@
-// Restitution: the exact values of the linear spring-dashpot (PHYSICS.md), their inverse, and the values the
+// Restitution: the exact values of the linear spring-dashpot (docs/PHYSICS.md), their inverse, and the values the
 // run's own kernel and time step actually produce in binary collisions.
 #pragma once
 #include "kernels/contact.hpp"

@@ -564,6 +564,20 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
   if (sc_.balance && sc_.balance_by_time && threads_ > 1 && rebuilds_ > 0) update_team_shares();
   catch_up(step);
   {
+    // A position changes only by the finite step of a finite velocity (the kick-drift's check), from checked
+    // inputs; the cell sort would index with a non-finite one, so every rebuild makes sure first.
+    const double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+    const std::size_t bad = first_non_finite(x, sc_.dim, p_.nlocal);
+    std::unique_ptr<Error> e;
+    if (bad < p_.nlocal)
+      e = std::make_unique<UnstableError>(fmt::format(
+          "step {} (t = {:.6g}): particle {} has a non-finite position ({}, {}, {}): the integration blew up; reduce "
+          "run.dt (now {:g})",
+          step, static_cast<double>(step) * sc_.dt, p_.id[bad], p_.x[0][bad], p_.x[1][bad],
+          sc_.dim == 3 ? p_.x[2][bad] : 0.0, sc_.dt));
+    comm::agree(comm_, e.get());
+  }
+  {
     Scoped s(tm_, kComm);
     // by time, also at the second rebuild: the first interval measured is enough to see unequal cores
     if (sc_.balance && size_ > 1 &&
@@ -735,7 +749,6 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
           p_.v[k][i] += 0.0;
           const double st = p_.v[k][i] * sc_.dt;
           s2 += st * st;
-          s2 += 0.0 * p_.x[k][i];  // (a non-finite position fails the check too)
           v2 += p_.v[k][i] * p_.v[k][i];  // as kinetic_energy sums it
         }
         v2acc.add(v2);

@@ -47,6 +47,28 @@ struct DriftStats {
   }
 };
 
+// The first of the particles [0, n) with a non-finite coordinate in x[0..d-1], or n if there is none. All finite is
+// the common case: a branch-free pass over the exponent bits (an integer OR reduction, which vectorizes), then a
+// search only when something was found.
+inline std::size_t first_non_finite(const double* const* x, int d, std::size_t n) {
+  constexpr std::uint64_t kExp = 0x7ff0000000000000ULL;  // all ones: inf or NaN
+  std::uint64_t any = 0;
+  for (int k = 0; k < d; ++k) {
+    const double* xk = x[k];
+#pragma omp parallel for simd schedule(static) reduction(| : any)
+    for (std::size_t i = 0; i < n; ++i) {
+      std::uint64_t b;
+      std::memcpy(&b, &xk[i], sizeof b);
+      any |= static_cast<std::uint64_t>((~b & kExp) == 0);
+    }
+  }
+  if (any == 0) return n;
+  for (std::size_t i = 0; i < n; ++i)
+    for (int k = 0; k < d; ++k)
+      if (!std::isfinite(x[k][i])) return i;
+  return n;
+}
+
 // First half of the step for particles idx(b) .. idx(e - 1): half kick and drift, and the largest step length (the
 // skin check sums its global maximum over the steps since the last rebuild). With Pending, the previous step's second
 // half kick is applied first in the same pass: v = (v + h a) + h a is exactly what kick() followed by kick_drift()
@@ -69,10 +91,8 @@ inline DriftStats kick_drift_at(double* const* x, double* const* v, const double
       vk += h * a[k][i];
       v[k][i] = vk;
       const double step = vk * dt;
-      const double xn = wrap_select(x[k][i] + step, L);
       s2 += step * step;
-      s2 += 0.0 * xn;  // NaN for a non-finite position, else no change: the finite check covers x too
-      x[k][i] = xn;
+      x[k][i] = wrap_select(x[k][i] + step, L);
     }
     std::uint64_t bits;
     std::memcpy(&bits, &s2, sizeof bits);
@@ -92,10 +112,8 @@ inline void kick_drift_component(double* __restrict x, double* __restrict v, con
     vk += h * a[j];
     v[j] = vk;
     const double step = vk * dt;
-    const double xn = wrap_select(x[j] + step, L);
     s2[j] += step * step;
-    s2[j] += 0.0 * xn;  // (as in kick_drift_at)
-    x[j] = xn;
+    x[j] = wrap_select(x[j] + step, L);
   }
 }
 }  // namespace detail

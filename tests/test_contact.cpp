@@ -643,23 +643,19 @@ TEST(FreeFlight, ClaimIsTrueNearTheCap) {
   }
 }
 
-// The kick-drift's finite flag catches a non-finite position as well as a non-finite velocity, in both loops, and
-// leaves the largest step of finite particles bit for bit what it is.
-TEST(Integrator, KickDriftFlagsNonFinitePositions) {
+// first_non_finite (every rebuild's check of the positions) finds the first particle with a NaN or infinite
+// coordinate in any component, on the threads; n when all are finite.
+TEST(Integrator, FirstNonFinitePosition) {
+  std::vector<double> x0(1001), x1(1001), x2(1001);
+  for (std::size_t i = 0; i < x0.size(); ++i) x0[i] = x1[i] = x2[i] = 0.01 * static_cast<double>(i);
+  const double* x[3] = {x0.data(), x1.data(), x2.data()};
+  EXPECT_EQ(first_non_finite(x, 3, x0.size()), x0.size());
   for (const double bad : {NAN, INFINITY, -INFINITY}) {
-    for (std::size_t at : {0u, 5u, 300u}) {
-      std::vector<double> x0(301), x1(301), x2(301), v0(301, 0.5), v1(301, -0.25), v2(301, 0.125), a0(301, 0.0);
-      for (std::size_t i = 0; i < x0.size(); ++i) x0[i] = x1[i] = x2[i] = 0.01 * static_cast<double>(i);
-      double* x[3] = {x0.data(), x1.data(), x2.data()};
-      double* v[3] = {v0.data(), v1.data(), v2.data()};
-      const double* a[3] = {a0.data(), a0.data(), a0.data()};
-      const DriftStats good = kick_drift<3>(x, v, a, 0, x0.size(), 1e-3, 10.0);
-      EXPECT_TRUE(good.finite);
-      EXPECT_EQ(good.step2, (0.5e-3 * 0.5e-3 + 0.25e-3 * 0.25e-3) + 0.125e-3 * 0.125e-3);
-      x1[at] = bad;
-      EXPECT_FALSE((kick_drift<3>(x, v, a, 0, x0.size(), 1e-3, 10.0).finite)) << bad << " at " << at;
-      EXPECT_FALSE((kick_drift_at<3, false>(x, v, a, Identity{}, 0, x0.size(), 1e-3, 10.0).finite)) << bad;
-    }
+    x2[700] = bad;
+    x1[999] = bad;
+    EXPECT_EQ(first_non_finite(x, 3, x0.size()), 700u) << bad;
+    EXPECT_EQ(first_non_finite(x, 2, x0.size()), 999u) << bad;  // 2D: x2 not looked at
+    x2[700] = x1[999] = 1.0;
   }
 }
 

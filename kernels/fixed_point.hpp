@@ -40,7 +40,7 @@ inline double to_double(int128 total) {
   const uint128 u = neg ? static_cast<uint128>(-total) : static_cast<uint128>(total);
   const double hi = static_cast<double>(static_cast<std::uint64_t>(u >> 64));
   const double lo = static_cast<double>(static_cast<std::uint64_t>(u));
-  const double r = std::ldexp(hi, 64 - 60) + std::ldexp(lo, -60);
+  const double r = hi * 16.0 + lo * 0x1p-60;  // (exact scalings by powers of two, as ldexp would give)
   return neg ? -r : r;
 }
 

@@ -78,19 +78,23 @@ if(GRANULAR_SANITIZE)
   target_link_options(granular_flags INTERFACE -fsanitize=address,undefined)
 endif()
 
-# --- the library that app, tests and benchmarks all link -----------------------------------------
-add_library(granular_core STATIC)
-target_include_directories(granular_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/generated
-                                                ${FFTW3_MPI_INCLUDE_DIR})
-target_include_directories(granular_core SYSTEM PUBLIC ${HDF5_INCLUDE_DIRS})
-target_compile_definitions(granular_core PUBLIC ${HDF5_DEFINITIONS})
-target_link_libraries(granular_core PUBLIC granular_flags MPI::MPI_CXX OpenMP::OpenMP_CXX ${FFTW3_MPI_LIBRARY}
-                      PkgConfig::FFTW3 ${HDF5_C_LIBRARIES} tomlplusplus::tomlplusplus fmt::fmt
-                      nlohmann_json::nlohmann_json)
+# FFTW's MPI interface has no pkg-config file: an imported target of its own.
+add_library(granular_fftw3_mpi UNKNOWN IMPORTED)
+set_target_properties(granular_fftw3_mpi PROPERTIES IMPORTED_LOCATION ${FFTW3_MPI_LIBRARY}
+                      INTERFACE_INCLUDE_DIRECTORIES ${FFTW3_MPI_INCLUDE_DIR} INTERFACE_LINK_LIBRARIES PkgConfig::FFTW3)
+
+# --- the layers, each a library of its own folder's sources ---------------------------------------
+#   granular_kernels  per-rank compute: OpenMP only (no MPI, no HDF5), so every kernel is testable alone
+#   granular_comm     slabs, ghosts, migration, exact sums, the FFT grid: + MPI, FFTW-MPI
+#   granular_io       checkpoints, fields, snapshots, series and report: + HDF5
+#   granular_app      scenes, the run, the analysis driver, converge
+# granular_core is all of them, for the executable, the tests and the benchmarks.
 add_subdirectory(kernels)
 add_subdirectory(comm)
 add_subdirectory(io)
 add_subdirectory(app)
+add_library(granular_core INTERFACE)
+target_link_libraries(granular_core INTERFACE granular_app)
 
 # The environment of every MPI test (and of scripts/mpirun): Open MPI as root, oversubscription of the 2 cores,
 # and yielding instead of busy-waiting when ranks x threads exceed the cores -- without it a 3x2 test run is a

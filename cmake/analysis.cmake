@@ -1,12 +1,6 @@
-# The paper's measurements (issue 3): density grid, PDF, FFTW-MPI spectrum, cluster size, box-counting dimension,
-# power-law fits, the fields.h5 writer. Included from the top-level CMakeLists.txt after tests/.
-target_sources(granular_core PRIVATE
-  kernels/density.cpp
-  kernels/boxcount.cpp
-  comm/fft_grid.cpp
-  io/fields.cpp
-  app/analysis.cpp
-)
+# The tests of the paper's measurements (density grid, PDF, spectrum, cluster size, box-counting dimension,
+# power-law fits, the fields.h5 writer; their sources are in their folders' libraries). Included from the top-level
+# CMakeLists.txt after tests/.
 
 if(GRANULAR_BUILD_TESTS)
   # pure kernels: one rank is enough

@@ -1,5 +1,4 @@
-# Checkpoint/restart in parallel HDF5 (issue 4): io/checkpoint.cpp in granular_core, its tests and benchmark driver.
-target_sources(granular_core PRIVATE io/checkpoint.cpp)
+# The tests of checkpoint/restart in parallel HDF5 (io/checkpoint.cpp is in granular_io) and their driver.
 
 if(GRANULAR_BUILD_TESTS)
   # tests/CMakeLists.txt sets this in its own directory scope; the functions it defines read it from the caller's.

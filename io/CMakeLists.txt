@@ -1,3 +1,7 @@
-target_sources(granular_core PRIVATE
+# Files: parallel-HDF5 checkpoints and snapshots, fields.h5, series.csv and report.json.
+add_library(granular_io STATIC
   report.cpp
+  checkpoint.cpp
+  fields.cpp
 )
+target_link_libraries(granular_io PUBLIC granular_comm HDF5::HDF5 nlohmann_json::nlohmann_json PRIVATE fmt::fmt)

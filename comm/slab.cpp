@@ -304,6 +304,7 @@ void Slab::set_refresh_order(std::vector<std::uint32_t> left_order, std::vector<
   if (left_order.size() != send_left_end_ || right_order.size() != send_right_n_ ||
       left_starts.size() != right_starts.size())
     throw std::logic_error("Slab::set_refresh_order: the orders do not match the send ranges");
+  if (size_ == 1) throw std::logic_error("Slab::set_refresh_order: one rank has nothing to refresh");
   so_l_ = std::move(left_order);
   ss_l_ = std::move(left_starts);
   so_r_ = std::move(right_order);
@@ -330,35 +331,12 @@ void Slab::set_refresh_order(std::vector<std::uint32_t> left_order, std::vector<
   ordered_ = true;
 }
 
-void Slab::copy_refresh(Particles& p, bool with_v, int level, int side) const {
-  if (!refresh_is_copy()) throw std::logic_error("Slab::copy_refresh: only one rank with a refresh order copies");
-  // What I send to the left arrives as my right ghosts: left send range position so_l_[q] is right ghost ro_r_[q]
-  // (= so_l_[q]), and the other way round (the values the messages would carry).
-  const int d = p.dim;
-  const auto lv = static_cast<std::size_t>(level);
-  const std::vector<std::uint32_t>& so = side == 0 ? so_l_ : so_r_;
-  const std::vector<std::uint32_t>& ro = side == 0 ? ro_r_ : ro_l_;
-  const std::size_t n = side == 0 ? ss_l_[lv] : ss_r_[lv];
-  const std::size_t src_base = side == 0 ? 0 : send_right_begin_;
-  const std::size_t dst_base = side == 0 ? p.nlocal + n_left_ : p.nlocal;
-  for (std::size_t r = 0; r < n; ++r) {
-    const std::size_t i = src_base + so[r], g = dst_base + ro[r];
-    for (int k = 0; k < d; ++k) p.x[k][g] = p.x[k][i];
-    if (with_v)
-      for (int k = 0; k < d; ++k) p.v[k][g] = p.v[k][i];
-  }
-}
-
 void Slab::begin_update(Particles& p, bool with_v, int level) {
   if (!ordered_) {
     begin_update(p, with_v);
     return;
   }
-  if (size_ == 1) {  // my own neighbour: the particles are copied into their ghosts now (nothing in flight)
-    copy_refresh(p, with_v, level, 0);
-    copy_refresh(p, with_v, level, 1);
-    return;
-  }
+  if (size_ == 1) throw std::logic_error("Slab::begin_update: one rank has no refresh order (its lists name no ghost)");
   gather_refresh(p, with_v, level, 0);
   gather_refresh(p, with_v, level, 1);
   post_refresh(p.dim, with_v, level);

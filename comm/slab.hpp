@@ -67,22 +67,17 @@ class Slab {
   // for [send_right_begin, nlocal)) with where each level begins (starts, nlevels + 1 entries). The neighbours
   // learn the receiving side. From then until the next build_ghosts, begin_update(p, v, level) refreshes only the
   // particles of levels [0, level): the others' ghost copies keep the values they had (the engine's sleeping
-  // particles, which nobody reads closer than 2R). On one rank (its own neighbour) the refresh is a copy, done at
-  // once: nothing is in flight afterwards, and end_update has nothing to wait for.
+  // particles, which nobody reads closer than 2R). Several ranks only: one rank's lists name the ghosts' own
+  // particles (ghost_source), so it has nothing to refresh.
   void set_refresh_order(std::vector<std::uint32_t> left_order, std::vector<std::uint32_t> left_starts,
                          std::vector<std::uint32_t> right_order, std::vector<std::uint32_t> right_starts);
   void begin_update(Particles& p, bool with_velocity, int level);
   bool in_flight() const { return in_flight_; }
-  // One rank with a refresh order: the copy begin_update(p, v, level) makes, one side at a time, so that threads can
-  // share it (side 0: the left send range into the right ghosts, side 1: the right send range into the left
-  // ghosts; the two write disjoint ghosts). (The engine on one rank refreshes nothing: its lists name ghost_source.)
-  bool refresh_is_copy() const { return size_ == 1 && ordered_; }
   // One rank, after build_ghosts: the owned particle whose copy ghost g (nlocal <= g < nlocal + nghost) is (the left
   // ghosts copy the last layer, the right ones the first).
   std::size_t ghost_source(std::size_t g, std::size_t nlocal) const {
     return g < nlocal + n_left_ ? send_right_begin_ + (g - nlocal) : g - nlocal - n_left_;
   }
-  void copy_refresh(Particles& p, bool with_velocity, int level, int side) const;
   // Several ranks with a refresh order: begin_update(p, v, level) in two steps, so that threads can share the
   // first: gather_refresh packs one side's send buffer (side 0 the left, 1 the right; the two touch disjoint
   // buffers), then post_refresh (with the same level, once both sides are packed; the thread that calls MPI) posts

@@ -176,7 +176,6 @@ class Engine {
 
  private:
   void init_lattice();
-  void init_restart(const CheckpointMeta& meta);
   // accel_live: a must survive (the restart's first rebuild, whose a comes from the checkpoint). Otherwise a is
   // dead (every rebuild in the loop comes between the kick-drift and the force evaluation, which writes the awake
   // particles' a; the rebuild zeroes the sleepers'), so the sorts skip it and use its storage as their scratch.
@@ -273,7 +272,6 @@ class Engine {
   void finish(std::int64_t step, const std::string& stop_reason);
   void progress(std::int64_t step, bool force_line);
   json timers_json();
-  void print_timer_table();
 
  public:
   MPI_Comm comm_;

@@ -19,8 +19,11 @@
 #include <hdf5.h>
 #include <unistd.h>
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <cerrno>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -353,7 +356,19 @@ void fsync_path(const std::string& path, const Checker& ck) {
   if (rc != 0) ck.fail("fsync " + path + ": " + std::strerror(err));
 }
 
-// Checkpoints in dir as (step, path), oldest first.
+bool test_write_failure_requested() {
+  const char* e = std::getenv("GRANULAR_TEST_FAIL_CHECKPOINT_WRITE");
+  return e && *e && std::strcmp(e, "0") != 0;
+}
+
+}  // namespace
+
+std::string checkpoint_name(std::int64_t step) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "checkpoint_%010lld.h5", static_cast<long long>(step));
+  return buf;
+}
+
 std::vector<std::pair<std::int64_t, std::string>> list_checkpoints(const std::string& dir) {
   std::vector<std::pair<std::int64_t, std::string>> out;
   std::error_code ec;
@@ -374,19 +389,6 @@ std::vector<std::pair<std::int64_t, std::string>> list_checkpoints(const std::st
   }
   std::sort(out.begin(), out.end());
   return out;
-}
-
-bool test_write_failure_requested() {
-  const char* e = std::getenv("GRANULAR_TEST_FAIL_CHECKPOINT_WRITE");
-  return e && *e && std::strcmp(e, "0") != 0;
-}
-
-}  // namespace
-
-std::string checkpoint_name(std::int64_t step) {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, "checkpoint_%010lld.h5", static_cast<long long>(step));
-  return buf;
 }
 
 std::string newest_checkpoint(const std::string& dir) {
@@ -574,10 +576,13 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
     throw;
   }
 
-  // 5. Retention: keep the newest `keep`.
+  // 5. Retention: keep the newest `keep` of those up to this step. One past this step is not this state's
+  // history (a later state left by the run this one continues), so it is never removed here, and neither is the
+  // file just written.
   collectively(comm, [&] {
     if (rank != 0 || keep <= 0) return;
     auto all = list_checkpoints(dir);
+    all.erase(std::remove_if(all.begin(), all.end(), [&](const auto& c) { return c.first > meta.step; }), all.end());
     for (std::size_t i = 0; i + static_cast<std::size_t>(keep) < all.size(); ++i) {
       std::error_code ec;
       fs::remove(all[i].second, ec);
@@ -770,6 +775,24 @@ CheckpointMeta read_checkpoint(MPI_Comm comm, const std::string& path, Particles
       if (p.id[i] != static_cast<u64>(b) + i)
         ck.fail("ids are not 0..N-1 in order (row " + std::to_string(b + static_cast<std::int64_t>(i)) +
                 " holds id " + std::to_string(p.id[i]) + ")");
+  });
+  // A valid checksum proves the file is what was written, not that the state is one the engine can continue:
+  // every position must be finite and inside [0, box) (the engine keeps them wrapped), every velocity and
+  // acceleration finite. The lowest failing rank's message (its first bad particle) goes to every rank.
+  collectively(comm, [&] {
+    if (!(std::isfinite(m.box) && m.box > 0)) ck.fail(fmt::format("box = {} is not a positive length", m.box));
+    const char* names[] = {"position", "velocity", "acceleration"};
+    for (std::size_t i = 0; i < n; ++i)
+      for (int f = 0; f < 3; ++f) {
+        const auto& field = f == 0 ? p.x : f == 1 ? p.v : p.a;
+        for (int k = 0; k < d; ++k) {
+          const double x = field[k][i];
+          const bool ok = f == 0 ? (x >= 0.0 && x < m.box) : std::isfinite(x);  // NaN fails both
+          if (!ok)
+            ck.fail(fmt::format("particle {}: {}[{}] = {} is {}", p.id[i], names[f], k, x,
+                                std::isfinite(x) ? fmt::format("outside the box [0, {})", m.box) : "not finite"));
+        }
+      }
   });
   p.nlocal = n;
   p.nghost = 0;

@@ -24,6 +24,8 @@
 
 #include <cstdint>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "kernels/errors.hpp"
 #include "kernels/particles.hpp"
@@ -49,8 +51,8 @@ struct CheckpointMeta {
 
 // Collective. Writes <dir>/checkpoint_<step, 10 digits>.h5 atomically: the data go to <final>.tmp in the same
 // directory (created if missing), which is flushed, closed and fsync'ed before rank 0 renames it over the
-// final name and fsyncs the directory; then all but the newest `keep` checkpoints in dir are removed (keep <=
-// 0 keeps all). Returns the final path. p's owned particles [0, nlocal) are written; p itself is not
+// final name and fsyncs the directory; then of the checkpoints in dir with a step up to meta.step all but the
+// newest `keep` are removed (keep <= 0 keeps all; later ones are never touched). Returns the final path. p's owned particles [0, nlocal) are written; p itself is not
 // modified. Over all ranks the ids must be exactly 0..N-1 with N == meta.particles, and meta.dim == p.dim
 // (else InputError). On failure (IOError, InputError, on every rank) the temporary is removed and no file of
 // the final name is created or touched, so the previous checkpoint stays intact. Test hook: if the
@@ -70,6 +72,8 @@ CheckpointMeta read_checkpoint(MPI_Comm comm, const std::string& path, Particles
 // The newest checkpoint_<step>.h5 in dir by the step in its name ("" if none or no such dir); temporaries and
 // other files are ignored. Not collective (call it on every rank, or on one and broadcast).
 std::string newest_checkpoint(const std::string& dir);
+// Every checkpoint_<step>.h5 in dir as (step, path), oldest first (same rules as newest_checkpoint).
+std::vector<std::pair<std::int64_t, std::string>> list_checkpoints(const std::string& dir);
 
 // The file name a checkpoint of this step gets: "checkpoint_0000000042.h5".
 std::string checkpoint_name(std::int64_t step);

@@ -1,6 +1,10 @@
 #include "io/report.hpp"
 
+#include <sys/stat.h>
+
 #include <cmath>
+#include <filesystem>
+#include <system_error>
 #include <cstdio>
 #include <fstream>
 #include <sstream>
@@ -16,20 +20,45 @@ SeriesWriter::~SeriesWriter() {
 void SeriesWriter::open(const std::string& path, const std::vector<std::string>& columns,
                         const std::vector<std::vector<double>>& keep_rows) {
   path_ = path;
+  if (f_) std::fclose(f_);
   f_ = std::fopen(path.c_str(), "w");
   if (!f_) throw IOError(path + ": cannot open for writing");
-  for (std::size_t i = 0; i < columns.size(); ++i) std::fprintf(f_, "%s%s", i ? "," : "", columns[i].c_str());
-  std::fprintf(f_, "\n");
+  text_.clear();
+  for (std::size_t i = 0; i < columns.size(); ++i) text_ += (i ? "," : "") + columns[i];
+  text_ += "\n";
+  if (std::fputs(text_.c_str(), f_) < 0 || std::fflush(f_) != 0) throw IOError(path_ + ": write failed (disk full?)");
   for (const auto& r : keep_rows) row(r);
 }
 
+void SeriesWriter::reopen_if_gone() {
+  struct stat open_st {}, path_st {};
+  if (::fstat(::fileno(f_), &open_st) == 0 && ::stat(path_.c_str(), &path_st) == 0 && open_st.st_ino == path_st.st_ino &&
+      open_st.st_dev == path_st.st_dev)
+    return;
+  std::fclose(f_);
+  std::error_code ec;
+  const auto parent = std::filesystem::path(path_).parent_path();
+  if (!parent.empty()) std::filesystem::create_directories(parent, ec);
+  f_ = std::fopen(path_.c_str(), "w");
+  if (!f_) throw IOError(path_ + ": the file went during the run and cannot be written again");
+  std::fprintf(stderr, "warning: %s went during the run; written again from memory\n", path_.c_str());
+  if (std::fputs(text_.c_str(), f_) < 0) throw IOError(path_ + ": write failed (disk full?)");
+}
+
 void SeriesWriter::row(const std::vector<double>& values) {
+  reopen_if_gone();
+  std::string line;
+  char buf[40];
   for (std::size_t i = 0; i < values.size(); ++i) {
-    if (std::isfinite(values[i])) std::fprintf(f_, "%s%.17g", i ? "," : "", values[i]);
-    else std::fprintf(f_, "%s", i ? "," : "");
+    if (i) line += ',';
+    if (std::isfinite(values[i])) {
+      std::snprintf(buf, sizeof buf, "%.17g", values[i]);
+      line += buf;
+    }
   }
-  std::fprintf(f_, "\n");
-  if (std::fflush(f_) != 0) throw IOError(path_ + ": write failed (disk full?)");
+  line += '\n';
+  text_ += line;
+  if (std::fputs(line.c_str(), f_) < 0 || std::fflush(f_) != 0) throw IOError(path_ + ": write failed (disk full?)");
 }
 
 bool read_series(const std::string& path, std::vector<std::string>& columns, std::vector<std::vector<double>>& rows) {
@@ -61,6 +90,9 @@ bool read_series(const std::string& path, std::vector<std::string>& columns, std
 
 void write_json_atomic(const std::string& path, const nlohmann::json& j) {
   const std::string tmp = path + ".tmp";
+  std::error_code ec;
+  const auto parent = std::filesystem::path(path).parent_path();
+  if (!parent.empty()) std::filesystem::create_directories(parent, ec);
   {
     std::ofstream out(tmp);
     if (!out) throw IOError(tmp + ": cannot open for writing");

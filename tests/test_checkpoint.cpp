@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <cstdlib>
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -315,7 +316,8 @@ TEST(Checkpoint, FailedWriteLeavesPreviousIntact) {
   expect_block(MPI_COMM_WORLD, q, n, dim, box);
 }
 
-// keep = K leaves the newest K checkpoints; temporaries and other files are neither counted nor removed.
+// keep = K leaves the newest K checkpoints up to the step written, never a later one (it is not this state's
+// history); temporaries and other files are neither counted nor removed.
 TEST(Checkpoint, RetentionKeepsNewest) {
   TempDir dir;
   const std::int64_t n = 50;
@@ -329,9 +331,9 @@ TEST(Checkpoint, RetentionKeepsNewest) {
   for (std::int64_t step : {3, 1, 5, 2, 4})
     write_checkpoint(MPI_COMM_WORLD, dir.path, p, make_meta(step, n, 3), 2);
   MPI_Barrier(MPI_COMM_WORLD);
-  // steps written 3,1,5,2,4 with keep 2: after the last write the newest two by step are 4 and 5
-  for (std::int64_t step : {1, 2, 3}) EXPECT_FALSE(fs::exists(dir / checkpoint_name(step))) << step;
-  for (std::int64_t step : {4, 5}) EXPECT_TRUE(fs::exists(dir / checkpoint_name(step))) << step;
+  // steps written 3,1,5,2,4 with keep 2: after the last write the newest two up to step 4 are 3 and 4; 5 stays
+  for (std::int64_t step : {1, 2}) EXPECT_FALSE(fs::exists(dir / checkpoint_name(step))) << step;
+  for (std::int64_t step : {3, 4, 5}) EXPECT_TRUE(fs::exists(dir / checkpoint_name(step))) << step;
   EXPECT_TRUE(fs::exists(dir / "checkpoint_0000009999.h5.tmp"));
   EXPECT_TRUE(fs::exists(dir / "checkpoint_notastep.h5"));
   EXPECT_TRUE(fs::exists(dir / "notes.txt"));
@@ -340,6 +342,19 @@ TEST(Checkpoint, RetentionKeepsNewest) {
   MPI_Barrier(MPI_COMM_WORLD);
   EXPECT_TRUE(fs::exists(dir / checkpoint_name(4)));
   EXPECT_EQ(newest_checkpoint(dir.path), dir / checkpoint_name(6));
+}
+
+// The file just written survives its own retention even when the folder holds later steps (a run into a folder
+// of an older, longer run): keep = 1 after step 9 leaves both 2 and 9.
+TEST(Checkpoint, RetentionKeepsTheFileJustWritten) {
+  TempDir dir;
+  const std::int64_t n = 50;
+  Particles p = make_particles(MPI_COMM_WORLD, n, 3, 1.0);
+  write_checkpoint(MPI_COMM_WORLD, dir.path, p, make_meta(9, n, 3), 1);
+  const std::string path = write_checkpoint(MPI_COMM_WORLD, dir.path, p, make_meta(2, n, 3), 1);
+  MPI_Barrier(MPI_COMM_WORLD);
+  EXPECT_TRUE(fs::exists(path));
+  EXPECT_TRUE(fs::exists(dir / checkpoint_name(9)));
 }
 
 // Bad arguments to write_checkpoint are InputErrors on every rank, and write nothing.
@@ -500,6 +515,40 @@ TEST(Checkpoint, BadFilesAreInputErrorsOnEveryRank) {
 }
 
 // A snapshot of a sub-box holds exactly the particles inside it, and its XDMF names the datasets.
+// A file whose checksum is valid but whose state the engine cannot continue: a non-finite position, velocity or
+// acceleration, or a position outside [0, box). One InputError on every rank, naming the particle and field.
+TEST(Checkpoint, NonFiniteOrOutsideValuesAreInputErrors) {
+  TempDir dir;
+  const std::int64_t n = 200;
+  const int dim = 3;
+  const CheckpointMeta meta = make_meta(1, n, dim);
+  struct Case {
+    int field, k;
+    double value;
+    std::string expect;
+  };
+  const Case cases[] = {{0, 1, NAN, "particle 77: position[1] = nan is not finite"},
+                        {1, 2, INFINITY, "particle 77: velocity[2] = inf is not finite"},
+                        {2, 0, -INFINITY, "particle 77: acceleration[0] = -inf is not finite"},
+                        {0, 0, meta.box, "particle 77: position[0] = 12.345678901234567 is outside the box [0, 12.3"},
+                        {0, 2, -1e-300, "particle 77: position[2] = -1e-300 is outside the box"}};
+  for (const Case& c : cases) {
+    Particles p = make_particles(MPI_COMM_WORLD, n, dim, 2.0);
+    auto& f = c.field == 0 ? p.x : c.field == 1 ? p.v : p.a;
+    for (std::size_t j = 0; j < p.nlocal; ++j)
+      if (p.id[j] == 77) f[static_cast<std::size_t>(c.k)][j] = c.value;
+    const std::string path = write_checkpoint(MPI_COMM_WORLD, dir.path, p, meta, 0);
+    Particles q;
+    std::string msg;
+    try {
+      read_checkpoint(MPI_COMM_WORLD, path, q);
+    } catch (const InputError& e) {
+      msg = e.what();
+    }
+    EXPECT_NE(msg.find(c.expect), std::string::npos) << "got: " << msg;
+  }
+}
+
 TEST(Checkpoint, SnapshotOfSubBox) {
   TempDir dir;
   const std::int64_t n = 2000;

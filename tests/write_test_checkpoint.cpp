@@ -4,6 +4,10 @@
 //       prints its path; the h5py layout test and scripts/to_lammps_data.py read it.
 //   write_test_checkpoint --out DIR --particles N --bench R
 //       times R write/read cycles and prints the first and the best of the others (MB/s of particle data).
+//   write_test_checkpoint --out DIR --from CHECKPOINT --poison FIELD:ID:K:VALUE
+//       rewrites a valid checkpoint with one value changed (FIELD position, velocity or acceleration of particle
+//       ID, component K; VALUE as strtod reads it: nan, inf, 1e9), under a valid checksum: the fault tests'
+//       crafted files.
 // The particle values are a function of the id alone, so the test can recompute them (see particle_value
 // below: the same formula appears in tests/test_checkpoint_layout.py).
 #include <mpi.h>
@@ -11,6 +15,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <string>
@@ -37,7 +42,7 @@ int main(int argc, char** argv) {
   int rank = 0, size = 1;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &size);
-  std::string out;
+  std::string out, from, poison;
   long long n = 1000, step = 42;
   int dim = 3, bench = 0;
   for (int i = 1; i + 1 < argc; i += 2) {
@@ -52,6 +57,10 @@ int main(int argc, char** argv) {
       step = std::atoll(argv[i + 1]);
     else if (k == "--bench")
       bench = std::atoi(argv[i + 1]);
+    else if (k == "--from")
+      from = argv[i + 1];
+    else if (k == "--poison")
+      poison = argv[i + 1];
     else {
       if (rank == 0) std::fprintf(stderr, "error: unknown option %s\n", k.c_str());
       MPI_Finalize();
@@ -63,6 +72,33 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "usage: write_test_checkpoint --out DIR [--particles N] [--dim D] [--bench R]\n");
     MPI_Finalize();
     return 2;
+  }
+  if (!from.empty()) {
+    char field[32] = {0};
+    unsigned long long pid = 0;
+    int comp = 0;
+    char value[64] = {0};
+    if (std::sscanf(poison.c_str(), "%31[a-z]:%llu:%d:%63s", field, &pid, &comp, value) != 4) {
+      if (rank == 0) std::fprintf(stderr, "error: --poison wants FIELD:ID:K:VALUE\n");
+      MPI_Finalize();
+      return 2;
+    }
+    int rc = 0;
+    try {
+      Particles q;
+      CheckpointMeta meta = read_checkpoint(MPI_COMM_WORLD, from, q);
+      const std::string f = field;
+      auto& arr = f == "position" ? q.x : f == "velocity" ? q.v : q.a;
+      for (std::size_t j = 0; j < q.nlocal; ++j)
+        if (q.id[j] == pid) arr[static_cast<std::size_t>(comp)][j] = std::strtod(value, nullptr);
+      const std::string path = write_checkpoint(MPI_COMM_WORLD, out, q, meta, 0);
+      if (rank == 0) std::printf("%s\n", path.c_str());
+    } catch (const Error& e) {
+      if (rank == 0) std::fprintf(stderr, "error: %s\n", e.what());
+      rc = e.code;
+    }
+    MPI_Finalize();
+    return rc;
   }
   const double box = 10.0 + dim;
   // Rank r holds the ids with (id * 2654435761) % (P + 1) % P == r (rank 0 gets about twice its share), in

@@ -1,5 +1,6 @@
 target_sources(granular_core PRIVATE
   scene.cpp
+  admission.cpp
   simulation.cpp
   converge.cpp
 )

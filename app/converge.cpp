@@ -98,6 +98,7 @@ int run_converge(MPI_Comm comm, const ConvergeOptions& opt) {
     }
     if (seed_shift) ro.sets.push_back(fmt::format("initial.seed={}", base.seed + seed_shift));
     ro.out_dir = dir;
+    ro.overwrite = true;  // the ladder's own subfolders, written again by every converge run
     ro.quiet = true;
     run_simulation(comm, ro);
   };

@@ -5,6 +5,8 @@
 #include <CLI/CLI.hpp>
 #include <malloc.h>
 #include <chrono>
+#include <csignal>
+#include <new>
 #include <cstdio>
 #include <iostream>
 #include <nlohmann/json.hpp>
@@ -18,11 +20,13 @@
 namespace {
 
 // Ends every rank with the same status. If all ranks reach here (the error was raised collectively) they leave
-// through MPI_Finalize; if some rank never arrives (an error only one rank saw), MPI_Abort takes all down.
-int finish_error(int code, const std::string& msg, bool print_anyway) {
+// through MPI_Finalize and only rank 0 prints; if some rank never arrives (an error only some ranks saw), each
+// rank that did prints its message and MPI_Abort takes all down, so the message is seen once in the common case
+// and never lost.
+int finish_error(int code, const std::string& msg) {
   int rank = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
-  if (rank == 0 || print_anyway) std::fprintf(stderr, "error: %s\n", msg.c_str());
+  if (rank == 0) std::fprintf(stderr, "error: %s\n", msg.c_str());
   std::fflush(stderr);
   MPI_Request req;
   MPI_Ibarrier(MPI_COMM_WORLD, &req);
@@ -32,7 +36,11 @@ int finish_error(int code, const std::string& msg, bool print_anyway) {
     MPI_Test(&req, &done, MPI_STATUS_IGNORE);
     if (!done) std::this_thread::sleep_for(std::chrono::milliseconds(5));
   }
-  if (!done) MPI_Abort(MPI_COMM_WORLD, code);
+  if (!done) {
+    if (rank != 0) std::fprintf(stderr, "error: %s\n", msg.c_str());
+    std::fflush(stderr);
+    MPI_Abort(MPI_COMM_WORLD, code);
+  }
   MPI_Finalize();
   return code;
 }
@@ -48,6 +56,7 @@ int main(int argc, char** argv) {
   // live data peak at 142 (measured with every large block mmapped: 29% slower).
   mallopt(M_MMAP_THRESHOLD, 1 << 30);
   mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  granular::install_stop_handlers();  // from the first instant: a stop during startup ends the run with exit 0
   int provided = 0;
   MPI_Init_thread(&argc, &argv, MPI_THREAD_SERIALIZED, &provided);
   MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);
@@ -56,7 +65,7 @@ int main(int argc, char** argv) {
   MPI_Comm_size(MPI_COMM_WORLD, &size);
   if (provided < MPI_THREAD_SERIALIZED && omp_get_max_threads() > 1)
     return finish_error(granular::kExitInput,
-                        "the MPI library provides no MPI_THREAD_SERIALIZED support; run with OMP_NUM_THREADS=1", false);
+                        "the MPI library provides no MPI_THREAD_SERIALIZED support; run with OMP_NUM_THREADS=1");
 
   CLI::App app{"granular: hybrid MPI+OpenMP simulation of freely cooling granular gases and their clustering"};
   app.set_version_flag("--version", std::string("granular ") + GRANULAR_VERSION);
@@ -68,7 +77,10 @@ int main(int argc, char** argv) {
   auto* run = app.add_subcommand("run", "run a scene (default: the embedded paper scene)");
   run->add_option("scene", ro.scene_file, "scene file (TOML)");
   run->add_option("--set", ro.sets, "override a scene key: SECTION.KEY=VALUE (repeatable)");
-  run->add_option("--out", ro.out_dir, "output folder (overrides output.dir)");
+  run->add_option("--out", ro.out_dir, "output folder (overrides output.dir)")
+      ->check(CLI::Validator([](std::string& v) { return v.empty() ? std::string("must not be empty") : std::string(); },
+                             "DIR", "non-empty"));
+  run->add_flag("--overwrite", ro.overwrite, "replace the results of another run in the output folder");
   run->add_option("--restart", ro.restart, "continue from a checkpoint file (or the newest in a folder)");
   run->add_flag("--allow-physics-change", ro.allow_physics_change, "let --set change the physics on restart");
   run->add_flag("--quiet", ro.quiet, "no progress lines or summary");
@@ -101,7 +113,11 @@ int main(int argc, char** argv) {
     MPI_Finalize();
     return 0;
   } catch (const CLI::ParseError& e) {
-    return finish_error(granular::kExitInput, std::string(e.what()) + " (see granular --help)", false);
+    return finish_error(granular::kExitInput, std::string(e.what()) + " (see granular --help)");
+  }
+  if (!*run) {  // the other commands keep the default action of SIGTERM and SIGUSR1
+    std::signal(SIGTERM, SIG_DFL);
+    std::signal(SIGUSR1, SIG_DFL);
   }
   try {
     if (help_keys) {
@@ -129,9 +145,13 @@ int main(int argc, char** argv) {
       if (rank == 0) std::printf("%s", app.help().c_str());
     }
   } catch (const granular::Error& e) {
-    return finish_error(e.code, e.what(), false);
+    return finish_error(e.code, e.what());
+  } catch (const std::bad_alloc&) {
+    return finish_error(granular::kExitInput,
+                        "out of memory: a rank could not allocate what the run needs (the admission's estimate was "
+                        "short); use fewer particles per rank (more ranks or nodes)");
   } catch (const std::exception& e) {
-    return finish_error(1, std::string("internal: ") + e.what(), true);
+    return finish_error(granular::kExitIO, std::string("internal: ") + e.what());
   }
   MPI_Finalize();
   return 0;

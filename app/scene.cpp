@@ -1,7 +1,11 @@
 #include "app/scene.hpp"
 
+#include <cerrno>
 #include <cmath>
+#include <cstdio>
+#include <cstring>
 #include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <map>
 #include <sstream>
@@ -147,6 +151,9 @@ std::string fmt_num(double x) {
   return "";
 }
 
+// A value echoed in a message, cut to a readable length.
+std::string clip(const std::string& s) { return s.size() <= 60 ? s : s.substr(0, 60) + "..."; }
+
 [[noreturn]] void fail(const std::string& src, const std::string& key, const std::string& rule) {
   throw InputError(src + ": " + key + " " + rule);
 }
@@ -200,7 +207,7 @@ Value convert(const std::string& src, const Key& k, const toml::node& n) {
         std::stringstream ss(ch);
         std::string c;
         while (std::getline(ss, c, '|')) ok = ok || c == v.s;
-        if (!ok) fail(src, k.name, "must be one of " + ch + ", got '" + v.s + "'");
+        if (!ok) fail(src, k.name, "must be one of " + ch + ", got '" + clip(v.s) + "'");
       }
       if (v.s.empty()) fail(src, k.name, "must not be empty");
       break;
@@ -262,7 +269,7 @@ void apply_table(const std::string& src, const toml::table& tbl, Values& vals, s
     for (const auto& [key, val] : *node.as_table()) {
       const std::string full = sname + "." + std::string(key.str());
       const Key* k = find_key(full);
-      if (!k) fail(src, full, "is not a known key (see granular --help-keys)");
+      if (!k) fail(src, clip(full), "is not a known key (see granular --help-keys)");
       vals[full] = convert(src, *k, val);
       given.insert(full);
     }
@@ -271,11 +278,11 @@ void apply_table(const std::string& src, const toml::table& tbl, Values& vals, s
 
 void apply_set(const std::string& set, Values& vals, std::set<std::string>& given) {
   const auto eq = set.find('=');
-  const std::string src = "--set " + set;
+  const std::string src = "--set " + clip(set);
   if (eq == std::string::npos || eq == 0) throw InputError(src + ": expected SECTION.KEY=VALUE");
   const std::string key = set.substr(0, eq), value = set.substr(eq + 1);
   const Key* k = find_key(key);
-  if (!k) fail("--set", key, "is not a known key (see granular --help-keys)");
+  if (!k) fail("--set", clip(key), "is not a known key (see granular --help-keys)");
   std::string text = "v = " + value;
   if (k->type == T::String && (value.empty() || (value.front() != '"' && value.front() != '\'')))
     text = "v = \"" + value + "\"";  // bare words are strings
@@ -375,7 +382,11 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
     vals["run.t_end"].f = sc.t_end;
   } else {
     sc.t_end = F("run.t_end");
-    sc.steps = static_cast<std::int64_t>(std::llround(sc.t_end / sc.dt));
+    const double steps = std::round(sc.t_end / sc.dt);
+    if (!(steps < 9.2e18))
+      fail(src, "run.t_end", "= " + fmt_num(sc.t_end) + " is " + fmt_num(steps) + " steps of run.dt = " + fmt_num(sc.dt) +
+                                 ": more than a 64-bit step count holds (9.2e18)");
+    sc.steps = static_cast<std::int64_t>(steps);
     if (sc.steps < 1) fail(src, "run.t_end", "= " + fmt_num(sc.t_end) + " is shorter than one time step run.dt");
   }
   sc.skin = F("neighbor.skin");
@@ -484,6 +495,17 @@ Scene load_from(const std::string& text, const std::string& src, const std::vect
                      std::string(e.description()));
   }
   apply_table(src, tbl, vals, given);
+  // On the command line, a restitution and a damping are a conflict, as they are inside one file (a --set
+  // otherwise wins over the file, and the last --set over earlier ones).
+  std::string set_r, set_damping;
+  for (const auto& s : sets) {
+    const std::string key = s.substr(0, s.find('=')), value = s.find('=') == std::string::npos ? "" : s.substr(s.find('=') + 1);
+    if (key == "contact.restitution") set_r = std::strtod(value.c_str(), nullptr) == -1.0 ? "" : value;
+    if (key == "contact.normal_damping" || key == "contact.tangential_damping") set_damping = key;
+  }
+  if (!set_r.empty() && !set_damping.empty())
+    fail("--set", "contact.restitution", "= " + clip(set_r) + " was given together with --set " + set_damping +
+                                         ": give one (the restitution sets the dampings)");
   for (const auto& s : sets) apply_set(s, vals, given);
   return resolve(src, vals, given);
 }
@@ -519,12 +541,18 @@ grid = 10    # about 33 particles per sub-box, as the paper's 32^3 sub-boxes of 
 
 Scene load_scene(const std::string& file, const std::vector<std::string>& sets) {
   if (file.empty()) return load_from(default_scene_text(), "<default scene>", sets);
-  toml::table probe;
-  std::ifstream in(file);
-  if (!in) throw InputError(file + ": cannot open the scene file");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return load_from(ss.str(), file, sets);
+  std::error_code ec;
+  if (std::filesystem::is_directory(file, ec)) throw InputError(file + ": is a folder, not a scene file");
+  std::FILE* f = std::fopen(file.c_str(), "rb");
+  if (!f) throw InputError(file + ": cannot open the scene file (" + std::strerror(errno) + ")");
+  std::string text;
+  char buf[4096];
+  for (std::size_t n; (n = std::fread(buf, 1, sizeof buf, f)) > 0;) text.append(buf, n);
+  const bool bad = std::ferror(f) != 0;
+  const int err = errno;
+  std::fclose(f);
+  if (bad) throw InputError(file + ": cannot read the scene file (" + std::strerror(err) + ")");
+  return load_from(text, file, sets);
 }
 
 Scene load_scene_text(const std::string& text, const std::string& source, const std::vector<std::string>& sets) {

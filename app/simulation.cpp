@@ -17,11 +17,13 @@
 #include <type_traits>
 #include <nlohmann/json.hpp>
 
+#include "app/admission.hpp"
 #include "app/analysis.hpp"
 #include "app/timers.hpp"
 #include "comm/collective.hpp"
 #include "comm/slab.hpp"
 #include "io/checkpoint.hpp"
+#include "io/outdir.hpp"
 #include "io/report.hpp"
 #include "kernels/cells.hpp"
 #include "kernels/fit.hpp"
@@ -42,6 +44,21 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 volatile std::sig_atomic_t g_signal = 0;
 extern "C" void on_signal(int s) { g_signal = s; }
+
+// Collective: whether a stop signal reached any rank before the first step. Then nothing of the run's state
+// exists to checkpoint and nothing has been written but the folder and its lock, so the run just ends (exit 0)
+// and says so; the input (scene, checkpoint) is only ever read.
+bool stopped_before_start(MPI_Comm comm, const char* during) {
+  int mine = g_signal, any = 0;
+  comm::check_mpi(MPI_Allreduce(&mine, &any, 1, MPI_INT, MPI_MAX, comm), "signal check");
+  if (!any) return false;
+  int rank = 0;
+  MPI_Comm_rank(comm, &rank);
+  if (rank == 0)
+    std::fprintf(stderr, "stopped by %s before the run started (during %s): no step taken, nothing written\n",
+                 any == SIGTERM ? "SIGTERM" : any == SIGUSR1 ? "SIGUSR1" : "a signal", during);
+  return true;
+}
 
 using json = nlohmann::json;
 
@@ -1119,6 +1136,7 @@ void Engine::sample(std::int64_t step) {
     arow = analyzer_->row(f);
     analysis_rows_.push_back(arow);
   }
+  std::unique_ptr<Error> series_error;
   if (rank_ == 0) {
     std::vector<double> row{t, E};
     // E_k, E_f right after E (contract order), then contacts, max_overlap, then the rest of the analysis columns
@@ -1129,8 +1147,13 @@ void Engine::sample(std::int64_t step) {
     row.push_back(E_el);
     for (; q < analysis_columns_.size(); ++q) row.push_back(arow[q]);
     row.push_back(static_cast<double>(step));
-    series_.row(row);
+    try {
+      series_.row(row);
+    } catch (const Error& e) {
+      series_error = std::make_unique<Error>(e);
+    }
   }
+  comm::agree(comm_, series_error.get());  // rank 0 writes: a failed row (disk full) ends every rank with exit 4
 }
 
 void Engine::write_checkpoint_now(std::int64_t step, const char* why) {
@@ -1484,8 +1507,7 @@ int Engine::run() {
                    exact_.t_coll / sc_.dt, sc_.dt, exact_.t_coll);
   }
   measured_ = measure_restitution(law_, sc_.dim, sc_.dt, sc_.restitution_phases, 4);
-  std::signal(SIGTERM, on_signal);
-  std::signal(SIGUSR1, on_signal);
+  if (stopped_before_start(comm_, "the restitution calibration")) return kExitOk;
 
   std::vector<std::vector<double>> keep_rows;
   if (!opt_.restart.empty()) {
@@ -1576,25 +1598,78 @@ std::vector<std::pair<std::string, std::string>> physics_diff(const Scene& a, co
 
 }  // namespace
 
+void install_stop_handlers() {
+  std::signal(SIGTERM, on_signal);
+  std::signal(SIGUSR1, on_signal);
+}
+
 int run_simulation(MPI_Comm comm, const RunOptions& opt) {
-  g_signal = 0;
+  install_stop_handlers();  // main installs them before parsing; again here for embedders and the tests
+  struct ClearSignal {      // a signal ends this run only (the tests run several in one process)
+    ~ClearSignal() { g_signal = 0; }
+  } clear_signal;
+  int rank = 0;
+  MPI_Comm_rank(comm, &rank);
   if (opt.restart.empty()) {
     Scene sc = load_scene(opt.scene_file, opt.sets);
+    if (stopped_before_start(comm, "the scene's parse")) return kExitOk;
+    const std::string out = opt.out_dir.empty() ? sc.out_dir : opt.out_dir;
+    if (out.empty()) throw InputError(sc.source + ": output.dir is empty: give an output folder with --out DIR");
+    admit_memory(comm, sc);
+    FolderClaim claim;
+    claim.dir = out;
+    claim.overwrite = opt.overwrite;
+    const OutputLock lock = claim_output_folder(comm, claim);
     Engine e(comm, sc, opt);
     return e.run();
   }
   // restart: the scene is the checkpoint's own, with the --set overrides
+  if (!opt.scene_file.empty())
+    throw InputError("--restart " + opt.restart + ": the scene comes from the checkpoint, so " + opt.scene_file +
+                     " would not be read; give changes as --set SECTION.KEY=VALUE");
   std::string path = opt.restart;
-  if (std::filesystem::is_directory(path)) {
-    std::string found = newest_checkpoint(path);
-    if (found.empty()) found = newest_checkpoint(path + "/checkpoints");
-    if (found.empty()) throw InputError("--restart " + path + ": no checkpoint_<step>.h5 in this folder");
-    path = found;
-  }
   Particles p;
-  CheckpointMeta meta = read_checkpoint(comm, path, p);
+  CheckpointMeta meta;
+  std::vector<std::string> bad;
+  if (std::filesystem::is_directory(path)) {
+    // a folder: its newest checkpoint that passes every check; a newer one that fails is named and skipped
+    auto all = list_checkpoints(path);
+    if (all.empty()) all = list_checkpoints(path + "/checkpoints");
+    if (all.empty()) throw InputError("--restart " + path + ": no checkpoint_<step>.h5 in this folder");
+    std::string first_problem;
+    path.clear();
+    for (auto it = all.rbegin(); it != all.rend() && path.empty(); ++it) {
+      try {
+        meta = read_checkpoint(comm, it->second, p);
+        path = it->second;
+      } catch (const Error& e) {
+        if (e.code != kExitInput) throw;
+        if (first_problem.empty()) first_problem = e.what();
+        bad.push_back(it->second);
+        if (rank == 0) std::fprintf(stderr, "warning: %s; skipped, trying the next older checkpoint\n", e.what());
+      }
+    }
+    if (path.empty())
+      throw InputError("--restart " + opt.restart + ": no checkpoint here passes its checks (newest: " +
+                       first_problem + ")");
+    if (!bad.empty() && rank == 0)
+      std::fprintf(stderr, "warning: restarting from %s, the newest valid checkpoint\n", path.c_str());
+  } else {
+    meta = read_checkpoint(comm, path, p);
+  }
+  if (stopped_before_start(comm, "the checkpoint's read")) return kExitOk;
+  for (const auto& set : opt.sets) {  // before the scene resolves them (a new N would first clash with the box)
+    const std::string key = set.substr(0, set.find('='));
+    if (key == "system.particles" || key == "system.dimension")
+      throw InputError(fmt::format("--restart {}: {} comes from the checkpoint ({} particles in {}D) and cannot "
+                                   "change on restart; drop --set {}",
+                                   path, key, meta.particles, meta.dim, set.size() > 60 ? key : set));
+  }
   Scene old = load_scene_text(meta.scene_toml, path, {});
   Scene sc = load_scene_text(meta.scene_toml, path, opt.sets);
+  if (meta.particles != sc.particles || meta.dim != sc.dim)
+    throw InputError(fmt::format("--restart {}: the checkpoint holds {} particles in {}D, its scene {} in {}D",
+                                 path, meta.particles, meta.dim, sc.particles, sc.dim));
   const auto diff = physics_diff(old, sc);
   std::string note = "restarted from " + path + " at step " + std::to_string(meta.step);
   if (!diff.empty()) {
@@ -1605,14 +1680,20 @@ int run_simulation(MPI_Comm comm, const RunOptions& opt) {
                        "); add --allow-physics-change to do it anyway");
     note += "; physics changed on restart: " + what;
   }
-  if (meta.particles != sc.particles || meta.dim != sc.dim)
-    throw InputError("--restart " + path + ": the checkpoint holds " + std::to_string(meta.particles) +
-                     " particles in " + std::to_string(meta.dim) + "D, the scene asks for " +
-                     std::to_string(sc.particles));
   if (meta.step >= sc.steps)
     throw InputError(fmt::format("--restart {}: the checkpoint is at t = {:g}, already at or past run.t_end = {:g}; "
                                  "extend it with --set run.t_end=...",
                                  path, meta.time, sc.t_end));
+  const std::string out = opt.out_dir.empty() ? sc.out_dir : opt.out_dir;
+  if (out.empty()) throw InputError(path + ": output.dir is empty: give an output folder with --out DIR");
+  FolderClaim claim;
+  claim.dir = out;
+  claim.overwrite = opt.overwrite;
+  claim.restart_from = path;
+  claim.restart_step = meta.step;
+  claim.ignore = bad;
+  admit_memory(comm, sc);
+  const OutputLock lock = claim_output_folder(comm, claim);
   Engine e(comm, sc, opt);
   e.p_ = std::move(p);
   e.p_.dim = sc.dim;
@@ -1658,13 +1739,9 @@ std::string scene_info_json(const Scene& sc, int ranks, int threads, bool measur
   const int layers = static_cast<int>(std::floor(sc.L / cutoff));
   j["slab_layers"] = layers;
   j["max_ranks"] = layers;
-  // memory: id 8 + x, v, a 3 d doubles + x0 d doubles + list offsets 4 + sort scratch 16 bytes, plus ghosts and lists
-  const double n = static_cast<double>(sc.particles) / std::pow(sc.L, sc.dim);
-  const double shell = sc.dim == 3 ? 4.0 / 3.0 * kPi * std::pow(cutoff, 3) : kPi * cutoff * cutoff;
-  const double per = 8.0 + 4.0 * 8.0 * sc.dim + 4.0 + 16.0 + 4.0 * n * shell;
-  const double ghost_frac = std::min(1.0, 2.0 * ranks / std::max(1, layers));
-  j["memory_estimate_bytes"] = static_cast<double>(sc.particles) * per * (1.0 + ghost_frac);
-  j["memory_estimate_bytes_per_particle"] = per * (1.0 + ghost_frac);
+  const MemoryEstimate mem = memory_estimate(sc, ranks);
+  j["memory_estimate_bytes"] = mem.total_bytes;
+  j["memory_estimate_bytes_per_particle"] = mem.bytes_per_particle;
   // run time from the throughput measured on this project's 2-core machine (bench/RESULTS.md)
   // (bench/RESULTS.md 2026-12-13: 8e7 on one core for the first 2000 steps of the default scene; 5e7 allows for
   // analysis, output and denser late-time states)

@@ -36,4 +36,17 @@ if(GRANULAR_BUILD_TESTS)
     add_test(NAME ${name} COMMAND ${CMAKE_SOURCE_DIR}/tests/${name}.sh $<TARGET_FILE:granular>)
     set_tests_properties(${name} PROPERTIES TIMEOUT ${limit})
   endforeach()
+
+  # The fault suite (label faults): reused and shared folders, oversized N, crafted checkpoints, signals during
+  # startup, kill -9 during a write, a corrupt newest checkpoint, the command line; the full disk apart (a tmpfs
+  # mount: skipped without root)
+  if(TARGET write_test_checkpoint)
+    add_test(NAME fault_suite
+             COMMAND ${CMAKE_SOURCE_DIR}/tests/fault_suite.sh $<TARGET_FILE:granular> $<TARGET_FILE:write_test_checkpoint>)
+    add_test(NAME fault_suite.disk_full
+             COMMAND ${CMAKE_SOURCE_DIR}/tests/fault_suite.sh $<TARGET_FILE:granular> $<TARGET_FILE:write_test_checkpoint>
+                     disk_full)
+    set_tests_properties(fault_suite fault_suite.disk_full PROPERTIES LABELS faults TIMEOUT 300 PROCESSORS 2)
+    set_tests_properties(fault_suite.disk_full PROPERTIES SKIP_RETURN_CODE 77)
+  endif()
 endif()

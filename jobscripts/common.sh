@@ -335,7 +335,8 @@ _gr_chain_link_locked() {
     args=(run --restart "$before")
     gr_log "restarting from $before"
   else
-    args=(run)
+    # no checkpoint yet: the chain owns its folder, so whatever an unfinished first link left there goes
+    args=(run --overwrite)
     [[ -n ${CHAIN_SCENE:-} ]] && args+=("$CHAIN_SCENE")
     local kv
     for kv in ${CHAIN_SET:-}; do
@@ -422,7 +423,7 @@ gr_sweep() {
       for kv in ${SWEEP_SET:-}; do
         args+=(--set "$kv")
       done
-      args+=(--out "$dir")
+      args+=(--overwrite --out "$dir")  # a sweep run again replaces its runs
       gr_launch "$r" "$t" "$bin" "${args[@]}" > "$dir.log" 2>&1 || {
         gr_log "run $cfg failed (see $dir.log)"
         continue

@@ -6,5 +6,5 @@ cd "$(dirname "$0")/.."
 scripts/install_deps.sh
 cmake --preset release >/dev/null
 cmake --build --preset release
-OMP_NUM_THREADS=1 scripts/mpirun -np 2 build/app/granular run --out out "$@"
+OMP_NUM_THREADS=1 scripts/mpirun -np 2 build/app/granular run --overwrite --out out "$@"
 /usr/bin/python3 scripts/plot_figures.py out || echo "(figures skipped: see the message above)"

@@ -82,7 +82,7 @@ if ((!report_only)); then
     fi
     echo "== $kind = $v -> $dir" >&2
     start=$SECONDS
-    "$here/mpirun" -np "$ranks" "$binary" run "$scene" "${sets[@]}" --out "$dir" >"$dir.log" 2>&1 ||
+    "$here/mpirun" -np "$ranks" "$binary" run "$scene" "${sets[@]}" --overwrite --out "$dir" >"$dir.log" 2>&1 ||
       { echo "error: run $kind = $v failed (exit $?), see $dir.log" >&2; exit 1; }
     echo "   done in $((SECONDS - start)) s" >&2
   done

@@ -1,0 +1,26 @@
+// Memory admission: a run whose estimated peak does not fit the memory a rank can have is refused before
+// anything large is allocated (exit 2 with the estimate, the limit and the largest N that fits), instead of
+// ending in the OOM killer (no message) or std::bad_alloc part-way through the setup.
+#pragma once
+#include <mpi.h>
+
+#include "app/scene.hpp"
+
+namespace granular {
+
+// The peak memory of a run of sc on `ranks` ranks, from the per-rank data (id, x, v, a, the rebuild's
+// reference positions, list offsets, sort scratch, the neighbour lists at the scene's density) and the ghost
+// layers. It is what `granular info` reports; measured peaks (bench/RESULTS.md) are within a few percent of
+// it.
+struct MemoryEstimate {
+  double bytes_per_particle = 0;  // ghosts included
+  double total_bytes = 0;         // over all ranks
+};
+MemoryEstimate memory_estimate(const Scene& sc, int ranks);
+
+// Collective. Throws InputError on every rank if some rank's share of the estimate exceeds what that rank can
+// have: MemAvailable (/proc/meminfo), or the cgroup v2 limit less its usage where that is smaller, divided
+// among the ranks on the node. Where neither can be read, it admits.
+void admit_memory(MPI_Comm comm, const Scene& sc);
+
+}  // namespace granular

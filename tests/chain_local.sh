@@ -40,15 +40,16 @@ check() {
   fi
 }
 
-# the unbroken run, same ranks and threads. In signal mode it also sizes the timer: its step loop must last at
-# least 4 s (more steps on a fast machine), and the timer fires after the start-up time plus half the loop, so the
-# first link is cut near the middle and there are two or three links. (With 2 s, the timer's rounding up to whole
-# seconds and a link that started faster than the unbroken run let the first link finish before the signal.)
+# the unbroken run, same ranks and threads (each sizing round replaces the last one's: --overwrite). In signal
+# mode it also sizes the timer: its step loop must last at least 4 s (more steps on a fast machine), and the timer
+# fires after the start-up time plus half the loop, so the first link is cut near the middle and there are two or
+# three links. (With 2 s, the timer's rounding up to whole seconds and a link that started faster than the
+# unbroken run let the first link finish before the signal.)
 while :; do
   sets=()
   for s in $kv; do sets+=(--set "$s"); done
   t0=$(date +%s%N)
-  OMP_NUM_THREADS=1 "$here/../scripts/mpirun" -np "$np" "$bin" run "${sets[@]}" --quiet --out "$work/full" \
+  OMP_NUM_THREADS=1 "$here/../scripts/mpirun" -np "$np" "$bin" run "${sets[@]}" --quiet --overwrite --out "$work/full" \
     > "$work/full.log" 2>&1 || {
     echo "FAIL: the unbroken run (see $work/full.log)"
     cat "$work/full.log"

@@ -141,6 +141,9 @@ fi
 expect "N = 1e12 on 2 ranks is refused once" 2 "needs about .* GiB per rank.*at most about" \
   "${mpirun[@]}" -np 2 "$bin" run "${tiny[@]}" --set system.particles=1000000000000 --out "$tmp/huge"
 [[ -e $tmp/big/report.json || -e $tmp/huge/report.json ]] && bad "an oversized run wrote a report"
+# admitted, but the address space is capped below what it needs: the allocation fails, a clear exit 2
+expect "an allocation that fails anyway (ulimit -v) is exit 2 with one line" 2 "out of memory: a rank could not allocate" \
+  bash -c 'ulimit -v 1500000 && exec "$@"' - "$bin" run "${tiny[@]}" --set system.particles=20000000 --out "$tmp/oom"
 
 # ---- values in checkpoints ----------------------------------------------------------------------------------
 expect "a NaN position is refused, naming particle and field" 2 "particle 17: position\[0\] = nan is not finite" \
@@ -205,8 +208,10 @@ pid=$!
 exec 3> "$tmp/scene.fifo"
 kill -TERM "$pid"
 sleep 0.2
-printf '[system]\nparticles = 1000\n[run]\nt_end = 0.05\n' >&3
+trap '' PIPE  # a run that died of the signal has closed the FIFO: the write must not end this script
+printf '[system]\nparticles = 1000\n[run]\nt_end = 0.05\n' >&3 2> /dev/null
 exec 3>&-
+trap - PIPE
 wait "$pid"
 rc=$?
 if [[ $rc -eq 0 ]] && grep -q "stopped by SIGTERM before the run started" "$tmp/err" && [[ ! -e $tmp/sig_parse ]]; then
@@ -218,7 +223,7 @@ fi
 slow=(--set system.particles=1000 --set run.dt=1e-6 --set run.steps=100 --set analysis.restitution_phases=1024)
 "$bin" run "${slow[@]}" --set analysis.enabled=false --quiet --out "$tmp/sig_cal" > /dev/null 2> "$tmp/err" &
 pid=$!
-wait_for "[[ -s '$tmp/sig_cal/.lock' ]]"
+wait_for "[[ -d '$tmp/sig_cal/checkpoints' ]]"
 sleep 0.5
 kill -TERM "$pid"
 wait "$pid"

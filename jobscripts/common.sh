@@ -332,8 +332,10 @@ _gr_chain_link_locked() {
   bin=$(gr_find_granular) || gr_die "granular not found: build it (cmake --preset release && cmake --build build -j2) or set GRANULAR_BIN"
   before=$(gr_newest_checkpoint "$out" || true)
   if [[ -n $before ]]; then
-    args=(run --restart "$before")
-    gr_log "restarting from $before"
+    # the folder, not the file: granular takes its newest checkpoint that passes its checks (a corrupt newest one
+    # is named in a warning and the one before it continues the chain)
+    args=(run --restart "$out/checkpoints")
+    gr_log "restarting from $before (or the newest valid one before it)"
   else
     # no checkpoint yet: the chain owns its folder, so whatever an unfinished first link left there goes
     args=(run --overwrite)

@@ -1684,7 +1684,11 @@ int run_simulation(MPI_Comm comm, const RunOptions& opt) {
     throw InputError(fmt::format("--restart {}: the checkpoint is at t = {:g}, already at or past run.t_end = {:g}; "
                                  "extend it with --set run.t_end=...",
                                  path, meta.time, sc.t_end));
-  const std::string out = opt.out_dir.empty() ? sc.out_dir : opt.out_dir;
+  // without --out a restart continues in the folder of the run it continues (DIR of DIR/checkpoints/...), so that
+  // `--restart DIR` alone extends that run; a checkpoint from elsewhere goes to the scene's output.dir
+  const std::filesystem::path from_dir = std::filesystem::path(path).parent_path();
+  std::string out = opt.out_dir;
+  if (out.empty()) out = from_dir.filename() == "checkpoints" ? from_dir.parent_path().string() : sc.out_dir;
   if (out.empty()) throw InputError(path + ": output.dir is empty: give an output folder with --out DIR");
   FolderClaim claim;
   claim.dir = out;
@@ -1694,7 +1698,9 @@ int run_simulation(MPI_Comm comm, const RunOptions& opt) {
   claim.ignore = bad;
   admit_memory(comm, sc);
   const OutputLock lock = claim_output_folder(comm, claim);
-  Engine e(comm, sc, opt);
+  RunOptions in_folder = opt;
+  in_folder.out_dir = out;
+  Engine e(comm, sc, in_folder);
   e.p_ = std::move(p);
   e.p_.dim = sc.dim;
   e.step0_ = meta.step;

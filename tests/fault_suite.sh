@@ -101,6 +101,11 @@ else
 fi
 expect "--restart DIR continues into its own folder" 0 "" \
   "$bin" run --restart "$tmp/longer" --set run.t_end=0.075 --quiet --out "$tmp/longer"
+# shellcheck disable=SC2016  # the inner shell expands them
+expect "--restart DIR without --out continues in DIR" 0 "" \
+  bash -c 'cd "$1" && shift && exec "$@"' - "$tmp" "$bin" run --restart "$tmp/longer" --set run.t_end=0.1 --quiet
+lc=$(last_ckpt "$tmp/longer")
+if [[ $lc == */checkpoint_0000000250.h5 && -f $lc && ! -d $tmp/out ]]; then ok "it wrote there ($lc)"; else bad "it wrote '$lc'"; fi
 cp -r "$tmp/ref" "$tmp/older"
 expect "a restart from an older checkpoint into a folder with later ones is refused" 2 "past the restart's step 50" \
   "$bin" run --restart "$tmp/older/checkpoints/checkpoint_0000000050.h5" --set run.t_end=0.1 --quiet --out "$tmp/older"

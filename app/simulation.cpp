@@ -1688,7 +1688,9 @@ int run_simulation(MPI_Comm comm, const RunOptions& opt) {
   // `--restart DIR` alone extends that run; a checkpoint from elsewhere goes to the scene's output.dir
   const std::filesystem::path from_dir = std::filesystem::path(path).parent_path();
   std::string out = opt.out_dir;
-  if (out.empty()) out = from_dir.filename() == "checkpoints" ? from_dir.parent_path().string() : sc.out_dir;
+  if (out.empty() && from_dir.filename() == "checkpoints")
+    out = from_dir.parent_path().empty() ? std::string(".") : from_dir.parent_path().string();
+  if (out.empty()) out = sc.out_dir;
   if (out.empty()) throw InputError(path + ": output.dir is empty: give an output folder with --out DIR");
   FolderClaim claim;
   claim.dir = out;

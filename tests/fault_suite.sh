@@ -5,8 +5,8 @@
 # Usage: tests/fault_suite.sh path/to/granular path/to/write_test_checkpoint [disk_full]
 #   disk_full: only the full-disk case, on a small tmpfs (exit 77, skipped, when not root or the mount fails)
 set -uo pipefail
-bin=$1
-writer=$2
+bin=$(realpath "$1")  # absolute: some cases run from another folder
+writer=$(realpath "$2")
 here=$(cd "$(dirname "$0")" && pwd)
 mpirun=("$here/../scripts/mpirun")
 tmp=$(mktemp -d)

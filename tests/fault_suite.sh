@@ -239,6 +239,22 @@ if [[ $rc -eq 0 ]] && grep -q "during the restitution calibration" "$tmp/err" &&
 else
   bad "SIGTERM during the calibration: exit $rc"
 fi
+# the same on 2 ranks through mpirun, which forwards SIGUSR1 (what Slurm's --signal=B:USR1 reaches); SIGTERM to
+# mpirun itself ends the job by Open MPI's rule, SIGTERM to the ranks (srun, scancel) is caught as above
+"${mpirun[@]}" -np 2 "$bin" run "${slow[@]}" --set analysis.enabled=false --quiet --out "$tmp/sig_cal2" \
+  > /dev/null 2> "$tmp/err" &
+pid=$!
+wait_for "[[ -d '$tmp/sig_cal2/checkpoints' ]]"
+sleep 0.5
+kill -USR1 "$pid"
+wait "$pid"
+rc=$?
+if [[ $rc -eq 0 && $(grep -c "stopped by SIGUSR1 before the run started" "$tmp/err") -eq 1 ]] &&
+  [[ -z $(ls "$tmp/sig_cal2/checkpoints") && ! -e $tmp/sig_cal2/report.json ]]; then
+  ok "SIGUSR1 to mpirun during the calibration on 2 ranks: exit 0, said once, nothing written"
+else
+  bad "SIGUSR1 to mpirun during the calibration on 2 ranks: exit $rc"
+fi
 # a restart stopped in its calibration leaves its checkpoint as it was
 "$bin" run "${slow[@]}" --set analysis.restitution_phases=1 --set analysis.enabled=false --quiet \
   --out "$tmp/sig_rs" > /dev/null 2>&1

@@ -45,6 +45,25 @@ int finish_error(int code, const std::string& msg) {
   return code;
 }
 
+// CLI11 echoes the offending argument: a long one is cut, word by word, to 60 characters and "...".
+std::string clip_words(const std::string& msg) {
+  std::string out, word;
+  auto flush = [&] {
+    out += word.size() <= 60 ? word : word.substr(0, 60) + "...";
+    word.clear();
+  };
+  for (char c : msg) {
+    if (c == ' ') {
+      flush();
+      out += c;
+    } else {
+      word += c;
+    }
+  }
+  flush();
+  return out;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -113,7 +132,7 @@ int main(int argc, char** argv) {
     MPI_Finalize();
     return 0;
   } catch (const CLI::ParseError& e) {
-    return finish_error(granular::kExitInput, std::string(e.what()) + " (see granular --help)");
+    return finish_error(granular::kExitInput, clip_words(e.what()) + " (see granular --help)");
   }
   if (!*run) {  // the other commands keep the default action of SIGTERM and SIGUSR1
     std::signal(SIGTERM, SIG_DFL);

@@ -284,6 +284,7 @@ cli=(
   "t_end whose step count overflows|2|run\.t_end = 1e\+20 is .* steps .*64-bit step count|run --set run.t_end=1e20"
   "a new particle count on restart|2|system\.particles comes from the checkpoint \(1000 particles.*cannot change on restart|run --restart $ck --set system.particles=2000 --set run.t_end=1"
   "a long bad value is cut|2|system\.xxxxxxxxxx.*\.\.\. is not a known key|run --set system.$long=1"
+  "a long unknown argument is cut|2|not expected: --xxxxxxxxxx.*\.\.\.|run --$long"
 )
 touch "$tmp/ref.toml"
 for c in "${cli[@]}"; do

@@ -8,10 +8,11 @@
 
 namespace granular {
 
-// The peak memory of a run of sc on `ranks` ranks, from the per-rank data (id, x, v, a, the rebuild's
-// reference positions, list offsets, sort scratch, the neighbour lists at the scene's density) and the ghost
-// layers. It is what `granular info` reports; measured peaks (bench/RESULTS.md) are within a few percent of
-// it.
+// The peak memory of a run of sc on `ranks` ranks, from the per-rank data (id, x, v, a, the rebuild's reference
+// positions, list offsets, sort scratch, the neighbour lists at the scene's density) and the ghost layers; what
+// `granular info` reports. It leaves out the analysis grid and the libraries' fixed cost, so a measured peak RSS
+// is somewhat above it (bench/RESULTS.md: 141.5 B per particle at 1e6 where this gives about 129): a run right at
+// the limit can still fail to allocate, and then ends with the out-of-memory message (exit 2).
 struct MemoryEstimate {
   double bytes_per_particle = 0;  // ghosts included
   double total_bytes = 0;         // over all ranks

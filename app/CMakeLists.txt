@@ -1,6 +1,7 @@
 # Scenes, the run, the analysis driver, converge; and the executable.
 add_library(granular_app STATIC
   scene.cpp
+  admission.cpp
   simulation.cpp
   converge.cpp
   analysis.cpp

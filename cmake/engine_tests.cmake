@@ -42,8 +42,22 @@ if(GRANULAR_BUILD_TESTS)
   if(TASKSET_EXECUTABLE)
     add_test(NAME placement_warning
              COMMAND ${TASKSET_EXECUTABLE} -c 0 $<TARGET_FILE:granular> run --set system.particles=1000
-                     --set run.t_end=0.004 --set analysis.enabled=false --out ${CMAKE_CURRENT_BINARY_DIR}/placement_warning)
+                     --set run.t_end=0.004 --set analysis.enabled=false --overwrite
+                     --out ${CMAKE_CURRENT_BINARY_DIR}/placement_warning)
     set_tests_properties(placement_warning PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2;${GRANULAR_MPI_ENV}" TIMEOUT 120
                          PASS_REGULAR_EXPRESSION "warning: 2 OpenMP threads per rank, but 1 rank\\(s\\) .* --map-by slot:PE=2 --bind-to core")
+  endif()
+
+  # The fault suite (label faults): reused and shared folders, oversized N, crafted checkpoints, signals during
+  # startup, kill -9 during a write, a corrupt newest checkpoint, the command line; the full disk apart (a tmpfs
+  # mount: skipped without root)
+  if(TARGET write_test_checkpoint)
+    add_test(NAME fault_suite
+             COMMAND ${CMAKE_SOURCE_DIR}/tests/fault_suite.sh $<TARGET_FILE:granular> $<TARGET_FILE:write_test_checkpoint>)
+    add_test(NAME fault_suite.disk_full
+             COMMAND ${CMAKE_SOURCE_DIR}/tests/fault_suite.sh $<TARGET_FILE:granular> $<TARGET_FILE:write_test_checkpoint>
+                     disk_full)
+    set_tests_properties(fault_suite fault_suite.disk_full PROPERTIES LABELS faults TIMEOUT 300 PROCESSORS 2)
+    set_tests_properties(fault_suite.disk_full PROPERTIES SKIP_RETURN_CODE 77)
   endif()
 endif()

@@ -332,10 +332,13 @@ _gr_chain_link_locked() {
   bin=$(gr_find_granular) || gr_die "granular not found: build it (cmake --preset release && cmake --build build -j2) or set GRANULAR_BIN"
   before=$(gr_newest_checkpoint "$out" || true)
   if [[ -n $before ]]; then
-    args=(run --restart "$before")
-    gr_log "restarting from $before"
+    # the folder, not the file: granular takes its newest checkpoint that passes its checks (a corrupt newest one
+    # is named in a warning and the one before it continues the chain)
+    args=(run --restart "$out/checkpoints")
+    gr_log "restarting from $before (or the newest valid one before it)"
   else
-    args=(run)
+    # no checkpoint yet: the chain owns its folder, so whatever an unfinished first link left there goes
+    args=(run --overwrite)
     [[ -n ${CHAIN_SCENE:-} ]] && args+=("$CHAIN_SCENE")
     local kv
     for kv in ${CHAIN_SET:-}; do
@@ -422,7 +425,7 @@ gr_sweep() {
       for kv in ${SWEEP_SET:-}; do
         args+=(--set "$kv")
       done
-      args+=(--out "$dir")
+      args+=(--overwrite --out "$dir")  # a sweep run again replaces its runs
       gr_launch "$r" "$t" "$bin" "${args[@]}" > "$dir.log" 2>&1 || {
         gr_log "run $cfg failed (see $dir.log)"
         continue

@@ -7,6 +7,7 @@
 #include <sstream>
 #include <toml++/toml.h>
 
+#include "io/initial_state.hpp"
 #include "kernels/errors.hpp"
 
 namespace granular {
@@ -56,6 +57,12 @@ const std::vector<Key>& schema() {
       {"initial.perturbation", T::Float, "0.1", 0, 1, false, true, "", "lattice jitter, fraction of the spacing", true},
       {"initial.velocity_variance", T::Float, "4.0", 0, kInf, false, true, "", "sigma: variance per component", true},
       {"initial.seed", T::Int, "20261213", 0, 9.2e18, false, false, "", "seed of the counter-based RNG", true},
+      {"initial.from", T::String, "''", 0, 0, false, false, "",
+       "start from this file's particles instead of the lattice (path from the working directory; '': the lattice): "
+       "HDF5 with /particles/position, /particles/velocity (N x d), optional /particles/id, root attribute box "
+       "(a granular checkpoint is one), or a LAMMPS data file (atom_style sphere, Atoms and Velocities sections). N "
+       "and L come from the file; system.particles, system.box or system.volume_fraction given as well must agree",
+       true},
       {"run.dt", T::Float, "4e-4", 0, kInf, true, true, "", "time step", true},
       {"run.t_end", T::Float, "6.0", 0, kInf, true, true, "", "end time", false},
       {"run.steps", T::Int, "0", 0, 9.2e18, false, false, "", "number of steps (overrides t_end when > 0)", false},
@@ -207,7 +214,8 @@ Value convert(const std::string& src, const Key& k, const toml::node& n) {
         while (std::getline(ss, c, '|')) ok = ok || c == v.s;
         if (!ok) fail(src, k.name, "must be one of " + ch + ", got '" + v.s + "'");
       }
-      if (v.s.empty()) fail(src, k.name, "must not be empty");
+      if (v.s.empty() && std::string(k.name) != "initial.from")  // the one string whose empty value means "none"
+        fail(src, k.name, "must not be empty");
       break;
     }
     case T::FloatArray: {
@@ -307,7 +315,9 @@ void apply_set(const std::string& set, Values& vals, std::set<std::string>& give
   }
 }
 
-Scene resolve(const std::string& src, Values& vals, const std::set<std::string>& given) {
+// user: the keys the user gave (the file's, unless it is the embedded default scene, and the --set ones), against
+// which a state file's N and L are checked; null: do not read initial.from (a resolved scene already holds them).
+Scene resolve(const std::string& src, Values& vals, std::set<std::string> given, const std::set<std::string>* user) {
   auto I = [&](const char* n) { return vals.at(n).i; };
   auto F = [&](const char* n) { return vals.at(n).f; };
   auto B = [&](const char* n) { return vals.at(n).b; };
@@ -319,8 +329,33 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
   sc.particles = I("system.particles");
   sc.R = F("system.radius");
   sc.mass = F("system.mass");
-  const double N = static_cast<double>(sc.particles);
   const double vol1 = sc.dim == 3 ? 4.0 / 3.0 * kPi * sc.R * sc.R * sc.R : kPi * sc.R * sc.R;
+  sc.initial_from = S("initial.from");
+  if (!sc.initial_from.empty() && user) {
+    // the state file decides N and L; the scene's own values count only where the user gave them, and must agree
+    const InitialStateHeader h = probe_initial_state(sc.initial_from, sc.dim);
+    const std::string file = "initial.from " + sc.initial_from + " (" + h.format + ")";
+    if (user->count("system.particles") && I("system.particles") != h.particles)
+      fail(src, "system.particles", "= " + std::to_string(I("system.particles")) + " disagrees with " + file +
+                                        ", which holds " + std::to_string(h.particles) + " particles: give one of them");
+    if (user->count("system.box") && F("system.box") > 0 && std::fabs(F("system.box") - h.box) > 1e-12 * h.box)
+      fail(src, "system.box", "= " + fmt_num(F("system.box")) + " disagrees with " + file + ", whose box is " +
+                                  fmt_num(h.box) + ": give one of them");
+    const double alpha_file = static_cast<double>(h.particles) * vol1 / std::pow(h.box, sc.dim);
+    if (user->count("system.volume_fraction") && !user->count("system.box") &&
+        std::fabs(F("system.volume_fraction") - alpha_file) > 1e-12 * alpha_file)
+      fail(src, "system.volume_fraction", "= " + fmt_num(F("system.volume_fraction")) + " disagrees with " + file +
+                                              ", whose N = " + std::to_string(h.particles) + " and box " +
+                                              fmt_num(h.box) + " give " + fmt_num(alpha_file) + ": give one of them");
+    if (h.radius > 0 && std::fabs(h.radius - sc.R) > 1e-12 * sc.R)
+      fail(src, "system.radius", "= " + fmt_num(sc.R) + " disagrees with " + file + ", whose radius is " +
+                                     fmt_num(h.radius));
+    vals["system.particles"].i = h.particles;
+    vals["system.box"].f = h.box;
+    if (!user->count("system.volume_fraction")) given.erase("system.volume_fraction");
+    sc.particles = h.particles;
+  }
+  const double N = static_cast<double>(sc.particles);
   if (F("system.box") > 0) {
     sc.L = F("system.box");
     sc.alpha = N * vol1 / std::pow(sc.L, sc.dim);
@@ -441,7 +476,7 @@ Scene resolve(const std::string& src, Values& vals, const std::set<std::string>&
     fail(src, "system.volume_fraction", "must be below 0.9069 (hexagonal packing) in 2D, got " + fmt_num(sc.alpha));
   const double n_side = std::ceil(std::pow(N, 1.0 / sc.dim) - 1e-9);
   const double spacing = sc.L / n_side;
-  if (spacing * (1.0 - sc.perturbation) < 2.0 * sc.R)
+  if (sc.initial_from.empty() && spacing * (1.0 - sc.perturbation) < 2.0 * sc.R)
     fail(src, "system.volume_fraction",
          "= " + fmt_num(sc.alpha) + " is more than the cubic start lattice holds with initial.perturbation = " +
              fmt_num(sc.perturbation) + ": lattice spacing " + fmt_num(spacing) + " times (1 - perturbation) is below 2R; " +
@@ -498,7 +533,8 @@ Values defaults() {
   return vals;
 }
 
-Scene load_from(const std::string& text, const std::string& src, const std::vector<std::string>& sets) {
+Scene load_from(const std::string& text, const std::string& src, const std::vector<std::string>& sets,
+                bool read_state) {
   Values vals = defaults();
   std::set<std::string> given;
   toml::table tbl;
@@ -510,8 +546,14 @@ Scene load_from(const std::string& text, const std::string& src, const std::vect
                      std::string(e.description()));
   }
   apply_table(src, tbl, vals, given);
-  for (const auto& s : sets) apply_set(s, vals, given);
-  return resolve(src, vals, given);
+  std::set<std::string> user;  // the embedded default scene's keys are defaults, not the user's
+  if (src != "<default scene>") user = given;
+  for (const auto& s : sets) {
+    apply_set(s, vals, given);
+    user.insert(s.substr(0, s.find('=')));
+  }
+  for (auto it = user.begin(); it != user.end();) it = given.count(*it) ? std::next(it) : user.erase(it);
+  return resolve(src, vals, given, read_state ? &user : nullptr);
 }
 
 }  // namespace
@@ -544,17 +586,17 @@ grid = 16    # divides the 32^3 start lattice: 8 sites per sub-box, so the t = 0
 }
 
 Scene load_scene(const std::string& file, const std::vector<std::string>& sets) {
-  if (file.empty()) return load_from(default_scene_text(), "<default scene>", sets);
+  if (file.empty()) return load_from(default_scene_text(), "<default scene>", sets, true);
   toml::table probe;
   std::ifstream in(file);
   if (!in) throw InputError(file + ": cannot open the scene file");
   std::stringstream ss;
   ss << in.rdbuf();
-  return load_from(ss.str(), file, sets);
+  return load_from(ss.str(), file, sets, true);
 }
 
 Scene load_scene_text(const std::string& text, const std::string& source, const std::vector<std::string>& sets) {
-  return load_from(text, source, sets);
+  return load_from(text, source, sets, false);
 }
 
 std::string scene_key_help() {

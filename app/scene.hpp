@@ -25,6 +25,7 @@ struct Scene {
   // initial state
   double perturbation = 0, sigma = 0;
   std::uint64_t seed = 0;
+  std::string initial_from;  // initial.from: a state file instead of the lattice (io/initial_state.hpp); "" none
   // run
   double dt = 0, t_end = 0;
   std::int64_t steps = 0;  // number of steps to run (derived from t_end unless run.steps is given)
@@ -76,7 +77,8 @@ struct Scene {
 // Parses and validates. file empty: the embedded default scene. sets: "section.key=value" strings.
 // Throws InputError with one line naming the file, the key and the rule it broke.
 Scene load_scene(const std::string& file, const std::vector<std::string>& sets);
-// From a resolved scene text (a checkpoint's), with further --set overrides.
+// From a resolved scene text (a checkpoint's), with further --set overrides. It does not read initial.from: the
+// resolved scene already holds the file's N and L.
 Scene load_scene_text(const std::string& text, const std::string& source, const std::vector<std::string>& sets);
 
 const char* default_scene_text();

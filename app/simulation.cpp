@@ -23,6 +23,7 @@
 #include "comm/placement.hpp"
 #include "comm/slab.hpp"
 #include "io/checkpoint.hpp"
+#include "io/initial_state.hpp"
 #include "io/report.hpp"
 #include "kernels/cells.hpp"
 #include "kernels/fit.hpp"
@@ -176,6 +177,12 @@ class Engine {
 
  private:
   void init_lattice();
+  // initial.from: the file's particles, each rank a block (io/initial_state.hpp); the first rebuild migrates them.
+  void init_from_file();
+  // A state file whose particles overlap deeper than stability.max_overlap at t = 0 is bad input (the step loop
+  // would stop at once with exit 3 and blame the time step).
+  void check_start_overlap(double local_max_overlap);
+  bool from_file_ = false;
   void init_restart(const CheckpointMeta& meta);
   // accel_live: a must survive (the restart's first rebuild, whose a comes from the checkpoint). Otherwise a is
   // dead (every rebuild in the loop comes between the kick-drift and the force evaluation, which writes the awake
@@ -435,6 +442,21 @@ void Engine::init_lattice() {
     const double mean = comm::exact_sum(comm_, p_.v[k].data(), n) / static_cast<double>(N);
     for (std::size_t q = 0; q < n; ++q) p_.v[k][q] -= mean;
   }
+}
+
+void Engine::init_from_file() {
+  const InitialStateHeader head = probe_initial_state(sc_.initial_from, sc_.dim);
+  read_initial_state(comm_, sc_.initial_from, sc_.dim, head, sc_.R, p_);
+  from_file_ = true;
+}
+
+void Engine::check_start_overlap(double local_max_overlap) {
+  double m = local_max_overlap;
+  comm::check_mpi(MPI_Allreduce(&local_max_overlap, &m, 1, MPI_DOUBLE, MPI_MAX, comm_), "start overlap");
+  if (m > sc_.max_overlap_fraction * sc_.R)
+    throw InputError(fmt::format("initial.from {}: particles overlap by {:.3g} R at the start, deeper than "
+                                 "stability.max_overlap = {:g} R",
+                                 sc_.initial_from, m / sc_.R, sc_.max_overlap_fraction));
 }
 
 // Drifts the sleeping particles of buckets [k0, k1) from idle_step_ to step (each segment's and boundary group's
@@ -1190,6 +1212,7 @@ int Engine::loop() {
   cur_step_ = step;
   const bool steady = threads_ > 1 && size_ == 1 && !std::getenv("GRANULAR_TEST_NO_STEADY");
   if (!restarted_) fstats_ = forces<D, F>(false);  // a(0); a restart takes a from the checkpoint
+  if (from_file_) check_start_overlap(fstats_.max_overlap);
   max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
   if (sample_due(step)) {
     sample(step);
@@ -1577,6 +1600,8 @@ int Engine::run() {
   std::vector<std::vector<double>> keep_rows;
   if (!opt_.restart.empty()) {
     restarted_ = true;
+  } else if (!sc_.initial_from.empty()) {
+    init_from_file();
   } else {
     init_lattice();
   }

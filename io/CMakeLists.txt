@@ -1,3 +1,4 @@
 target_sources(granular_core PRIVATE
   report.cpp
+  initial_state.cpp
 )

@@ -27,6 +27,9 @@ if(GRANULAR_BUILD_TESTS)
                      --granular $<TARGET_FILE:granular> --mpiexec ${MPIEXEC_EXECUTABLE}
                      --workdir ${CMAKE_CURRENT_BINARY_DIR}/test_energy_samples)
     set_tests_properties(test_energy_samples PROPERTIES ENVIRONMENT "${GRANULAR_MPI_ENV}" PROCESSORS 2 TIMEOUT 300)
+    # initial.from: the same bits from a checkpoint and from its LAMMPS data file; bad state files exit 2
+    add_test(NAME initial_from COMMAND ${CMAKE_SOURCE_DIR}/tests/initial_from.sh $<TARGET_FILE:granular> ${GRANULAR_PYTHON})
+    set_tests_properties(initial_from PROPERTIES PROCESSORS 2 TIMEOUT 600)
   endif()
 
   # name timeout(s): each runs tests/<name>.sh with the binary

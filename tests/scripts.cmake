@@ -25,6 +25,7 @@ set(GRANULAR_SHELL_SCRIPTS
     tests/chain_local.sh
     tests/chain_scheduler.sh
     tests/bad_inputs.sh
+    tests/initial_from.sh
     tests/signal_restart.sh
     tests/vs_lammps_state.sh
     tests/balance_thinned.sh

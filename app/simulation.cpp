@@ -446,6 +446,10 @@ void Engine::init_lattice() {
 
 void Engine::init_from_file() {
   const InitialStateHeader head = probe_initial_state(sc_.initial_from, sc_.dim);
+  if (head.particles != sc_.particles || head.box != sc_.L)  // the scene took N and L from it (load_scene)
+    throw InputError(fmt::format("initial.from {}: the file changed since the scene was read ({} particles, box {}; "
+                                 "the scene has {}, {})",
+                                 sc_.initial_from, head.particles, head.box, sc_.particles, sc_.L));
   read_initial_state(comm_, sc_.initial_from, sc_.dim, head, sc_.R, p_);
   from_file_ = true;
 }

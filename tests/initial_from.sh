@@ -111,6 +111,22 @@ lines = text.split("\n"); i = lines.index("Atoms # sphere") + 2
 lines[i + 1] = lines[i].split(" ", 1)[0] + " " + lines[i + 1].split(" ", 1)[1]
 open(f"{d}/dup_atom.data", "w").write("\n".join(lines))
 open(f"{d}/garbage.txt", "w").write("hello\nthis is no state\n1 2 3\n")
+open(f"{d}/atomic.data", "w").write(text.replace("Atoms # sphere", "Atoms # atomic"))
+h = text.split("\n")  # h[5:8]: the xlo xhi, ylo yhi, zlo zhi lines
+open(f"{d}/not_cubic.data", "w").write("\n".join(h[:7] + ["0 50 zlo zhi"] + h[8:]))
+# a good file: the box shifted to [-L, 0), the positions x - L
+L = float(box)
+out, sec = [], None
+for k, l in enumerate(h):
+    t = l.split()
+    if 5 <= k <= 7:
+        l = f"{-L!r} 0.0 {t[2]} {t[3]}"
+    elif l.startswith(("Atoms", "Velocities")):
+        sec = t[0]
+    elif sec == "Atoms" and len(t) == 7:
+        l = " ".join(t[:4] + [repr(float(c) - L) for c in t[4:]])
+    out.append(l)
+open(f"{d}/shifted.data", "w").write("\n".join(out))
 EOF
 f="$d"
 # ranks | message pattern (grep -E) | file | extra arguments
@@ -131,6 +147,8 @@ cases=(
   "1|particle 0 \(LAMMPS atom 1\): diameter 2 but system\.radius = 1\.5|$f/state.data|--set system.radius=1.5"
   "2|the LAMMPS data file has no Velocities section|$f/no_velocities.data|"
   "2|atom id 1 appears twice in the Atoms section|$f/dup_atom.data|"
+  "1|the Atoms section is atom_style atomic, expected sphere|$f/atomic.data|"
+  "1|the LAMMPS box is not cubic: xhi - xlo = [0-9.]+, zhi - zlo = 50|$f/not_cubic.data|"
   "2|garbage\.txt: is neither an HDF5 file .* nor a LAMMPS data file|$f/garbage.txt|"
   "1|initial\.from .*nothing\.h5: cannot open the file|$f/nothing.h5|"
 )
@@ -149,5 +167,11 @@ for c in "${cases[@]}"; do
     sed 's/^/    /' "$tmp/err" | head -n 5
   fi
 done
+# a shifted box is mapped into [0, L)
+if "${mpirun[@]}" -np 2 "$bin" run --set "initial.from=$f/shifted.data" --set run.t_end=0.01 \
+  --set analysis.enabled=false --out "$tmp/shifted" >"$tmp/out" 2>"$tmp/err"; then pass=$((pass + 1)); else
+  echo "FAIL: a LAMMPS box shifted to [-L, 0) was refused:"; sed 's/^/    /' "$tmp/err" | head -n 5
+  fail=$((fail + 1))
+fi
 echo "initial.from: $pass passed, $fail failed"
 [[ $fail -eq 0 ]]

@@ -45,7 +45,7 @@ bool is_hdf5(const std::string& path) {
   return in.gcount() == 8 && std::memcmp(sig, "\211HDF\r\n\032\n", 8) == 0;
 }
 
-// ---- HDF5 ---------------------------------------------------------------------------------------------------
+// ---- HDF5 -------------------------------------------------------------------------------------------------
 
 // HDF5's own error printing off for the scope: the file's problems are reported as one InputError line.
 struct Quiet {
@@ -86,7 +86,8 @@ struct Hdf5File {
     if (ds->id < 0) fail(std::string("cannot open dataset ") + name);
     H ty(H5Dget_type(ds->id), H5Tclose);
     if (H5Tget_class(ty.id) != cls)
-      fail(std::string(name) + " has the wrong type (expected " + (cls == H5T_FLOAT ? "float64" : "uint64") + ")");
+      fail(std::string(name) + " has the wrong type (expected " + (cls == H5T_FLOAT ? "float64" : "uint64") +
+           ")");
     H sp(H5Dget_space(ds->id), H5Sclose);
     const int nd = H5Sget_simple_extent_ndims(sp.id);
     dims.assign(static_cast<std::size_t>(std::max(nd, 0)), 0);
@@ -112,11 +113,13 @@ struct Hdf5File {
     if ((c != H5T_FLOAT && c != H5T_INTEGER) || H5Sget_simple_extent_npoints(sp.id) != 1)
       fail(std::string("root attribute '") + name + "' is not a number");
     double v = 0;
-    if (H5Aread(at.id, H5T_NATIVE_DOUBLE, &v) < 0) fail(std::string("cannot read root attribute '") + name + "'");
+    if (H5Aread(at.id, H5T_NATIVE_DOUBLE, &v) < 0)
+      fail(std::string("cannot read root attribute '") + name + "'");
     return v;
   }
   // Rows [r0, r0 + n) of a rank-1 or rank-2 dataset, converted to mem_type.
-  void rows(hid_t ds, hid_t mem_type, hsize_t r0, hsize_t n, hsize_t cols, void* buf, const char* name) const {
+  void rows(hid_t ds, hid_t mem_type, hsize_t r0, hsize_t n, hsize_t cols, void* buf,
+            const char* name) const {
     H fs(H5Dget_space(ds), H5Sclose);
     const int nd = cols == 0 ? 1 : 2;
     hsize_t start[2] = {r0, 0}, count[2] = {n, cols};
@@ -153,14 +156,15 @@ InitialStateHeader probe_hdf5(const std::string& path, int dim) {
       f.fail("/particles/id has shape " + f.shape(di) + ", expected (" + std::to_string(dx[0]) + ")");
   }
   h.box = f.attr("box", true);
-  if (!(std::isfinite(h.box) && h.box > 0)) f.fail("root attribute 'box' = " + num(h.box) + " is not a positive length");
+  if (!(std::isfinite(h.box) && h.box > 0))
+    f.fail("root attribute 'box' = " + num(h.box) + " is not a positive length");
   const double r = f.attr("radius", false);
   if (!std::isnan(r)) h.radius = r;
   return h;
 }
 
-// Streams the whole id column (in chunks: 8 bytes per particle read, a chunk held) and checks that this rank's id
-// block [lo, hi) appears exactly once and no id lies outside [0, N).
+// Streams the whole id column (in chunks: 8 bytes per particle read, a chunk held) and checks that this
+// rank's id block [lo, hi) appears exactly once and no id lies outside [0, N).
 void check_hdf5_ids(const Hdf5File& f, hid_t ds, std::int64_t N, std::int64_t lo, std::int64_t hi) {
   std::vector<char> seen(static_cast<std::size_t>(hi - lo), 0);
   std::vector<std::int64_t> first_row(static_cast<std::size_t>(hi - lo), -1);
@@ -169,7 +173,8 @@ void check_hdf5_ids(const Hdf5File& f, hid_t ds, std::int64_t N, std::int64_t lo
   for (std::int64_t r0 = 0; r0 < N; r0 += kChunk) {
     const std::int64_t n = std::min(kChunk, N - r0);
     buf.resize(static_cast<std::size_t>(n));
-    f.rows(ds, H5T_NATIVE_UINT64, static_cast<hsize_t>(r0), static_cast<hsize_t>(n), 0, buf.data(), "/particles/id");
+    f.rows(ds, H5T_NATIVE_UINT64, static_cast<hsize_t>(r0), static_cast<hsize_t>(n), 0, buf.data(),
+           "/particles/id");
     for (std::int64_t q = 0; q < n; ++q) {
       const std::uint64_t id = buf[static_cast<std::size_t>(q)];
       if (id >= static_cast<std::uint64_t>(N))
@@ -179,8 +184,8 @@ void check_hdf5_ids(const Hdf5File& f, hid_t ds, std::int64_t N, std::int64_t lo
       if (i < lo || i >= hi) continue;
       const auto s = static_cast<std::size_t>(i - lo);
       if (seen[s])
-        f.fail("/particles/id holds id " + std::to_string(id) + " twice (rows " + std::to_string(first_row[s]) +
-               " and " + std::to_string(r0 + q) + ")");
+        f.fail("/particles/id holds id " + std::to_string(id) + " twice (rows " +
+               std::to_string(first_row[s]) + " and " + std::to_string(r0 + q) + ")");
       seen[s] = 1;
       first_row[s] = r0 + q;
     }
@@ -191,8 +196,8 @@ void check_hdf5_ids(const Hdf5File& f, hid_t ds, std::int64_t N, std::int64_t lo
 }
 
 // A position or velocity component: finite, and a position inside [0, L).
-void check_value(const Fail& fail, std::uint64_t id, const std::string& where, const char* field, int k, double x,
-                 double L, bool position) {
+void check_value(const Fail& fail, std::uint64_t id, const std::string& where, const char* field, int k,
+                 double x, double L, bool position) {
   if (!std::isfinite(x))
     fail("particle " + std::to_string(id) + where + ": " + field + "[" + std::to_string(k) + "] = " + num(x) +
          " is not finite");
@@ -201,8 +206,8 @@ void check_value(const Fail& fail, std::uint64_t id, const std::string& where, c
          " is outside the box [0, " + num(L) + ")");
 }
 
-void read_hdf5(const std::string& path, int dim, const InitialStateHeader& head, std::int64_t lo, std::int64_t hi,
-               Particles& p) {
+void read_hdf5(const std::string& path, int dim, const InitialStateHeader& head, std::int64_t lo,
+               std::int64_t hi, Particles& p) {
   Quiet q;
   Hdf5File f(path);
   const std::int64_t N = head.particles;
@@ -241,7 +246,7 @@ void read_hdf5(const std::string& path, int dim, const InitialStateHeader& head,
   }
 }
 
-// ---- LAMMPS data file ----------------------------------------------------------------------------------------
+// ---- LAMMPS data file -------------------------------------------------------------------------------------
 
 // One line split at blanks, the comment (after '#') apart.
 struct Line {
@@ -273,8 +278,11 @@ bool to_int(const std::string& t, std::int64_t& x) {
   return !t.empty() && errno == 0 && end == t.c_str() + t.size();
 }
 
-// A section keyword line (Atoms, Velocities, Masses, ...) starts with a letter; header and data lines with a number.
-bool is_section(const Line& l) { return !l.tok.empty() && std::isalpha(static_cast<unsigned char>(l.tok[0][0])); }
+// A section keyword line (Atoms, Velocities, Masses, ...) starts with a letter; header and data lines with a
+// number.
+bool is_section(const Line& l) {
+  return !l.tok.empty() && std::isalpha(static_cast<unsigned char>(l.tok[0][0]));
+}
 
 struct LammpsHeader {
   std::int64_t atoms = -1;
@@ -282,8 +290,8 @@ struct LammpsHeader {
   bool triclinic = false;
 };
 
-// The header: the lines after the title up to the first section keyword. Returns false at a line that is not a
-// header line (not a LAMMPS data file), leaving `in` after the header otherwise.
+// The header: the lines after the title up to the first section keyword. Returns false at a line that is not
+// a header line (not a LAMMPS data file), leaving `in` after the header otherwise.
 bool parse_header(std::istream& in, LammpsHeader& h, std::string& first_section) {
   std::string s;
   if (!std::getline(in, s)) return false;  // the title line
@@ -321,9 +329,12 @@ InitialStateHeader probe_lammps(const std::string& path, int dim, LammpsHeader* 
   LammpsHeader h;
   std::string sec;
   if (!parse_header(in, h, sec) || h.atoms < 0 || std::isnan(h.lo[0]))
-    fail("is neither an HDF5 file (/particles/position, /particles/velocity, attribute box) nor a LAMMPS data file "
-         "(a header with 'N atoms' and 'xlo xhi' lines)");
-  if (h.triclinic) fail("the LAMMPS box is triclinic (xy xz yz); only an orthogonal cubic periodic box is supported");
+    fail(
+        "is neither an HDF5 file (/particles/position, /particles/velocity, attribute box) nor a LAMMPS data "
+        "file "
+        "(a header with 'N atoms' and 'xlo xhi' lines)");
+  if (h.triclinic)
+    fail("the LAMMPS box is triclinic (xy xz yz); only an orthogonal cubic periodic box is supported");
   if (h.atoms < 1) fail("the LAMMPS header says " + std::to_string(h.atoms) + " atoms");
   const char* axis[3] = {"x", "y", "z"};
   for (int k = 0; k < dim; ++k)
@@ -332,8 +343,8 @@ InitialStateHeader probe_lammps(const std::string& path, int dim, LammpsHeader* 
   const double L = h.hi[0] - h.lo[0];
   for (int k = 1; k < dim; ++k)
     if (std::fabs((h.hi[k] - h.lo[k]) - L) > 1e-12 * L)
-      fail(std::string("the LAMMPS box is not cubic: xhi - xlo = ") + num(L) + ", " + axis[k] + "hi - " + axis[k] +
-           "lo = " + num(h.hi[k] - h.lo[k]));
+      fail(std::string("the LAMMPS box is not cubic: xhi - xlo = ") + num(L) + ", " + axis[k] + "hi - " +
+           axis[k] + "lo = " + num(h.hi[k] - h.lo[k]));
   InitialStateHeader r;
   r.format = "LAMMPS data";
   r.particles = h.atoms;
@@ -364,8 +375,8 @@ void read_lammps(const std::string& path, int dim, const InitialStateHeader& hea
   std::int64_t rows = 0;
   auto finish = [&] {
     if ((name == "Atoms" || name == "Velocities") && rows != N)
-      fail("the " + name + " section has " + std::to_string(rows) + " lines, the header says " + std::to_string(N) +
-           " atoms");
+      fail("the " + name + " section has " + std::to_string(rows) + " lines, the header says " +
+           std::to_string(N) + " atoms");
   };
   auto open_section = [&](const std::string& text) {
     finish();
@@ -376,7 +387,8 @@ void read_lammps(const std::string& path, int dim, const InitialStateHeader& hea
       if (atoms) fail("two Atoms sections");
       atoms = true;
       if (!l.comment.empty() && l.comment != "sphere")
-        fail("the Atoms section is atom_style " + l.comment + ", expected sphere (id type diameter density x y z)");
+        fail("the Atoms section is atom_style " + l.comment +
+             ", expected sphere (id type diameter density x y z)");
     } else if (name == "Velocities") {
       if (velocities) fail("two Velocities sections");
       velocities = true;
@@ -411,10 +423,11 @@ void read_lammps(const std::string& path, int dim, const InitialStateHeader& hea
              "' is not a number");
     if (at) {
       double diam = 0;
-      if (!to_double(l.tok[2], diam)) fail("line '" + s + "' of the Atoms section: the diameter is not a number");
+      if (!to_double(l.tok[2], diam))
+        fail("line '" + s + "' of the Atoms section: the diameter is not a number");
       if (!(std::fabs(diam - 2.0 * R) <= 1e-12 * 2.0 * R))
-        fail("particle " + std::to_string(id) + where + ": diameter " + num(diam) + " but system.radius = " + num(R) +
-             " (diameter " + num(2.0 * R) + ")");
+        fail("particle " + std::to_string(id) + where + ": diameter " + num(diam) +
+             " but system.radius = " + num(R) + " (diameter " + num(2.0 * R) + ")");
       for (int k = 0; k < dim; ++k) {
         val[k] -= h.lo[k];  // a shifted box maps into [0, L)
         check_value(fail, id, where, "position", k, val[k], L, true);
@@ -435,9 +448,12 @@ void read_lammps(const std::string& path, int dim, const InitialStateHeader& hea
   if (!atoms) fail("the LAMMPS data file has no Atoms section");
   if (!velocities) fail("the LAMMPS data file has no Velocities section");
   for (std::size_t q = 0; q < n; ++q) {
-    if (!got_x[q]) fail("atom id " + std::to_string(lo + static_cast<std::int64_t>(q) + 1) + " is missing from the Atoms section");
+    if (!got_x[q])
+      fail("atom id " + std::to_string(lo + static_cast<std::int64_t>(q) + 1) +
+           " is missing from the Atoms section");
     if (!got_v[q])
-      fail("atom id " + std::to_string(lo + static_cast<std::int64_t>(q) + 1) + " is missing from the Velocities section");
+      fail("atom id " + std::to_string(lo + static_cast<std::int64_t>(q) + 1) +
+           " is missing from the Velocities section");
     for (int k = 0; k < dim; ++k) p.a[static_cast<std::size_t>(k)][q] = 0.0;
   }
 }
@@ -448,20 +464,22 @@ InitialStateHeader probe_initial_state(const std::string& path, int dim) {
   return is_hdf5(path) ? probe_hdf5(path, dim) : probe_lammps(path, dim);
 }
 
-void read_initial_state(MPI_Comm comm, const std::string& path, int dim, const InitialStateHeader& head, double R,
-                        Particles& p) {
+void read_initial_state(MPI_Comm comm, const std::string& path, int dim, const InitialStateHeader& head,
+                        double R, Particles& p) {
   int rank = 0, size = 1;
   MPI_Comm_rank(comm, &rank);
   MPI_Comm_size(comm, &size);
   const std::int64_t N = head.particles;
   const std::int64_t lo = N * rank / size, hi = N * (rank + 1) / size;
   p.dim = dim;
-  // Some problems (a duplicate id, a missing one) are seen by one rank only: agree, so every rank ends with the
-  // lowest failing rank's line.
+  // Some problems (a duplicate id, a missing one) are seen by one rank only: agree, so every rank ends with
+  // the lowest failing rank's line.
   std::unique_ptr<Error> err;
   try {
-    if (head.format == "HDF5") read_hdf5(path, dim, head, lo, hi, p);
-    else read_lammps(path, dim, head, R, lo, hi, p);
+    if (head.format == "HDF5")
+      read_hdf5(path, dim, head, lo, hi, p);
+    else
+      read_lammps(path, dim, head, R, lo, hi, p);
   } catch (const Error& e) {
     err = std::make_unique<Error>(e);
   }

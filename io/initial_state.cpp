@@ -369,7 +369,6 @@ void read_lammps(const std::string& path, int dim, const InitialStateHeader& hea
   p.nghost = 0;
   std::vector<char> got_x(n, 0), got_v(n, 0);
   bool atoms = false, velocities = false;
-  std::int64_t line_no = 0;
   // Section by section; a data line belongs to the last keyword line above it.
   std::string name;
   std::int64_t rows = 0;
@@ -396,7 +395,6 @@ void read_lammps(const std::string& path, int dim, const InitialStateHeader& hea
   };
   if (!sec.empty()) open_section(sec);
   while (std::getline(in, s)) {
-    ++line_no;
     const Line l = split(s);
     if (l.tok.empty()) continue;
     if (is_section(l)) {

@@ -1135,12 +1135,15 @@ void Engine::sample(std::int64_t step) {
   if (std::isnan(E_initial_)) E_initial_ = E;
   if (std::isnan(Eel_initial_)) Eel_initial_ = E_el;
   Eel_last_ = E_el;
-  if (dissipative_ && sc_.check_energy && std::isfinite(E_prev_sample_) && E > 1.05 * E_prev_sample_ + 1e-12 * E_initial_)
+  // A state file may start with contacts whose stored energy turns kinetic as they open: there the check is on the
+  // total E + E_el (the lattice starts with none, and its check stays on E alone).
+  const double E_chk = sc_.initial_from.empty() ? E : E + E_el;
+  if (dissipative_ && sc_.check_energy && std::isfinite(E_prev_sample_) && E_chk > 1.05 * E_prev_sample_ + 1e-12 * E_initial_)
     throw UnstableError(fmt::format(
-        "step {} (t = {:.6g}): the kinetic energy of a dissipative gas rose from {:.6g} to {:.6g}: the integration is "
+        "step {} (t = {:.6g}): the {} energy of a dissipative gas rose from {:.6g} to {:.6g}: the integration is "
         "unstable; reduce run.dt (now {:g}) or contact.stiffness",
-        step, t, E_prev_sample_, E, sc_.dt));
-  E_prev_sample_ = E;
+        step, t, sc_.initial_from.empty() ? "kinetic" : "total (kinetic + elastic)", E_prev_sample_, E_chk, sc_.dt));
+  E_prev_sample_ = E_chk;
   E_last_ = E;
   series_t_.push_back(t);
   series_E_.push_back(E);
@@ -1397,7 +1400,10 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   if (E_initial_ + Eel_initial_ > 0)
     r["energy"]["total_relative_drift"] = (E_last_ + Eel_last_) / (E_initial_ + Eel_initial_) - 1.0;
   // cooling fit over the window (default: after five initial mean free times, when the lattice has melted)
-  const double T0 = sc_.mass * sc_.sigma;
+  // the start temperature: the lattice's sigma, or a state file's measured one (E = d N T / 2 at t = 0)
+  const double T0 = !sc_.initial_from.empty() && E_initial_ > 0
+                        ? 2.0 * E_initial_ / (sc_.dim * static_cast<double>(sc_.particles))
+                        : sc_.mass * sc_.sigma;
   const double omega = collision_frequency(sc_, T0);
   const double t_lo = sc_.fit_start >= 0 ? sc_.fit_start : 5.0 / omega;
   const double t_hi = sc_.fit_end > 0 ? sc_.fit_end : sc_.t_end;

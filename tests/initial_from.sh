@@ -95,6 +95,7 @@ def write(name, x=x, v=v, ids=ids, box=box, skip=()):
         for key, val in (("position", x), ("velocity", v), ("id", ids)):
             if key not in skip and val is not None: g["particles/" + key] = val
         if box is not None: g.attrs["box"] = box
+write("cold", v=0.1 * v)  # good: its contacts' stored energy turns kinetic as they open
 write("no_velocity", skip=("velocity",))
 write("no_box", box=None)
 write("flat", x=x[:, :2])
@@ -171,6 +172,12 @@ done
 if "${mpirun[@]}" -np 2 "$bin" run --set "initial.from=$f/shifted.data" --set run.t_end=0.01 \
   --set analysis.enabled=false --out "$tmp/shifted" >"$tmp/out" 2>"$tmp/err"; then pass=$((pass + 1)); else
   echo "FAIL: a LAMMPS box shifted to [-L, 0) was refused:"; sed 's/^/    /' "$tmp/err" | head -n 5
+  fail=$((fail + 1))
+fi
+# a state with live contacts and slow particles: the kinetic energy rises at first, the total does not
+if "${mpirun[@]}" -np 2 "$bin" run --set "initial.from=$f/cold.h5" --set run.t_end=0.5 \
+  --set analysis.enabled=false --out "$tmp/cold" >"$tmp/out" 2>"$tmp/err"; then pass=$((pass + 1)); else
+  echo "FAIL: a cold state with contacts was stopped:"; sed 's/^/    /' "$tmp/err" | head -n 5
   fail=$((fail + 1))
 fi
 echo "initial.from: $pass passed, $fail failed"

@@ -3,7 +3,8 @@
 # Round trip: a run writes a checkpoint, scripts/to_lammps_data.py turns it into a LAMMPS data file; a short run from
 # the checkpoint (as an HDF5 initial state), from the data file, from the data file with its lines reversed and from
 # the HDF5 file with its rows permuted (and /particles/id saying so) must end with the same state_hash, on 1, 2 and
-# 3 ranks, in 3D and 2D. Bad files: each must end with exit 2 and one error: line naming what is wrong.
+# 3 ranks, in 3D and 2D. Bad files: each must end with exit 2 and one error: line naming what is wrong. Good ones: a
+# box shifted to [-L, 0), a cold state with live contacts, and a restart of a run whose state file is gone.
 # Usage: tests/initial_from.sh path/to/granular [python3 with numpy and h5py]
 set -uo pipefail
 bin=$1
@@ -178,6 +179,16 @@ fi
 if "${mpirun[@]}" -np 2 "$bin" run --set "initial.from=$f/cold.h5" --set run.t_end=0.5 \
   --set analysis.enabled=false --out "$tmp/cold" >"$tmp/out" 2>"$tmp/err"; then pass=$((pass + 1)); else
   echo "FAIL: a cold state with contacts was stopped:"; sed 's/^/    /' "$tmp/err" | head -n 5
+  fail=$((fail + 1))
+fi
+# a restart of such a run continues from its own checkpoint and does not read the state file again
+cp "$f/state.data" "$tmp/gone.data"
+if "$bin" run --set "initial.from=$tmp/gone.data" --set run.t_end=0.02 --set analysis.enabled=false --quiet \
+  --out "$tmp/chain" >"$tmp/out" 2>"$tmp/err" && rm "$tmp/gone.data" &&
+  "$bin" run --restart "$tmp/chain/checkpoints" --set run.t_end=0.04 --quiet --out "$tmp/chain" >"$tmp/out" 2>"$tmp/err"; then
+  pass=$((pass + 1))
+else
+  echo "FAIL: a restart of a run from a state file that is gone:"; sed 's/^/    /' "$tmp/err" | head -n 5
   fail=$((fail + 1))
 fi
 echo "initial.from: $pass passed, $fail failed"

@@ -25,6 +25,7 @@
 #include "comm/slab.hpp"
 #include "io/checkpoint.hpp"
 #include "io/outdir.hpp"
+#include "io/initial_state.hpp"
 #include "io/report.hpp"
 #include "kernels/cells.hpp"
 #include "kernels/fit.hpp"
@@ -193,6 +194,12 @@ class Engine {
 
  private:
   void init_lattice();
+  // initial.from: the file's particles, each rank a block (io/initial_state.hpp); the first rebuild migrates them.
+  void init_from_file();
+  // A state file whose particles overlap deeper than stability.max_overlap at t = 0 is bad input (the step loop
+  // would stop at once with exit 3 and blame the time step).
+  void check_start_overlap(double local_max_overlap);
+  bool from_file_ = false;
   // accel_live: a must survive (the restart's first rebuild, whose a comes from the checkpoint). Otherwise a is
   // dead (every rebuild in the loop comes between the kick-drift and the force evaluation, which writes the awake
   // particles' a; the rebuild zeroes the sleepers'), so the sorts skip it and use its storage as their scratch.
@@ -449,6 +456,31 @@ void Engine::init_lattice() {
   for (int k = 0; k < d; ++k) {
     const double mean = comm::exact_sum(comm_, p_.v[k].data(), n) / static_cast<double>(N);
     for (std::size_t q = 0; q < n; ++q) p_.v[k][q] -= mean;
+  }
+}
+
+void Engine::init_from_file() {
+  const InitialStateHeader head = probe_initial_state(sc_.initial_from, sc_.dim);
+  if (head.particles != sc_.particles || head.box != sc_.L)  // the scene took N and L from it (load_scene)
+    throw InputError(fmt::format("initial.from {}: the file changed since the scene was read ({} particles, box {}; "
+                                 "the scene has {}, {})",
+                                 sc_.initial_from, head.particles, head.box, sc_.particles, sc_.L));
+  read_initial_state(comm_, sc_.initial_from, sc_.dim, head, sc_.R, p_);
+  from_file_ = true;
+}
+
+void Engine::check_start_overlap(double local_max_overlap) {
+  double m = local_max_overlap;
+  comm::check_mpi(MPI_Allreduce(&local_max_overlap, &m, 1, MPI_DOUBLE, MPI_MAX, comm_), "start overlap");
+  if (m > sc_.max_overlap_fraction * sc_.R) {
+    // a refused input leaves no results: the series this fresh run has just begun goes
+    if (rank_ == 0) {
+      std::error_code ec;
+      std::filesystem::remove(out_ + "/series.csv", ec);
+    }
+    throw InputError(fmt::format("initial.from {}: particles overlap by {:.3g} R at the start, deeper than "
+                                 "stability.max_overlap = {:g} R",
+                                 sc_.initial_from, m / sc_.R, sc_.max_overlap_fraction));
   }
 }
 
@@ -1137,12 +1169,15 @@ void Engine::sample(std::int64_t step) {
   if (std::isnan(E_initial_)) E_initial_ = E;
   if (std::isnan(Eel_initial_)) Eel_initial_ = E_el;
   Eel_last_ = E_el;
-  if (dissipative_ && sc_.check_energy && std::isfinite(E_prev_sample_) && E > 1.05 * E_prev_sample_ + 1e-12 * E_initial_)
+  // A state file may start with contacts whose stored energy turns kinetic as they open: there the check is on the
+  // total E + E_el (the lattice starts with none, and its check stays on E alone).
+  const double E_chk = sc_.initial_from.empty() ? E : E + E_el;
+  if (dissipative_ && sc_.check_energy && std::isfinite(E_prev_sample_) && E_chk > 1.05 * E_prev_sample_ + 1e-12 * E_initial_)
     throw UnstableError(fmt::format(
-        "step {} (t = {:.6g}): the kinetic energy of a dissipative gas rose from {:.6g} to {:.6g}: the integration is "
+        "step {} (t = {:.6g}): the {} energy of a dissipative gas rose from {:.6g} to {:.6g}: the integration is "
         "unstable; reduce run.dt (now {:g}) or contact.stiffness",
-        step, t, E_prev_sample_, E, sc_.dt));
-  E_prev_sample_ = E;
+        step, t, sc_.initial_from.empty() ? "kinetic" : "total (kinetic + elastic)", E_prev_sample_, E_chk, sc_.dt));
+  E_prev_sample_ = E_chk;
   E_last_ = E;
   series_t_.push_back(t);
   series_E_.push_back(E);
@@ -1224,6 +1259,7 @@ int Engine::loop() {
   cur_step_ = step;
   const bool steady = threads_ > 1 && size_ == 1 && !std::getenv("GRANULAR_TEST_NO_STEADY");
   if (!restarted_) fstats_ = forces<D, F>(false);  // a(0); a restart takes a from the checkpoint
+  if (from_file_) check_start_overlap(fstats_.max_overlap);
   max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
   if (sample_due(step)) {
     sample(step);
@@ -1404,7 +1440,10 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   if (E_initial_ + Eel_initial_ > 0)
     r["energy"]["total_relative_drift"] = (E_last_ + Eel_last_) / (E_initial_ + Eel_initial_) - 1.0;
   // cooling fit over the window (default: after five initial mean free times, when the lattice has melted)
-  const double T0 = sc_.mass * sc_.sigma;
+  // the start temperature: the lattice's sigma, or a state file's measured one (E = d N T / 2 at t = 0)
+  const double T0 = !sc_.initial_from.empty() && E_initial_ > 0
+                        ? 2.0 * E_initial_ / (sc_.dim * static_cast<double>(sc_.particles))
+                        : sc_.mass * sc_.sigma;
   const double omega = collision_frequency(sc_, T0);
   const double t_lo = sc_.fit_start >= 0 ? sc_.fit_start : 5.0 / omega;
   const double t_hi = sc_.fit_end > 0 ? sc_.fit_end : sc_.t_end;
@@ -1610,6 +1649,8 @@ int Engine::run() {
   std::vector<std::vector<double>> keep_rows;
   if (!opt_.restart.empty()) {
     restarted_ = true;
+  } else if (!sc_.initial_from.empty()) {
+    init_from_file();
   } else {
     init_lattice();
   }

@@ -4,5 +4,6 @@ add_library(granular_io STATIC
   checkpoint.cpp
   fields.cpp
   outdir.cpp
+  initial_state.cpp
 )
 target_link_libraries(granular_io PUBLIC granular_comm HDF5::HDF5 nlohmann_json::nlohmann_json PRIVATE fmt::fmt)

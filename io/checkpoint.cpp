@@ -7,10 +7,10 @@
 // can never leave the others waiting in a collective it will not enter. On the unwind, handles close in the
 // same order on all ranks.
 //
-// Trade-offs: the writer redistributes a copy of the particles into id blocks (one Alltoallv, ~2x the
-// particle memory transiently) rather than writing scattered rows with point selections; that keeps every
-// rank's file selection one contiguous hyperslab, which MPI-IO collective buffering handles best, and makes
-// the file independent of the decomposition. Datasets are contiguous (no chunking, no compression: the data
+// Trade-offs: the writer moves the rows into id blocks (MPI_Alltoallv) rather than writing scattered rows with
+// point selections; that keeps every rank's file selection one contiguous hyperslab, which MPI-IO collective
+// buffering handles best, and makes the file independent of the decomposition. The rows travel in bounded
+// rounds, not as one full copy, so a checkpoint adds a small fraction to the peak memory (see RoundPlan). Datasets are contiguous (no chunking, no compression: the data
 // are random doubles that do not compress) with fill values off, so space allocation does not write the file
 // twice.
 #include "io/checkpoint.hpp"
@@ -21,6 +21,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <climits>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -232,10 +233,12 @@ struct Checker {
 Hid make_fapl(MPI_Comm comm, const Checker& ck, bool writing) {
   Hid fapl(ck.id(H5Pcreate(H5P_FILE_ACCESS), "H5Pcreate(file access)"), H5Pclose);
   ck.ok(H5Pset_fapl_mpio(fapl.get(), comm, MPI_INFO_NULL), "H5Pset_fapl_mpio");
-  // Metadata: one rank reads and broadcasts, and writes are collective, instead of P ranks hitting the same
-  // blocks.
+  // Metadata reads: one rank reads and broadcasts instead of P ranks hitting the same blocks. Metadata writes
+  // stay independent (HDF5's default): its collective metadata write was seen to fill the free gaps between
+  // entries with stale bytes of an earlier file of the same process (3 ranks, a 5-particle file after larger
+  // ones), so the bytes depended on history; a file's metadata is a few KiB, so nothing is lost.
   if (writing)
-    ck.ok(H5Pset_coll_metadata_write(fapl.get(), true), "H5Pset_coll_metadata_write");
+    ck.ok(H5Pset_coll_metadata_write(fapl.get(), false), "H5Pset_coll_metadata_write");
   else
     ck.ok(H5Pset_all_coll_metadata_ops(fapl.get(), true), "H5Pset_all_coll_metadata_ops");
   return fapl;
@@ -274,8 +277,6 @@ void put_string_attr(hid_t obj, const char* name, const std::string& s, const Ch
 // is written many times per run. Calls are serialised by the caller (MPI_THREAD_SERIALIZED), so one instance
 // serves.
 struct Scratch {
-  Particles q;                     // the id-block copy, when the ranks do not hold their blocks already
-  std::vector<int> dest;           // redistribution targets
   std::vector<std::size_t> where;  // row j of this rank's block is particle where[j]
   std::vector<double> stage;       // one round of rows, packed for HDF5
 };
@@ -344,6 +345,176 @@ inline int block_owner(std::int64_t n, std::uint64_t id, int size) {
   return static_cast<int>((static_cast<i128>(id + 1) * size - 1) / n);
 }
 
+// ---- the write's redistribution in rounds -----------------------------------------------------------------
+// When the ranks do not hold their id blocks, rows travel in rounds instead of as one full copy: in round t
+// every rank sends, for every block r, its particles of the block's rows [b_r + t C, b_r + (t + 1) C), one
+// MPI_Alltoallv per dataset and round (the id rides along with each field so the receiver can place it), and
+// every rank writes the rows it received as one hyperslab. Extra memory per rank: a 4-byte index per local
+// particle, plus one round's send, receive and staging buffers (about 3 C rows at most when the ids are spread
+// over the ranks; a rank holding most of a round's rows sends more). C is the larger of kChunkBytes of particle
+// rows and 1/kMinRounds of the largest block, so small systems take few large rounds and large ones a bounded
+// share of their particle memory. All buffers are released at the end of the write.
+constexpr std::size_t kChunkBytes = std::size_t{2} << 20;
+constexpr std::size_t kMinRounds = 16;
+
+struct RoundPlan {
+  std::size_t chunk = 0, rounds = 0;  // C and R, the same on every rank
+  std::vector<std::uint32_t> order;   // the local particles grouped by bucket r * R + t (block r, round t)
+  std::vector<std::size_t> start;     // bucket offsets into order (P R + 1)
+  std::vector<int> recv;              // recv[src * R + t]: rows src sends this rank in round t
+  std::vector<double> sbuf, rbuf, stage;
+};
+
+// Collective. Groups p's particles by (block, round), exchanges the counts, and checks that every round of this
+// rank's block [b, b + n) receives exactly its rows (else the ids are not unique); buffers sized for a round.
+void plan_rounds(MPI_Comm comm, const Particles& p, std::int64_t n_total, std::int64_t b, std::size_t n,
+                 std::size_t forced_chunk, RoundPlan& plan) {
+  int size = 1;
+  MPI_Comm_size(comm, &size);
+  const std::size_t nmax = static_cast<std::size_t>((n_total + size - 1) / size);  // the largest block
+  const std::size_t row_bytes = 8 * comm::record_len(p.dim);
+  std::size_t c = forced_chunk ? forced_chunk
+                               : std::max({std::size_t{1}, kChunkBytes / row_bytes, (nmax + kMinRounds - 1) / kMinRounds});
+  plan.chunk = c = std::min(c, std::max<std::size_t>(1, nmax));
+  const std::size_t R = plan.rounds = (nmax + c - 1) / c, nb = static_cast<std::size_t>(size) * R;
+  std::vector<int> sent;
+  collectively(comm, [&] {
+    if (p.nlocal > UINT32_MAX || c > static_cast<std::size_t>(INT_MAX))
+      throw IOError("write_checkpoint: too many particles on one rank (" + std::to_string(p.nlocal) + ")");
+    auto bucket = [&](u64 id) {
+      const int r = block_owner(n_total, id, size);
+      return static_cast<std::size_t>(r) * R + static_cast<std::size_t>(id - block_begin(n_total, r, size)) / c;
+    };
+    plan.start.assign(nb + 1, 0);
+    for (std::size_t i = 0; i < p.nlocal; ++i) ++plan.start[bucket(p.id[i]) + 1];
+    for (std::size_t k = 0; k < nb; ++k)
+      if (plan.start[k + 1] > c)  // more than C particles in C rows
+        throw InputError("write_checkpoint: particle ids are not unique (" + std::to_string(plan.start[k + 1]) +
+                         " particles of this rank fall in " + std::to_string(c) + " rows)");
+    sent.resize(nb);
+    for (std::size_t k = 0; k < nb; ++k) {
+      sent[k] = static_cast<int>(plan.start[k + 1]);
+      plan.start[k + 1] += plan.start[k];
+    }
+    std::vector<std::size_t> fill(plan.start.begin(), plan.start.end() - 1);
+    plan.order.resize(p.nlocal);
+    for (std::size_t i = 0; i < p.nlocal; ++i)
+      plan.order[fill[bucket(p.id[i])]++] = static_cast<std::uint32_t>(i);
+    plan.recv.resize(nb);
+  });
+  comm::check_mpi(MPI_Alltoall(sent.data(), static_cast<int>(R), MPI_INT, plan.recv.data(), static_cast<int>(R),
+                               MPI_INT, comm),
+                  "checkpoint round counts");
+  collectively(comm, [&] {
+    std::size_t total = 0, max_send = 0, max_recv = 0;
+    bool uneven = false;
+    for (std::size_t t = 0; t < R; ++t) {
+      std::size_t got = 0, put = 0;
+      for (int r = 0; r < size; ++r) {
+        got += static_cast<std::size_t>(plan.recv[r * R + t]);
+        put += static_cast<std::size_t>(sent[r * R + t]);
+      }
+      uneven = uneven || got != std::min(n, (t + 1) * c) - std::min(n, t * c);
+      total += got;
+      max_send = std::max(max_send, put);
+      max_recv = std::max(max_recv, got);
+    }
+    if (total != n || uneven)
+      throw InputError("write_checkpoint: particle ids are not unique (" + std::to_string(total) +
+                       " particles fall in the id block [" + std::to_string(b) + ", " +
+                       std::to_string(b + static_cast<std::int64_t>(n)) + ")" +
+                       (total == n ? ", unevenly over its rounds)" : ")"));
+    const std::size_t rec = 1 + static_cast<std::size_t>(p.dim);
+    plan.sbuf.resize(max_send * rec + 1);
+    plan.rbuf.resize(max_recv * rec + 1);
+    plan.stage.resize(max_recv * static_cast<std::size_t>(p.dim) + 1);
+  });
+}
+
+// Collective. Writes rows [b, b + n) (this rank's block) of dset in plan's rounds; field null: the ids, which
+// come first and prove each row is received once.
+void write_rows_in_rounds(MPI_Comm comm, hid_t dset, hid_t mem_type, int cols, const Particles& p,
+                          const std::array<std::vector<double>, 3>* field, RoundPlan& plan, std::int64_t b,
+                          std::size_t n, const Checker& ck, const char* name) {
+  int size = 1;
+  MPI_Comm_size(comm, &size);
+  const std::size_t R = plan.rounds, C = plan.chunk, rec = field ? 1 + static_cast<std::size_t>(cols) : 1;
+  MPI_Datatype row_type;
+  comm::check_mpi(MPI_Type_contiguous(static_cast<int>(rec), MPI_DOUBLE, &row_type), "checkpoint row type");
+  comm::check_mpi(MPI_Type_commit(&row_type), "checkpoint row type");
+  struct FreeType {
+    MPI_Datatype* t;
+    ~FreeType() { MPI_Type_free(t); }
+  } free_type{&row_type};
+  std::vector<int> scount(size), sdisp(size), rcount(size), rdisp(size);
+  Hid dxpl;
+  collectively(comm, [&] {
+    dxpl = Hid(ck.id(H5Pcreate(H5P_DATASET_XFER), "H5Pcreate(transfer)"), H5Pclose);
+    ck.ok(H5Pset_dxpl_mpio(dxpl.get(), H5FD_MPIO_COLLECTIVE), "H5Pset_dxpl_mpio");
+  });
+  constexpr u64 kEmpty = ~u64{0};  // no id is 2^64 - 1 (ids < N < 2^63)
+  for (std::size_t t = 0; t < R; ++t) {
+    int s = 0, g = 0;
+    for (int r = 0; r < size; ++r) {
+      const std::size_t k = static_cast<std::size_t>(r) * R + t;
+      scount[r] = static_cast<int>(plan.start[k + 1] - plan.start[k]);
+      sdisp[r] = s;
+      s += scount[r];
+      rcount[r] = plan.recv[static_cast<std::size_t>(r) * R + t];
+      rdisp[r] = g;
+      g += rcount[r];
+    }
+    double* out = plan.sbuf.data();
+    for (int r = 0; r < size; ++r) {
+      const std::size_t k = static_cast<std::size_t>(r) * R + t;
+      for (std::size_t j = plan.start[k]; j < plan.start[k + 1]; ++j, out += rec) {
+        const std::size_t i = plan.order[j];
+        std::memcpy(out, &p.id[i], 8);
+        if (field)
+          for (int c = 0; c < cols; ++c) out[1 + c] = (*field)[c][i];
+      }
+    }
+    comm::check_mpi(MPI_Alltoallv(plan.sbuf.data(), scount.data(), sdisp.data(), row_type, plan.rbuf.data(),
+                                  rcount.data(), rdisp.data(), row_type, comm),
+                    "checkpoint rows");
+    collectively(comm, [&] {
+      const std::size_t r0 = std::min(n, t * C), r1 = std::min(n, (t + 1) * C), rows = r1 - r0;
+      const u64 base = static_cast<u64>(b) + r0;
+      double* stage = plan.stage.data();
+      if (!field) std::fill_n(reinterpret_cast<u64*>(stage), rows, kEmpty);
+      for (std::size_t q = 0; q < static_cast<std::size_t>(g); ++q) {
+        const double* in = &plan.rbuf[q * rec];
+        u64 id;
+        std::memcpy(&id, in, 8);
+        const std::size_t j = static_cast<std::size_t>(id - base);
+        if (id < base || j >= rows) ck.fail("row of id " + std::to_string(id) + " sent to the wrong round");
+        if (!field) {
+          u64 had;
+          std::memcpy(&had, &stage[j], 8);
+          if (had != kEmpty)
+            throw InputError("write_checkpoint: particle ids are not unique (id " + std::to_string(id) +
+                             " appears twice)");
+          stage[j] = in[0];
+        } else {
+          for (int c = 0; c < cols; ++c) stage[j * static_cast<std::size_t>(cols) + c] = in[1 + c];
+        }
+      }
+      Hid fspace(ck.id(H5Dget_space(dset), "H5Dget_space"), H5Sclose);
+      const hsize_t mdims[1] = {std::max<hsize_t>(1, static_cast<hsize_t>(rows * cols))};
+      Hid mspace = ck.space(1, mdims);
+      if (rows > 0) {
+        const hsize_t start[2] = {static_cast<hsize_t>(b) + r0, 0};
+        const hsize_t count[2] = {rows, static_cast<hsize_t>(cols)};
+        ck.ok(H5Sselect_hyperslab(fspace.get(), H5S_SELECT_SET, start, nullptr, count, nullptr), "select rows");
+      } else {
+        ck.ok(H5Sselect_none(fspace.get()), "H5Sselect_none");
+        ck.ok(H5Sselect_none(mspace.get()), "H5Sselect_none");
+      }
+      ck.ok(H5Dwrite(dset, mem_type, mspace.get(), fspace.get(), dxpl.get(), stage), name);
+    });
+  }
+}
+
 void fsync_path(const std::string& path, const Checker& ck) {
   int fd = ::open(path.c_str(), O_RDONLY);
   if (fd < 0) ck.fail("open " + path + " for fsync: " + std::strerror(errno));
@@ -396,7 +567,7 @@ std::string newest_checkpoint(const std::string& dir) {
 
 // ---- write ------------------------------------------------------------------------------------------------
 std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Particles& p,
-                             const CheckpointMeta& meta_in, int keep) {
+                             const CheckpointMeta& meta_in, int keep, const CheckpointWriteOptions& opt) {
   QuietHdf5 quiet;
   int rank = 0, size = 1;
   MPI_Comm_rank(comm, &rank);
@@ -427,8 +598,8 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
                      " but the ranks hold " +
                      std::to_string(counted));  // same values on every rank, so every rank throws
 
-  // 2. Every rank takes the contiguous id block [b, e). Skipped when the ranks hold their blocks already (one
-  // rank; or right after a restart, before migration); otherwise a copy is redistributed.
+  // 2. Every rank takes the contiguous id block [b, e). When the ranks hold their blocks already (one rank; or
+  // right after a restart, before migration) each writes its own particles, else the rows travel in rounds.
   const std::int64_t b = block_begin(n_total, rank, size), e = block_begin(n_total, rank + 1, size);
   const std::size_t n = static_cast<std::size_t>(e - b);
   const int d = p.dim;
@@ -437,47 +608,27 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
   for (std::size_t i = 0; i < p.nlocal && in_blocks; ++i)
     in_blocks = p.id[i] >= static_cast<u64>(b) && p.id[i] < static_cast<u64>(e);
   comm::check_mpi(MPI_Allreduce(&in_blocks, &all_in_blocks, 1, MPI_INT, MPI_MIN, comm), "write_checkpoint");
-  const Particles* src = &p;
-  if (!all_in_blocks) {
-    Particles& q = s.q;
-    q.dim = d;
-    q.nghost = 0;
-    q.reserve_total(p.nlocal);
-    std::copy_n(p.id.begin(), p.nlocal, q.id.begin());
-    for (int k = 0; k < d; ++k) {
-      if (q.x[k].size() < q.id.size()) {  // q may have been 2D before
-        q.x[k].resize(q.id.size());
-        q.v[k].resize(q.id.size());
-        q.a[k].resize(q.id.size());
+  const bool in_rounds = !all_in_blocks || opt.chunk_rows > 0;
+  RoundPlan plan;
+  if (in_rounds) {
+    plan_rounds(comm, p, n_total, b, n, opt.chunk_rows, plan);
+  } else {
+    // Row j of the block is particle where[j]: an O(n) sort that also proves the ids unique and complete.
+    collectively(comm, [&] {
+      s.where.assign(n, n);
+      for (std::size_t i = 0; i < n; ++i) {
+        const std::size_t j = static_cast<std::size_t>(p.id[i] - static_cast<u64>(b));
+        if (s.where[j] != n)
+          throw InputError("write_checkpoint: particle ids are not unique (id " + std::to_string(p.id[i]) +
+                           " appears twice)");
+        s.where[j] = i;
       }
-      std::copy_n(p.x[k].begin(), p.nlocal, q.x[k].begin());
-      std::copy_n(p.v[k].begin(), p.nlocal, q.v[k].begin());
-      std::copy_n(p.a[k].begin(), p.nlocal, q.a[k].begin());
-    }
-    q.nlocal = p.nlocal;
-    s.dest.resize(q.nlocal);
-    for (std::size_t i = 0; i < q.nlocal; ++i) s.dest[i] = block_owner(n_total, q.id[i], size);
-    comm::redistribute(comm, q, s.dest);
-    src = &q;
+    });
   }
-  // Row j of the block is particle where[j] of src: an O(n) sort that also proves the ids unique and
-  // complete.
-  collectively(comm, [&] {
-    if (src->nlocal != n)
-      throw InputError("write_checkpoint: particle ids are not unique (" + std::to_string(src->nlocal) +
-                       " particles fall in the id block [" + std::to_string(b) + ", " + std::to_string(e) +
-                       "))");
-    s.where.assign(n, n);
-    for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t j = static_cast<std::size_t>(src->id[i] - static_cast<u64>(b));
-      if (s.where[j] != n)
-        throw InputError("write_checkpoint: particle ids are not unique (id " + std::to_string(src->id[i]) +
-                         " appears twice)");
-      s.where[j] = i;
-    }
-  });
+  if (opt.rounds) *opt.rounds = in_rounds ? static_cast<long long>(plan.rounds) : 0;
   const std::size_t* where = s.where.data();
-  const u64 checksum = global_checksum(comm, particle_hash_sum(*src, n, where), meta);
+  // The sum of the particles' hashes does not depend on where they are, so it is taken before they move.
+  const u64 checksum = global_checksum(comm, particle_hash_sum(p, p.nlocal, nullptr), meta);
 
   // 3. The temporary file; any failure from here on removes it and leaves the final name alone.
   const bool inject_failure = test_write_failure_requested();
@@ -518,9 +669,9 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
                   H5Gclose);
     });
     const Item items[] = {{"id", H5T_STD_U64LE, H5T_NATIVE_UINT64, 1, nullptr},
-                          {"position", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &src->x},
-                          {"velocity", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &src->v},
-                          {"acceleration", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &src->a}};
+                          {"position", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &p.x},
+                          {"velocity", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &p.v},
+                          {"acceleration", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, d, &p.a}};
     int written = 0;
     for (const Item& it : items) {
       const std::string what = std::string("write /particles/") + it.name;
@@ -536,14 +687,17 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
       });
       auto pack = [&](std::size_t j0, std::size_t j1, double* buf) {
         if (!it.field) {
-          for (std::size_t j = j0; j < j1; ++j) std::memcpy(&buf[j - j0], &src->id[where[j]], 8);
+          for (std::size_t j = j0; j < j1; ++j) std::memcpy(&buf[j - j0], &p.id[where[j]], 8);
           return;
         }
         const auto& f = *it.field;
         for (std::size_t j = j0; j < j1; ++j)
           for (int k = 0; k < d; ++k) buf[(j - j0) * d + k] = f[k][where[j]];
       };
-      transfer_rows(comm, dset.get(), it.mem_type, it.cols, b, n, true, pack, no_unpack, ck, what.c_str());
+      if (in_rounds)
+        write_rows_in_rounds(comm, dset.get(), it.mem_type, it.cols, p, it.field, plan, b, n, ck, what.c_str());
+      else
+        transfer_rows(comm, dset.get(), it.mem_type, it.cols, b, n, true, pack, no_unpack, ck, what.c_str());
       if (++written == 2 && inject_failure)
         collectively(comm, [&] {
           ck.fail(

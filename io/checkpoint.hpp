@@ -22,6 +22,7 @@
 #pragma once
 #include <mpi.h>
 
+#include <cstddef>
 #include <cstdint>
 #include <string>
 
@@ -47,6 +48,14 @@ struct CheckpointMeta {
   int format_version = kCheckpointFormatVersion;
 };
 
+// Knobs of write_checkpoint for tests and measurements; a run uses the defaults.
+struct CheckpointWriteOptions {
+  // Rows of each id block sent per round when the particles are redistributed; 0: the size rule of
+  // checkpoint.cpp (bounded extra memory). Nonzero also forces the rounds where the ranks hold their blocks.
+  std::size_t chunk_rows = 0;
+  long long* rounds = nullptr;  // if set, receives the number of rounds taken (0: each rank wrote its own)
+};
+
 // Collective. Writes <dir>/checkpoint_<step, 10 digits>.h5 atomically: the data go to <final>.tmp in the same
 // directory (created if missing), which is flushed, closed and fsync'ed before rank 0 renames it over the
 // final name and fsyncs the directory; then all but the newest `keep` checkpoints in dir are removed (keep <=
@@ -57,7 +66,7 @@ struct CheckpointMeta {
 // environment variable GRANULAR_TEST_FAIL_CHECKPOINT_WRITE is set (and not "0") on the ranks, the write
 // throws IOError after half of the datasets have been written.
 std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Particles& p,
-                             const CheckpointMeta& meta, int keep);
+                             const CheckpointMeta& meta, int keep, const CheckpointWriteOptions& opt = {});
 
 // Collective. Reads a checkpoint; on return p holds this rank's contiguous block of ids [N*r/P, N*(r+1)/P) in
 // id order (nlocal set, nghost 0, p.dim = meta.dim) with id, x, v and a filled for k < dim, and returns the

@@ -278,6 +278,62 @@ TEST(Checkpoint, FileIndependentOfRankCount) {
   }
 }
 
+// The writer's rounds (forced with a tiny chunk, so even one rank redistributes) give the bytes of the
+// direct write of one rank holding every particle, for uneven distributions (some ranks may hold none).
+TEST(Checkpoint, RoundsGiveTheBytesOfTheDirectWrite) {
+  int size = 1;
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  const std::pair<std::int64_t, int> cases[] = {{1000, 3}, {777, 2}, {5, 3}};
+  for (const auto& nd : cases) {
+    const std::int64_t n = nd.first;
+    const int dim = nd.second;
+    const double box = 4.25;
+    const CheckpointMeta meta = make_meta(9, n, dim);
+    TempDir dir_1;
+    std::string direct;
+    {
+      SubComm one(world_rank() == 0);
+      if (one.c != MPI_COMM_NULL)
+        guarded([&] {
+          Particles all = make_particles(one.c, n, dim, box);
+          long long rounds = -1;
+          direct = write_checkpoint(one.c, dir_1.path, all, meta, 0, {0, &rounds});
+          EXPECT_EQ(rounds, 0) << "one rank holds its block: no rounds";
+        });
+    }
+    Particles p = make_particles(MPI_COMM_WORLD, n, dim, box);
+    const std::int64_t block = (n + size - 1) / size;
+    for (std::size_t chunk : {std::size_t{1}, std::size_t{7}, std::size_t{64}}) {
+      TempDir dir;
+      long long rounds = -1;
+      const std::string f = write_checkpoint(MPI_COMM_WORLD, dir.path, p, meta, 0, {chunk, &rounds});
+      EXPECT_EQ(rounds, (block + static_cast<std::int64_t>(chunk) - 1) / static_cast<std::int64_t>(chunk))
+          << "chunk " << chunk;
+      if (world_rank() == 0) {
+        EXPECT_TRUE(granular::testing::file_bytes(f) == granular::testing::file_bytes(direct))
+            << "n " << n << " dim " << dim << " chunk " << chunk << " on " << size << " ranks: " << f
+            << " differs from " << direct;
+      }
+      Particles q;
+      read_checkpoint(MPI_COMM_WORLD, f, q);
+      expect_block(MPI_COMM_WORLD, q, n, dim, box);
+    }
+  }
+  // A duplicate id seen only in a round (both copies in one round's rows) is an InputError on every rank.
+  TempDir dir;
+  const std::int64_t n = 60;
+  Particles p = make_particles(MPI_COMM_WORLD, n, 3, 1.0);
+  if (world_rank() == 0 && p.nlocal >= 2) p.id[1] = p.id[0];
+  try {
+    write_checkpoint(MPI_COMM_WORLD, dir.path, p, make_meta(1, n, 3), 0, {4, nullptr});
+    ADD_FAILURE() << "duplicate ids accepted";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("unique"), std::string::npos) << e.what();
+  }
+  MPI_Barrier(MPI_COMM_WORLD);
+  EXPECT_EQ(newest_checkpoint(dir.path), "");
+}
+
 // A write that fails half-way leaves the previous checkpoint intact and no file under the final name.
 TEST(Checkpoint, FailedWriteLeavesPreviousIntact) {
   TempDir dir;

@@ -4,6 +4,7 @@
 //       prints its path; the h5py layout test and scripts/to_lammps_data.py read it.
 //   write_test_checkpoint --out DIR --particles N --bench R
 //       times R write/read cycles and prints the first and the best of the others (MB/s of particle data).
+//   --chunk-rows C (either mode) makes the writer redistribute in rounds of C rows (0: its own rule).
 // The particle values are a function of the id alone, so the test can recompute them (see particle_value
 // below: the same formula appears in tests/test_checkpoint_layout.py).
 #include <mpi.h>
@@ -40,6 +41,7 @@ int main(int argc, char** argv) {
   std::string out;
   long long n = 1000, step = 42;
   int dim = 3, bench = 0;
+  CheckpointWriteOptions opt;
   for (int i = 1; i + 1 < argc; i += 2) {
     std::string k = argv[i];
     if (k == "--out")
@@ -52,6 +54,8 @@ int main(int argc, char** argv) {
       step = std::atoll(argv[i + 1]);
     else if (k == "--bench")
       bench = std::atoi(argv[i + 1]);
+    else if (k == "--chunk-rows")
+      opt.chunk_rows = static_cast<std::size_t>(std::atoll(argv[i + 1]));
     else {
       if (rank == 0) std::fprintf(stderr, "error: unknown option %s\n", k.c_str());
       MPI_Finalize();
@@ -97,7 +101,7 @@ int main(int argc, char** argv) {
   int rc = 0;
   try {
     if (bench <= 0) {
-      std::string path = write_checkpoint(MPI_COMM_WORLD, out, p, meta, 0);
+      std::string path = write_checkpoint(MPI_COMM_WORLD, out, p, meta, 0, opt);
       if (rank == 0) std::printf("%s\n", path.c_str());
     } else {
       const double mb = static_cast<double>(n) * (8.0 + 3.0 * 8.0 * dim) / 1e6;
@@ -108,7 +112,7 @@ int main(int argc, char** argv) {
       for (int r = 0; r < bench; ++r) {
         MPI_Barrier(MPI_COMM_WORLD);
         double t0 = MPI_Wtime();
-        std::string path = write_checkpoint(MPI_COMM_WORLD, out, p, meta, 1);
+        std::string path = write_checkpoint(MPI_COMM_WORLD, out, p, meta, 1, opt);
         double t1 = MPI_Wtime();
         read_checkpoint(MPI_COMM_WORLD, path, q);
         double t2 = MPI_Wtime();

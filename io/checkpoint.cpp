@@ -277,7 +277,7 @@ void put_string_attr(hid_t obj, const char* name, const std::string& s, const Ch
 // is written many times per run. Calls are serialised by the caller (MPI_THREAD_SERIALIZED), so one instance
 // serves.
 struct Scratch {
-  std::vector<std::size_t> where;  // row j of this rank's block is particle where[j]
+  std::vector<std::uint32_t> where;  // row j of this rank's block is particle where[j] (fewer than 2^32 a rank)
   std::vector<double> stage;       // one round of rows, packed for HDF5
 };
 Scratch& scratch() {
@@ -285,10 +285,10 @@ Scratch& scratch() {
   return s;
 }
 
-// Rows staged per round: 8 MiB of doubles per rank. Small enough to stay resident and reused, large enough
-// that the per-call cost of a collective H5Dwrite (a few collectives) is noise; MPI-IO counts stay far below
-// 2^31.
-constexpr std::size_t kStageDoubles = std::size_t{1} << 20;
+// Rows staged per round: 2 MiB of doubles per rank. Small enough to stay resident and reused without
+// weighing on the peak memory of a small run, large enough that the per-call cost of a collective H5Dwrite (a
+// few collectives) is noise; MPI-IO counts stay far below 2^31.
+constexpr std::size_t kStageDoubles = std::size_t{1} << 18;
 
 // Collective. Transfers rows [off, off + n) of a dataset of shape (N) (cols 1) or (N x cols) of 8-byte
 // elements through the staging buffer, in rounds; pack(j0, j1, buf) fills rows [j0, j1) before a write,
@@ -615,18 +615,20 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
   } else {
     // Row j of the block is particle where[j]: an O(n) sort that also proves the ids unique and complete.
     collectively(comm, [&] {
-      s.where.assign(n, n);
+      constexpr std::uint32_t kNone = UINT32_MAX;
+      if (n >= kNone) throw IOError("write_checkpoint: too many particles on one rank (" + std::to_string(n) + ")");
+      s.where.assign(n, kNone);
       for (std::size_t i = 0; i < n; ++i) {
         const std::size_t j = static_cast<std::size_t>(p.id[i] - static_cast<u64>(b));
-        if (s.where[j] != n)
+        if (s.where[j] != kNone)
           throw InputError("write_checkpoint: particle ids are not unique (id " + std::to_string(p.id[i]) +
                            " appears twice)");
-        s.where[j] = i;
+        s.where[j] = static_cast<std::uint32_t>(i);
       }
     });
   }
   if (opt.rounds) *opt.rounds = in_rounds ? static_cast<long long>(plan.rounds) : 0;
-  const std::size_t* where = s.where.data();
+  const std::uint32_t* where = s.where.data();
   // The sum of the particles' hashes does not depend on where they are, so it is taken before they move.
   const u64 checksum = global_checksum(comm, particle_hash_sum(p, p.nlocal, nullptr), meta);
 
@@ -938,8 +940,7 @@ void write_snapshot(MPI_Comm comm, const std::string& path, const Particles& p, 
   MPI_Comm_rank(comm, &rank);
   const Checker ck{"write_snapshot " + path + ": ", false};
   const int d = p.dim;
-  std::vector<std::size_t>& sel = scratch().where;  // indices of the particles inside the box
-  sel.clear();
+  std::vector<std::size_t> sel;  // indices of the particles inside the box
   for (std::size_t i = 0; i < p.nlocal; ++i) {
     bool in = true;
     if (lo && hi)

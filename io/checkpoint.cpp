@@ -7,12 +7,12 @@
 // can never leave the others waiting in a collective it will not enter. On the unwind, handles close in the
 // same order on all ranks.
 //
-// Trade-offs: the writer moves the rows into id blocks (MPI_Alltoallv) rather than writing scattered rows with
-// point selections; that keeps every rank's file selection one contiguous hyperslab, which MPI-IO collective
-// buffering handles best, and makes the file independent of the decomposition. The rows travel in bounded
-// rounds, not as one full copy, so a checkpoint adds a small fraction to the peak memory (see RoundPlan). Datasets are contiguous (no chunking, no compression: the data
-// are random doubles that do not compress) with fill values off, so space allocation does not write the file
-// twice.
+// Trade-offs: the writer moves the rows into id blocks (MPI_Alltoallv) rather than writing scattered rows
+// with point selections; that keeps every rank's file selection one contiguous hyperslab, which MPI-IO
+// collective buffering handles best, and makes the file independent of the decomposition. The rows travel in
+// bounded rounds, not as one full copy, so a checkpoint adds a small fraction to the peak memory (see
+// RoundPlan). Datasets are contiguous (no chunking, no compression: the data are random doubles that do not
+// compress) with fill values off, so space allocation does not write the file twice.
 #include "io/checkpoint.hpp"
 
 #include <fcntl.h>
@@ -234,9 +234,9 @@ Hid make_fapl(MPI_Comm comm, const Checker& ck, bool writing) {
   Hid fapl(ck.id(H5Pcreate(H5P_FILE_ACCESS), "H5Pcreate(file access)"), H5Pclose);
   ck.ok(H5Pset_fapl_mpio(fapl.get(), comm, MPI_INFO_NULL), "H5Pset_fapl_mpio");
   // Metadata reads: one rank reads and broadcasts instead of P ranks hitting the same blocks. Metadata writes
-  // stay independent (HDF5's default): its collective metadata write was seen to fill the free gaps between
-  // entries with stale bytes of an earlier file of the same process (3 ranks, a 5-particle file after larger
-  // ones), so the bytes depended on history; a file's metadata is a few KiB, so nothing is lost.
+  // stay independent (HDF5's default): the collective metadata write can fill the free gaps between entries
+  // with stale bytes of the process's earlier files (ctest Checkpoint.RoundsGiveTheBytesOfTheDirectWrite on 3
+  // ranks), which would make the bytes depend on history; a file's metadata is a few KiB.
   if (writing)
     ck.ok(H5Pset_coll_metadata_write(fapl.get(), false), "H5Pset_coll_metadata_write");
   else
@@ -277,8 +277,8 @@ void put_string_attr(hid_t obj, const char* name, const std::string& s, const Ch
 // is written many times per run. Calls are serialised by the caller (MPI_THREAD_SERIALIZED), so one instance
 // serves.
 struct Scratch {
-  std::vector<std::uint32_t> where;  // row j of this rank's block is particle where[j] (fewer than 2^32 a rank)
-  std::vector<double> stage;       // one round of rows, packed for HDF5
+  std::vector<std::uint32_t> where;  // row j of this rank's block is particle where[j] (< 2^32 a rank)
+  std::vector<double> stage;         // one round of rows, packed for HDF5
 };
 Scratch& scratch() {
   static Scratch s;
@@ -350,10 +350,10 @@ inline int block_owner(std::int64_t n, std::uint64_t id, int size) {
 // every rank sends, for every block r, its particles of the block's rows [b_r + t C, b_r + (t + 1) C), one
 // MPI_Alltoallv per dataset and round (the id rides along with each field so the receiver can place it), and
 // every rank writes the rows it received as one hyperslab. Extra memory per rank: a 4-byte index per local
-// particle, plus one round's send, receive and staging buffers (about 3 C rows at most when the ids are spread
-// over the ranks; a rank holding most of a round's rows sends more). C is the larger of kChunkBytes of particle
-// rows and 1/kMinRounds of the largest block, so small systems take few large rounds and large ones a bounded
-// share of their particle memory. All buffers are released at the end of the write.
+// particle, plus one round's send, receive and staging buffers (about 3 C rows at most when the ids are
+// spread over the ranks; a rank holding most of a round's rows sends more). C is the larger of kChunkBytes of
+// particle rows and 1/kMinRounds of the largest block, so small systems take few large rounds and large ones
+// a bounded share of their particle memory. All buffers are released at the end of the write.
 constexpr std::size_t kChunkBytes = std::size_t{2} << 20;
 constexpr std::size_t kMinRounds = 16;
 
@@ -365,16 +365,19 @@ struct RoundPlan {
   std::vector<double> sbuf, rbuf, stage;
 };
 
-// Collective. Groups p's particles by (block, round), exchanges the counts, and checks that every round of this
-// rank's block [b, b + n) receives exactly its rows (else the ids are not unique); buffers sized for a round.
+// Collective. Groups p's particles by (block, round), exchanges the counts, and checks that every round of
+// this rank's block [b, b + n) receives exactly its rows (else the ids are not unique); buffers sized for a
+// round.
 void plan_rounds(MPI_Comm comm, const Particles& p, std::int64_t n_total, std::int64_t b, std::size_t n,
                  std::size_t forced_chunk, RoundPlan& plan) {
   int size = 1;
   MPI_Comm_size(comm, &size);
   const std::size_t nmax = static_cast<std::size_t>((n_total + size - 1) / size);  // the largest block
   const std::size_t row_bytes = 8 * comm::record_len(p.dim);
-  std::size_t c = forced_chunk ? forced_chunk
-                               : std::max({std::size_t{1}, kChunkBytes / row_bytes, (nmax + kMinRounds - 1) / kMinRounds});
+  std::size_t c =
+      forced_chunk
+          ? forced_chunk
+          : std::max({std::size_t{1}, kChunkBytes / row_bytes, (nmax + kMinRounds - 1) / kMinRounds});
   plan.chunk = c = std::min(c, std::max<std::size_t>(1, nmax));
   const std::size_t R = plan.rounds = (nmax + c - 1) / c, nb = static_cast<std::size_t>(size) * R;
   std::vector<int> sent;
@@ -383,14 +386,16 @@ void plan_rounds(MPI_Comm comm, const Particles& p, std::int64_t n_total, std::i
       throw IOError("write_checkpoint: too many particles on one rank (" + std::to_string(p.nlocal) + ")");
     auto bucket = [&](u64 id) {
       const int r = block_owner(n_total, id, size);
-      return static_cast<std::size_t>(r) * R + static_cast<std::size_t>(id - block_begin(n_total, r, size)) / c;
+      return static_cast<std::size_t>(r) * R +
+             static_cast<std::size_t>(id - block_begin(n_total, r, size)) / c;
     };
     plan.start.assign(nb + 1, 0);
     for (std::size_t i = 0; i < p.nlocal; ++i) ++plan.start[bucket(p.id[i]) + 1];
     for (std::size_t k = 0; k < nb; ++k)
       if (plan.start[k + 1] > c)  // more than C particles in C rows
-        throw InputError("write_checkpoint: particle ids are not unique (" + std::to_string(plan.start[k + 1]) +
-                         " particles of this rank fall in " + std::to_string(c) + " rows)");
+        throw InputError("write_checkpoint: particle ids are not unique (" +
+                         std::to_string(plan.start[k + 1]) + " particles of this rank fall in " +
+                         std::to_string(c) + " rows)");
     sent.resize(nb);
     for (std::size_t k = 0; k < nb; ++k) {
       sent[k] = static_cast<int>(plan.start[k + 1]);
@@ -402,8 +407,8 @@ void plan_rounds(MPI_Comm comm, const Particles& p, std::int64_t n_total, std::i
       plan.order[fill[bucket(p.id[i])]++] = static_cast<std::uint32_t>(i);
     plan.recv.resize(nb);
   });
-  comm::check_mpi(MPI_Alltoall(sent.data(), static_cast<int>(R), MPI_INT, plan.recv.data(), static_cast<int>(R),
-                               MPI_INT, comm),
+  comm::check_mpi(MPI_Alltoall(sent.data(), static_cast<int>(R), MPI_INT, plan.recv.data(),
+                               static_cast<int>(R), MPI_INT, comm),
                   "checkpoint round counts");
   collectively(comm, [&] {
     std::size_t total = 0, max_send = 0, max_recv = 0;
@@ -481,7 +486,8 @@ void write_rows_in_rounds(MPI_Comm comm, hid_t dset, hid_t mem_type, int cols, c
       const std::size_t r0 = std::min(n, t * C), r1 = std::min(n, (t + 1) * C), rows = r1 - r0;
       const u64 base = static_cast<u64>(b) + r0;
       double* stage = plan.stage.data();
-      if (!field) std::fill_n(reinterpret_cast<u64*>(stage), rows, kEmpty);
+      if (!field)
+        for (std::size_t j = 0; j < rows; ++j) std::memcpy(&stage[j], &kEmpty, 8);
       for (std::size_t q = 0; q < static_cast<std::size_t>(g); ++q) {
         const double* in = &plan.rbuf[q * rec];
         u64 id;
@@ -505,7 +511,8 @@ void write_rows_in_rounds(MPI_Comm comm, hid_t dset, hid_t mem_type, int cols, c
       if (rows > 0) {
         const hsize_t start[2] = {static_cast<hsize_t>(b) + r0, 0};
         const hsize_t count[2] = {rows, static_cast<hsize_t>(cols)};
-        ck.ok(H5Sselect_hyperslab(fspace.get(), H5S_SELECT_SET, start, nullptr, count, nullptr), "select rows");
+        ck.ok(H5Sselect_hyperslab(fspace.get(), H5S_SELECT_SET, start, nullptr, count, nullptr),
+              "select rows");
       } else {
         ck.ok(H5Sselect_none(fspace.get()), "H5Sselect_none");
         ck.ok(H5Sselect_none(mspace.get()), "H5Sselect_none");
@@ -598,8 +605,9 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
                      " but the ranks hold " +
                      std::to_string(counted));  // same values on every rank, so every rank throws
 
-  // 2. Every rank takes the contiguous id block [b, e). When the ranks hold their blocks already (one rank; or
-  // right after a restart, before migration) each writes its own particles, else the rows travel in rounds.
+  // 2. Every rank takes the contiguous id block [b, e). When the ranks hold their blocks already (one rank;
+  // or right after a restart, before migration) each writes its own particles, else the rows travel in
+  // rounds.
   const std::int64_t b = block_begin(n_total, rank, size), e = block_begin(n_total, rank + 1, size);
   const std::size_t n = static_cast<std::size_t>(e - b);
   const int d = p.dim;
@@ -616,7 +624,8 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
     // Row j of the block is particle where[j]: an O(n) sort that also proves the ids unique and complete.
     collectively(comm, [&] {
       constexpr std::uint32_t kNone = UINT32_MAX;
-      if (n >= kNone) throw IOError("write_checkpoint: too many particles on one rank (" + std::to_string(n) + ")");
+      if (n >= kNone)
+        throw IOError("write_checkpoint: too many particles on one rank (" + std::to_string(n) + ")");
       s.where.assign(n, kNone);
       for (std::size_t i = 0; i < n; ++i) {
         const std::size_t j = static_cast<std::size_t>(p.id[i] - static_cast<u64>(b));
@@ -697,7 +706,8 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
           for (int k = 0; k < d; ++k) buf[(j - j0) * d + k] = f[k][where[j]];
       };
       if (in_rounds)
-        write_rows_in_rounds(comm, dset.get(), it.mem_type, it.cols, p, it.field, plan, b, n, ck, what.c_str());
+        write_rows_in_rounds(comm, dset.get(), it.mem_type, it.cols, p, it.field, plan, b, n, ck,
+                             what.c_str());
       else
         transfer_rows(comm, dset.get(), it.mem_type, it.cols, b, n, true, pack, no_unpack, ck, what.c_str());
       if (++written == 2 && inject_failure)

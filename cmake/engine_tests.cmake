@@ -33,7 +33,7 @@ if(GRANULAR_BUILD_TESTS)
   endif()
 
   # name timeout(s): each runs tests/<name>.sh with the binary
-  foreach(cfg "bad_inputs;600" "signal_restart;600" "extreme_scenes;900" "long_elastic;600")
+  foreach(cfg "bad_inputs;600" "signal_restart;600" "extreme_scenes;900" "long_elastic;600" "docs_keys;60")
     list(GET cfg 0 name)
     list(GET cfg 1 limit)
     add_test(NAME ${name} COMMAND ${CMAKE_SOURCE_DIR}/tests/${name}.sh $<TARGET_FILE:granular>)

@@ -27,6 +27,7 @@ set(GRANULAR_SHELL_SCRIPTS
     tests/bad_inputs.sh
     tests/fault_suite.sh
     tests/initial_from.sh
+    tests/docs_keys.sh
     tests/signal_restart.sh
     tests/vs_lammps_state.sh
     tests/balance_thinned.sh

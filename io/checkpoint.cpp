@@ -23,6 +23,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <chrono>
 #include <climits>
 #include <cmath>
 #include <cstdio>
@@ -34,6 +35,7 @@
 #include <sstream>
 #include <system_error>
 #include <utility>
+#include <thread>
 #include <vector>
 
 #include "comm/collective.hpp"
@@ -539,6 +541,14 @@ bool test_write_failure_requested() {
   return e && *e && std::strcmp(e, "0") != 0;
 }
 
+// Test hook: GRANULAR_TEST_STALL_CHECKPOINT_WRITE=SECONDS holds every write that long after half of its datasets,
+// so that a test can kill the process inside a write for certain.
+double test_write_stall_seconds() {
+  const char* e = std::getenv("GRANULAR_TEST_STALL_CHECKPOINT_WRITE");
+  const double s = e ? std::atof(e) : 0.0;
+  return s > 0 ? s : 0.0;
+}
+
 }  // namespace
 
 std::string checkpoint_name(std::int64_t step) {
@@ -645,6 +655,7 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
 
   // 3. The temporary file; any failure from here on removes it and leaves the final name alone.
   const bool inject_failure = test_write_failure_requested();
+  const double stall = test_write_stall_seconds();
   try {
     collectively(comm, [&] {
       if (rank == 0 && !dir.empty()) {  // "" is the working directory
@@ -712,6 +723,7 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
                              what.c_str());
       else
         transfer_rows(comm, dset.get(), it.mem_type, it.cols, b, n, true, pack, no_unpack, ck, what.c_str());
+      if (written + 1 == 2 && stall > 0) std::this_thread::sleep_for(std::chrono::duration<double>(stall));
       if (++written == 2 && inject_failure)
         collectively(comm, [&] {
           ck.fail(

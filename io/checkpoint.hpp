@@ -66,7 +66,8 @@ struct CheckpointWriteOptions {
 // (else InputError). On failure (IOError, InputError, on every rank) the temporary is removed and no file of
 // the final name is created or touched, so the previous checkpoint stays intact. Test hook: if the
 // environment variable GRANULAR_TEST_FAIL_CHECKPOINT_WRITE is set (and not "0") on the ranks, the write
-// throws IOError after half of the datasets have been written.
+// throws IOError after half of the datasets have been written; GRANULAR_TEST_STALL_CHECKPOINT_WRITE=SECONDS holds
+// every write that long at the same point (to kill a process inside a write).
 std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Particles& p,
                              const CheckpointMeta& meta, int keep, const CheckpointWriteOptions& opt = {});
 

@@ -176,23 +176,22 @@ else
 fi
 
 # ---- kill -9 during a checkpoint write: the previous checkpoint restarts bitwise --------------------------------
-# a checkpoint every step, so that most of the run's time is spent writing: a kill then lands inside a write
+# a checkpoint every 10 steps, each write held for 1 s half-way (test hook): once one checkpoint is whole and the
+# next one's temporary exists, the kill lands inside that write
 caught=0
-for try in 1 2 3 4 5; do
-  rm -rf "$tmp/k9"
-  "$bin" run --set system.particles=8000 --set run.steps=100000 --set analysis.enabled=false \
-    --set output.checkpoint_steps=1 --set output.keep=2 --quiet --out "$tmp/k9" > /dev/null 2>&1 &
-  pid=$!
-  wait_for "compgen -G '$tmp/k9/checkpoints/checkpoint_*.h5' > /dev/null"
-  sleep "0.$((try * 7))"
+rm -rf "$tmp/k9"
+GRANULAR_TEST_STALL_CHECKPOINT_WRITE=1 "$bin" run --set system.particles=8000 --set run.steps=100000 \
+  --set analysis.enabled=false --set output.checkpoint_steps=10 --set output.keep=2 --quiet --out "$tmp/k9" \
+  > /dev/null 2>&1 &
+pid=$!
+if wait_for "compgen -G '$tmp/k9/checkpoints/checkpoint_*.h5' > /dev/null && compgen -G '$tmp/k9/checkpoints/*.tmp' > /dev/null"; then
   kill -9 "$pid"
   wait "$pid" 2> /dev/null
-  if compgen -G "$tmp/k9/checkpoints/*.tmp" > /dev/null; then
-    caught=1
-    break
-  fi
-done
-if [[ $caught -eq 1 ]]; then ok "kill -9 landed inside a checkpoint write (try $try)"; else bad "kill -9 never hit a write"; fi
+  compgen -G "$tmp/k9/checkpoints/*.tmp" > /dev/null && caught=1
+else
+  kill -9 "$pid" 2> /dev/null
+fi
+if [[ $caught -eq 1 ]]; then ok "kill -9 landed inside a checkpoint write"; else bad "kill -9 never hit a write"; fi
 newest=$(find "$tmp/k9/checkpoints" -name 'checkpoint_*.h5' | sort | tail -n 1)
 s=$((10#$(basename "$newest" .h5 | sed 's/checkpoint_//')))
 "$bin" run --set system.particles=8000 --set run.steps=$((s + 100)) --set analysis.enabled=false --quiet \

@@ -146,9 +146,14 @@ fi
 expect "N = 1e12 on 2 ranks is refused once" 2 "needs about .* GiB per rank.*at most about" \
   "${mpirun[@]}" -np 2 "$bin" run "${tiny[@]}" --set system.particles=1000000000000 --out "$tmp/huge"
 [[ -e $tmp/big/report.json || -e $tmp/huge/report.json ]] && bad "an oversized run wrote a report"
-# admitted, but the address space is capped below what it needs: the allocation fails, a clear exit 2
-expect "an allocation that fails anyway (ulimit -v) is exit 2 with one line" 2 "out of memory: a rank could not allocate" \
-  bash -c 'ulimit -v 1500000 && exec "$@"' - "$bin" run "${tiny[@]}" --set system.particles=20000000 --out "$tmp/oom"
+# admitted, but the address space is capped below what it needs: the allocation fails, a clear exit 2 (not with
+# AddressSanitizer, whose shadow memory alone exceeds any such cap)
+if grep -q __asan_init "$bin"; then
+  echo "skip: the allocation under ulimit -v (a sanitizer build)"
+else
+  expect "an allocation that fails anyway (ulimit -v) is exit 2 with one line" 2 "out of memory: a rank could not allocate" \
+    bash -c 'ulimit -v 1500000 && exec "$@"' - "$bin" run "${tiny[@]}" --set system.particles=20000000 --out "$tmp/oom"
+fi
 
 # ---- values in checkpoints ----------------------------------------------------------------------------------
 expect "a NaN position is refused, naming particle and field" 2 "particle 17: position\[0\] = nan is not finite" \

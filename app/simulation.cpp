@@ -429,28 +429,44 @@ void Engine::init_lattice() {
   const int d = sc_.dim;
   const std::int64_t side = static_cast<std::int64_t>(std::ceil(std::pow(static_cast<double>(N), 1.0 / d) - 1e-9));
   const double a = sc_.L / static_cast<double>(side);
-  const std::int64_t lo = N * rank_ / size_, hi = N * (rank_ + 1) / size_;
-  const std::size_t n = static_cast<std::size_t>(hi - lo);
+  // N need not be a perfect power: spread the N particles over the side^d sites (site = floor(id S / N)), so the
+  // unused sites are scattered through the box instead of leaving its last layers empty. Every value is a function
+  // of (seed, id). A particle's x index is the fastest-running digit of its site, so any block of ids spans the
+  // whole box along x: each rank makes the particles whose x falls in its own slab instead (a pass over all ids
+  // for x alone, then the rest for its own), and the first rebuild has nothing to migrate, no second copy.
+  const double S = std::pow(static_cast<double>(side), d);
+  auto site_of = [&](std::uint64_t id) {
+    return static_cast<std::uint64_t>(std::floor(static_cast<double>(id) * (S / static_cast<double>(N))));
+  };
+  auto coordinate = [&](const CounterRng& pos, std::uint64_t ik, int k) {
+    const double jitter = sc_.perturbation * (pos.uniform(k) - 0.5);
+    return wrap((static_cast<double>(ik) + 0.5 + jitter) * a, sc_.L);
+  };
+  auto mine = [&](std::uint64_t id) {
+    const CounterRng pos(sc_.seed, id, 1);
+    return slab_.owner_of_x(coordinate(pos, site_of(id) % static_cast<std::uint64_t>(side), 0)) == rank_;
+  };
+  std::size_t n = 0;
+  for (std::int64_t id = 0; id < N; ++id) n += mine(static_cast<std::uint64_t>(id));
   p_.reserve_total(n);
   p_.nlocal = n;
   p_.nghost = 0;
   const double sd = std::sqrt(sc_.sigma);
-  for (std::size_t q = 0; q < n; ++q) {
-    const std::uint64_t id = static_cast<std::uint64_t>(lo) + q;
-    CounterRng pos(sc_.seed, id, 1), vel(sc_.seed, id, 2);
-    // N need not be a perfect power: spread the N particles over the side^d sites (site = floor(id S / N)), so
-    // the unused sites are scattered through the box instead of leaving its last layers empty.
-    const double S = std::pow(static_cast<double>(side), d);
-    std::uint64_t rem = static_cast<std::uint64_t>(std::floor(static_cast<double>(id) * (S / static_cast<double>(N))));
+  std::size_t q = 0;
+  for (std::int64_t idi = 0; idi < N && q < n; ++idi) {
+    const std::uint64_t id = static_cast<std::uint64_t>(idi);
+    if (!mine(id)) continue;
+    const CounterRng pos(sc_.seed, id, 1), vel(sc_.seed, id, 2);
+    std::uint64_t rem = site_of(id);
     for (int k = 0; k < d; ++k) {
       const std::uint64_t ik = rem % static_cast<std::uint64_t>(side);
       rem /= static_cast<std::uint64_t>(side);
-      const double jitter = sc_.perturbation * (pos.uniform(k) - 0.5);
-      p_.x[k][q] = wrap((static_cast<double>(ik) + 0.5 + jitter) * a, sc_.L);
+      p_.x[k][q] = coordinate(pos, ik, k);
       p_.v[k][q] = sd * vel.normal(k);
       p_.a[k][q] = 0.0;
     }
     p_.id[q] = id;
+    ++q;
   }
   // remove the total momentum exactly: the mean is an exact sum, the same bits on every decomposition
   for (int k = 0; k < d; ++k) {

@@ -98,7 +98,7 @@ target_link_libraries(granular_core INTERFACE granular_app)
 
 # The environment of every MPI test (and of scripts/mpirun): Open MPI as root, oversubscription of the 2 cores,
 # and yielding instead of busy-waiting when ranks x threads exceed the cores -- without it a 3x2 test run is a
-# hundred times slower (measured: 159 s against 1.9 s). Set at the top so every test fragment sees it.
+# hundred times slower. Set at the top so every test fragment sees it.
 set(GRANULAR_MPI_ENV "OMPI_ALLOW_RUN_AS_ROOT=1;OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1;OMPI_MCA_rmaps_base_oversubscribe=1;OMPI_MCA_btl_vader_single_copy_mechanism=none;OMPI_MCA_mpi_yield_when_idle=1;OMP_WAIT_POLICY=PASSIVE")
 if(GRANULAR_BUILD_TESTS)
   enable_testing()

@@ -1,4 +1,4 @@
-// `granular converge`: error against run time over a ladder of time steps (issue 5).
+// `granular converge`: error against run time over a ladder of time steps.
 #pragma once
 #include <mpi.h>
 

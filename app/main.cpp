@@ -69,10 +69,9 @@ std::string clip_words(const std::string& msg) {
 int main(int argc, char** argv) {
   // A rebuild frees and reallocates its scratch (the partition's list copies, the build's per-thread buffers) every
   // few dozen steps; with glibc's defaults those large blocks go back to the kernel and each reuse pays its page
-  // faults again, which threads of one process take in turn. Keeping freed memory in the heap: neighbour phase 14%
-  // faster on 1 x 2 threads at 262144 particles (page faults 21800 -> 11200). At 1e6 particles in a melted gas the
-  // peak RSS is 156 B/particle with it, 160 without (glibc's dynamic threshold then keeps most blocks anyway); the
-  // live data peak at 142 (measured with every large block mmapped: 29% slower).
+  // faults again, which threads of one process take in turn. Keeping freed memory in the heap halves those faults
+  // and costs no peak memory (glibc's dynamic threshold keeps most large blocks anyway); mapping every large
+  // block instead would give back memory between rebuilds at a large cost in time (bench/RESULTS.md).
   mallopt(M_MMAP_THRESHOLD, 1 << 30);
   mallopt(M_TRIM_THRESHOLD, 1 << 30);
   granular::install_stop_handlers();  // from the first instant: a stop during startup ends the run with exit 0

@@ -221,9 +221,9 @@ class Engine {
   // One rank with threads: the steps that need nothing but the force evaluation, the kick-drift and the waking of
   // buckets (no rebuild, sample, checkpoint, stop or progress line) run in one parallel region, synchronized by flag
   // barriers (kernels/team.hpp FlagBarrier), from the state the loop leaves after a fused force region at `step`;
-  // returns the last step done, the state as the loop would leave it after that step's force region. With a fork,
-  // a libgomp barrier and a join per step, two threads spent ~7 us a step on them (a cache line takes ~240 ns
-  // between this machine's two cores); the flag barriers cost ~0.3 us each.
+  // returns the last step done, the state as the loop would leave it after that step's force region. A fork, a
+  // libgomp barrier and a join per step cost several times what two flag barriers do (bench/RESULTS.md,
+  // BM_TeamSync), which matters in steps of a few hundred microseconds.
   template <int D, unsigned F>
   std::int64_t steady_steps(std::int64_t step);
   // Whether the loop's step `next` needs only a force evaluation and a kick-drift, with `ds` the kick-drift's
@@ -572,8 +572,8 @@ std::uint32_t Engine::time_weight(const std::vector<std::uint32_t>& load) {
 // per-step work it had gives its seconds per whole share (smoothed as time_weight's); the new shares are the
 // inverse of those, normalized, each at least a quarter of an equal share. The segments and boundary groups of the
 // next interval take them (seg_cum_), so a thread on a slower core, or one that starts each step later, gets less;
-// the rebuild's kernels (kernels/team.hpp) too, but only when the threads' speeds differ by 10% or more: the
-// measure does not cover the rebuild, whose parts differ in what a thread's late start costs them.
+// the rebuild's kernels (kernels/team.hpp) too, but only when the threads' speeds differ clearly (the dead bands below):
+// the measure does not cover the rebuild, whose parts differ in what a thread's late start costs them.
 void Engine::update_team_shares() {
   const std::size_t T = static_cast<std::size_t>(threads_);
   std::vector<double> equal(T + 1);
@@ -606,9 +606,9 @@ void Engine::update_team_shares() {
   const double floor = 0.25 / static_cast<double>(T);
   double acc = 0;
   for (std::size_t t = 0; t < T; ++t) speed[t] = std::max(speed[t] / sum, floor), acc += speed[t];
-  // Dead bands: per-step shares that would move by less than 2% of an equal share stay as they are (noise); the
-  // kernels' shares stay equal while the speeds are within 10% of equal (with them following every small
-  // difference, 1 x 2 on cores of equal speed ran 4% slower) and move only by 5% or more.
+  // Dead bands: per-step shares that would move by less than a small fraction of an equal share stay as they are
+  // (noise); the kernels' shares stay equal while the speeds are near equal (following every small difference
+  // made equal cores slower) and move only in larger steps. The bands' values are in the code below.
   std::vector<double> next(T + 1, 0.0);
   for (std::size_t t = 0; t < T; ++t) next[t + 1] = next[t] + speed[t] / acc;
   next[T] = 1;
@@ -695,8 +695,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       // One rank is its own neighbour: every ghost is a copy of one of its own particles, with the same id and
       // coordinates (unshifted: min_image wraps every pair). The lists name the particle itself instead, so no
       // ghost copy has to be refreshed between rebuilds (forces() and steady_steps() skip the refresh), the lines
-      // a step reads are the particles' own (1 x 2: the ghost copies cost ~2.4% of the samples, each one written
-      // by one thread and read by the other every step), and the free-flight gate can judge those pairs as owned
+      // a step reads are the particles' own (a ghost copy would be written by one thread and read by another every
+      // step), and the free-flight gate can judge those pairs as owned
       // ones. Same ids, so each list stays sorted by id; the same values, so the same bits.
       const std::size_t n = p_.nlocal;
       std::uint32_t* idx = nl_.index.data();
@@ -1297,7 +1297,7 @@ int Engine::loop() {
     double glob[7];
     {
       Scoped s(tm_, kComm);
-      if (size_ == 1) std::copy(loc, loc + 7, glob);  // (one rank: nothing to reduce; the call cost ~0.25 us a step)
+      if (size_ == 1) std::copy(loc, loc + 7, glob);  // (one rank: nothing to reduce, so no call)
       else comm::check_mpi(MPI_Allreduce(loc, glob, 7, MPI_DOUBLE, MPI_MAX, comm_), "step decision");
     }
     const double t = static_cast<double>(step) * sc_.dt;

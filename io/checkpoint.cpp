@@ -278,8 +278,8 @@ void put_string_attr(hid_t obj, const char* name, const std::string& s, const Ch
 }
 
 // Scratch that persists across calls: first-touch page faults, not bandwidth, dominate a fresh multi-MB
-// buffer (measured ~170 MB/s on the 2-core VM against ~8 GB/s for memset of touched memory), and a checkpoint
-// is written many times per run. Calls are serialised by the caller (MPI_THREAD_SERIALIZED), so one instance
+// buffer (an order of magnitude slower than writing touched memory), and a checkpoint is written many times per
+// run. Calls are serialised by the caller (MPI_THREAD_SERIALIZED), so one instance
 // serves.
 struct Scratch {
   std::vector<std::uint32_t> where;  // row j of this rank's block is particle where[j] (< 2^32 a rank)

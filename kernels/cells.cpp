@@ -219,8 +219,8 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   // Cell-centric: the neighbour cells are found once per owned cell, with wrap-around by a compare instead of an
   // integer modulo, then every particle of the cell scans them. Each thread appends its particles' hits to a buffer
   // of its own. Only the half stencil is scanned, each pair found once, and the lists are assembled from the hits
-  // (both ends of an owned pair) and sorted by id: 262144 particles, one thread, -15% on the neighbour phase
-  // against the full stencil (scanned by every particle, each pair found from both sides). Needs at least 3 cells
+  // (both ends of an owned pair) and sorted by id: cheaper than the full stencil (scanned by every particle, each
+  // pair found from both sides), which does each distance twice. Needs at least 3 cells
   // per side across the slab, which make_grid gives every box the slab accepts.
   const int cpl = g.cells_per_layer(), ny = g.nc[1], nz = g.nc[2];
   const std::size_t n = p.nlocal;

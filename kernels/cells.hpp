@@ -35,8 +35,8 @@ struct CellGrid {
 // particle count, the cells across the slabs (y, z) are made larger where a very dilute box would otherwise hold
 // far more cells than particles (alpha = 1e-5: 7.8e8 cells for 32768 particles): at most about 1 cell per
 // particle overall, never fewer than 3 per side. Larger cells add candidates to the stencil scan but fewer,
-// fuller stencil ranges and smaller cell arrays: at alpha = 0.074 (64000 particles) 1 cell per particle built the
-// lists 12% faster than 2 (and 0.25 per particle 13% slower).
+// fuller stencil ranges and smaller cell arrays; about one cell per particle built the paper's gas's lists
+// fastest (bench/RESULTS.md).
 CellGrid make_grid(int dim, double L, double cutoff, std::int64_t particles = 0);
 
 struct NeighborLists {

@@ -34,10 +34,9 @@ inline std::size_t team_cut(std::size_t n, int t, int nt) { return share_cut(n, 
 
 // How many times a thread that waits for another's flag polls it before it starts yielding its core between polls,
 // as libgomp's own waits do: with OMP_WAIT_POLICY=PASSIVE (scripts/mpirun sets it when ranks x threads exceed the
-// cores, where the thread waited for may need this core to run) a thousand (~1 us), else 2^18 (libgomp spins 300000
-// times before it sleeps). A sched_yield is a system call (~1 us on this VM): with 1000 polls everywhere, 1 x 2 at
-// 64000 spent ~8% of its perf samples in sched_yield and the kernel under it; with 2^18 they are gone (the waiting
-// itself stays: the wall time did not change measurably). Read once.
+// cores, where the thread waited for may need this core to run) a thousand, else 2^18 (libgomp spins 300000
+// times before it sleeps). A sched_yield is a system call, so yielding early in a dedicated team turns the wait into
+// kernel time without shortening it. Read once.
 inline int spins_before_yield() {
   static const int n = [] {
     const char* e = std::getenv("OMP_WAIT_POLICY");
@@ -55,8 +54,8 @@ inline void await_at_least(const std::atomic<std::int64_t>& flag, std::int64_t v
 
 // A barrier of flags for a team inside one parallel region: each thread stores the barrier's number (its epoch) in
 // a cache line of its own and waits until every other thread's line holds at least that. One line moves per
-// other thread, where libgomp's barrier moved several: on the two cores of the development machine (a line takes
-// ~240 ns from one to the other) 0.3 us against 1.4 us. A release store and acquire loads: what a thread wrote
+// other thread, where libgomp's barrier moved several (bench/RESULTS.md, BM_TeamSync). A release store and acquire
+// loads: what a thread wrote
 // before the barrier is visible to all after it, and no thread writes after it before every thread has read what
 // it read before it. The epochs only grow (never reset), so the flags need no clearing between barriers and
 // regions: every thread counts the same barriers and starts from epoch() read before the region.

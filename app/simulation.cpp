@@ -1303,16 +1303,14 @@ int Engine::loop() {
     const double t = static_cast<double>(step) * sc_.dt;
     if (glob[2] > 0) {
       std::unique_ptr<UnstableError> e;
-      for (std::size_t i = 0; i < p_.nlocal && !e; ++i)
-        for (int k = 0; k < D; ++k)
-          if (!std::isfinite(p_.x[k][i]) || !std::isfinite(p_.v[k][i])) {
-            e = std::make_unique<UnstableError>(fmt::format(
-                "step {} (t = {:.6g}): particle {} has a non-finite position or velocity (last force evaluation: max "
-                "overlap {:.3g} R): the integration blew up; reduce run.dt (now {:g}, stability limit {:.3g})",
-                step, t, p_.id[i], fstats_.max_overlap / sc_.R, sc_.dt,
-                stability_limit_dt(exact_.omega0, exact_.b)));
-            break;
-          }
+      const double* xs[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+      const double* vs[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+      const std::size_t i = std::min(first_non_finite(xs, D, p_.nlocal), first_non_finite(vs, D, p_.nlocal));
+      if (i < p_.nlocal)
+        e = std::make_unique<UnstableError>(fmt::format(
+            "step {} (t = {:.6g}): particle {} has a non-finite position or velocity (last force evaluation: max "
+            "overlap {:.3g} R): the integration blew up; reduce run.dt (now {:g}, stability limit {:.3g})",
+            step, t, p_.id[i], fstats_.max_overlap / sc_.R, sc_.dt, stability_limit_dt(exact_.omega0, exact_.b)));
       comm::agree(comm_, e.get());
       throw UnstableError(fmt::format("step {}: a non-finite value appeared", step));
     }

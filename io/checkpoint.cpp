@@ -40,6 +40,7 @@
 
 #include "comm/collective.hpp"
 #include "comm/exchange.hpp"
+#include "io/values.hpp"
 
 namespace granular {
 
@@ -964,11 +965,8 @@ CheckpointMeta read_checkpoint(MPI_Comm comm, const std::string& path, Particles
       for (int f = 0; f < 3; ++f) {
         const auto& field = f == 0 ? p.x : f == 1 ? p.v : p.a;
         for (int k = 0; k < d; ++k) {
-          const double x = field[k][i];
-          const bool ok = f == 0 ? (x >= 0.0 && x < m.box) : std::isfinite(x);  // NaN fails both
-          if (!ok)
-            ck.fail(fmt::format("particle {}: {}[{}] = {} is {}", p.id[i], names[f], k, x,
-                                std::isfinite(x) ? fmt::format("outside the box [0, {})", m.box) : "not finite"));
+          const std::string what = value_problem(names[f], k, field[k][i], m.box, f == 0);
+          if (!what.empty()) ck.fail(fmt::format("particle {}: {}", p.id[i], what));
         }
       }
   });

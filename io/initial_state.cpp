@@ -15,6 +15,7 @@
 
 #include "comm/collective.hpp"
 #include "kernels/errors.hpp"
+#include "io/values.hpp"
 
 namespace granular {
 
@@ -195,15 +196,11 @@ void check_hdf5_ids(const Hdf5File& f, hid_t ds, std::int64_t N, std::int64_t lo
       f.fail("/particles/id lacks id " + std::to_string(i) + " (the ids must be a permutation of 0..N-1)");
 }
 
-// A position or velocity component: finite, and a position inside [0, L).
+// A position or velocity component: finite, and a position inside [0, L) (io/values.hpp).
 void check_value(const Fail& fail, std::uint64_t id, const std::string& where, const char* field, int k,
                  double x, double L, bool position) {
-  if (!std::isfinite(x))
-    fail("particle " + std::to_string(id) + where + ": " + field + "[" + std::to_string(k) + "] = " + num(x) +
-         " is not finite");
-  if (position && !(x >= 0.0 && x < L))
-    fail("particle " + std::to_string(id) + where + ": " + field + "[" + std::to_string(k) + "] = " + num(x) +
-         " is outside the box [0, " + num(L) + ")");
+  const std::string what = value_problem(field, k, x, L, position);
+  if (!what.empty()) fail("particle " + std::to_string(id) + where + ": " + what);
 }
 
 void read_hdf5(const std::string& path, int dim, const InitialStateHeader& head, std::int64_t lo,

@@ -179,26 +179,6 @@ int spectrum_shells(int dim, int g) {
   return shell_of(kmax) + 1;
 }
 
-void add_shell_power(int dim, int g, std::ptrdiff_t x0, std::ptrdiff_t nx, const double* c, double scale,
-                     double* E) {
-  const int nz = g / 2 + 1;
-  const int ny = dim == 3 ? g : 1;
-  for (std::ptrdiff_t i = 0; i < nx; ++i) {
-    const double kx = wavenumber(x0 + i, g);
-    for (int j = 0; j < ny; ++j) {
-      const double ky = dim == 3 ? wavenumber(j, g) : 0.0;
-      const double* row = c + 2 * (static_cast<std::size_t>(i) * ny + j) * nz;
-      for (int l = 0; l < nz; ++l) {
-        // the last axis holds 0..g/2; all but 0 and (for even g) g/2 stand for a conjugate pair
-        const double mult = (l == 0 || 2 * l == g) ? 1.0 : 2.0;
-        const double kmag = std::sqrt(kx * kx + ky * ky + static_cast<double>(l) * l);
-        const double p = row[2 * l] * row[2 * l] + row[2 * l + 1] * row[2 * l + 1];
-        E[shell_of(kmag)] += mult * scale * p;
-      }
-    }
-  }
-}
-
 double mean_cluster_size(const std::vector<double>& E, std::size_t K_hi) {
   double s = 0, sk = 0;
   for (std::size_t K = 0; K < E.size() && K <= K_hi; ++K) {

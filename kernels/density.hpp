@@ -73,12 +73,6 @@ inline int shell_of(double kmag) { return static_cast<int>(std::ceil(kmag - 0.5)
 // Signed frequency of FFT index i on a g-point axis.
 inline int wavenumber(std::ptrdiff_t i, int g) { return static_cast<int>(2 * i <= g ? i : i - g); }
 
-// Adds scale * |c|^2 of an r2c transform's output to E[shell]: c holds nx x-planes, the first being global plane
-// x0, each of g x (g/2 + 1) complex numbers (3D) or g/2 + 1 (2D), as (re, im) pairs, in FFTW's non-transposed
-// layout. The interior planes of the halved last axis (0 < k_last < g/2) stand for their conjugates too and are
-// counted twice, so that sum over shells = scale * sum over the full k-space.
-void add_shell_power(int dim, int g, std::ptrdiff_t x0, std::ptrdiff_t nx, const double* c, double scale,
-                     double* E);
 
 // lambda = sum_K E(K) / sum_K K E(K) over K <= K_hi (the mean cluster size, in units of L: the wavelength of the
 // mean wavenumber is lambda L, its inverse lambda L / 2 pi; NaN if the sums vanish). The analysis passes

@@ -75,6 +75,14 @@ const std::vector<Key>& schema() {
        "skip the list entries whose two particles, flying straight since the rebuild (no contact yet), cannot touch "
        "before a step found at the rebuild (false: only the displacement bound skips entries; same results, slower)",
        false},
+      {"tasks.block", T::Int, "4096", 16, 1e9, false, false, "",
+       "particles per block: the owned particles are cut into blocks of consecutive cells of about this many (at "
+       "least one per thread), and each step runs one task per block for the drift, the force and the kick",
+       false},
+      {"tasks.order_seed", T::Int, "0", 0, 9.2e18, false, false, "",
+       "0: each step's tasks are created in block order; otherwise in an order shuffled per step from this seed "
+       "(the results are the same: a check of the task graph)",
+       false},
       {"analysis.enabled", T::Bool, "true", 0, 0, false, false, "", "measure anything beyond E(t)", false},
       {"analysis.samples", T::Int, "48", 2, 1e6, false, false, "", "number of analysis times", false},
       {"analysis.spacing", T::String, "'log'", 0, 0, false, false, "log|linear", "analysis times log- or linearly spaced",
@@ -120,8 +128,8 @@ const std::vector<Key>& schema() {
       {"balance.by", T::String, "'time'", 0, 0, false, false, "particles|work|time",
        "the load of a slab: its particles, or its work (1 + list entries per particle: what the force loop and the "
        "rebuild cost; clusters make it uneven where the particle counts are not), or its work times the rank's "
-       "measured compute seconds per unit of work (cores of unequal speed; it also gives each OpenMP thread a share "
-       "of the rank's loops by its measured speed)", false},
+       "measured compute seconds per unit of work (cores of unequal speed; a rank's threads share its work through "
+       "the task graph)", false},
       {"balance.threshold", T::Float, "1.1", 1, kInf, false, true, "",
        "rebalance when max/avg of the ranks' loads exceeds this", false},
       {"balance.every", T::Int, "10", 1, 1e9, false, false, "", "check the balance every this many neighbour rebuilds",
@@ -440,6 +448,8 @@ Scene resolve(const std::string& src, Values& vals, std::set<std::string> given,
   }
   sc.skin = F("neighbor.skin");
   sc.free_flight = B("neighbor.free_flight");
+  sc.task_block = I("tasks.block");
+  sc.task_order_seed = I("tasks.order_seed");
   sc.analysis = B("analysis.enabled");
   sc.samples = static_cast<int>(I("analysis.samples"));
   sc.spacing = S("analysis.spacing");

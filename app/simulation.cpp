@@ -109,17 +109,16 @@ std::vector<std::int64_t> sample_steps(const Scene& sc) {
   return s;
 }
 
-// Cuts positions [0, n) into T consecutive parts of about equal total weight(q), or of the fractions cum[t + 1] -
-// cum[t] of it: cuts[t] is the first position whose weight before it reaches total * t / T (total * cum[t]; by count
-// when every weight is 0); cuts[0] = 0, cuts[T] = n.
-// On the threads: the sums of 64 T fixed blocks in parallel, then each cut found in its block (the same cuts as one
+// Cuts positions [0, n) into T consecutive parts of about equal total weight(q): cuts[t] is the first position
+// whose weight before it reaches total * t / T (by count when every weight is 0); cuts[0] = 0, cuts[T] = n.
+// On the threads: the sums of fixed blocks in parallel, then each cut found in its block (the same cuts as one
 // pass from the start).
 template <class Weight>
-std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t T, const std::vector<double>& cum) {
+std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t T) {
   std::vector<std::size_t> cuts(T + 1, n);
   cuts[0] = 0;
   if (T <= 1) return cuts;
-  const std::size_t B = 64 * T;
+  const std::size_t B = std::max<std::size_t>(64 * static_cast<std::size_t>(omp_get_max_threads()), T);
   std::vector<std::uint64_t> before(B + 1, 0);  // weight before block c's first position, after the prefix sum
   auto block = [&](std::size_t c) { return n * c / B; };
 #pragma omp parallel for schedule(static)
@@ -130,13 +129,8 @@ std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t
   }
   for (std::size_t c = 0; c < B; ++c) before[c + 1] += before[c];
   const std::uint64_t total = before[B];
-  // q reaches cut t when (weight before q) T >= total t (by count: q T >= n t); the least such q < n. With shares
-  // (cum: T + 1 fractions from 0 to 1; empty: equal), cut t is where the fraction cum[t] is reached instead.
-  const bool shares = cum.size() == T + 1;
+  // q reaches cut t when (weight before q) T >= total t (by count: q T >= n t); the least such q < n
   auto reached = [&](std::uint64_t acc, std::size_t q, std::size_t t) {
-    if (shares)
-      return total > 0 ? static_cast<double>(acc) >= static_cast<double>(total) * cum[t]
-                       : static_cast<double>(q) >= static_cast<double>(n) * cum[t];
     return total > 0 ? acc * T >= total * t : q * T >= n * t;
   };
   std::size_t c = 0;
@@ -150,11 +144,19 @@ std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t
   return cuts;
 }
 
-// Force statistics of one thread, on its own cache line.
-struct alignas(64) ThreadStats {
+// What one block's tasks of a step report, on its own cache line: its force task's statistics, its kick-drift's,
+// and the thread that ran its force task last (task statistics; -1 after a rebuild renumbered the blocks).
+struct alignas(64) BlockSlot {
   ForceStats f;
-  double busy = 0;  // seconds of force and kick-drift work since the last rebuild (balance.by = time)
-  DriftStats drift;  // this thread's part of the fused kick-drift (merged by the master after the region)
+  DriftStats drift;
+  int last_thread = -1;
+};
+// Per thread, on its own cache line: the tasks it ran and their seconds, and of its block force tasks how many ran
+// where that block's ran the step before (of those that had a step before).
+struct alignas(64) ThreadSlot {
+  double busy = 0;
+  double kind[3] = {0, 0, 0};  // of busy: force, integrate, comm
+  std::uint64_t executed = 0, same = 0, compared = 0;
 };
 
 // Wake buckets: a particle whose nearest list neighbour was at distance r at the rebuild cannot touch anything
@@ -170,26 +172,18 @@ class Engine {
     MPI_Comm_rank(comm_, &rank_);
     MPI_Comm_size(comm_, &size_);
     threads_ = omp_get_max_threads();
-    in_start_.assign(static_cast<std::size_t>(threads_) * (kWakeBuckets + 1) + 1, 0);
-    bnd_start_.assign(static_cast<std::size_t>(threads_) * (kWakeBuckets + 1) + 1, 0);
-    thread_stats_.resize(static_cast<std::size_t>(threads_));
-    bar_.resize(threads_);
+    thread_slots_.resize(static_cast<std::size_t>(threads_));
+    set_blocks(threads_, 1);
     p_.dim = sc_.dim;
     with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
     dissipative_ = with_v_;
-    set_team_shares({});  // equal until measured (balance.by = time)
-    // test hooks "who:factor" (a slower core, for the tests): the measure of rank or thread `who` times factor
-    auto slow_hook = [](const char* var) {
-      std::pair<int, double> h{-1, 1.0};
-      const char* e = std::getenv(var);
-      if (!e || std::sscanf(e, "%d:%lf", &h.first, &h.second) != 2 || !(h.second > 0)) return std::pair<int, double>{-1, 1.0};
-      return h;
-    };
-    if (const auto h = slow_hook("GRANULAR_TEST_SLOW_RANK"); h.first == rank_) test_slow_ = h.second;
-    test_slow_thread_ = slow_hook("GRANULAR_TEST_SLOW_THREAD");
+    // test hook "who:factor" (a slower core, for the tests): the measure of rank `who` times factor
+    const char* e = std::getenv("GRANULAR_TEST_SLOW_RANK");
+    int who = -1;
+    double f = 1;
+    if (e && std::sscanf(e, "%d:%lf", &who, &f) == 2 && f > 0 && who == rank_) test_slow_ = f;
   }
 
-  ~Engine() { set_team_shares({}); }
   int run();
 
  private:
@@ -204,37 +198,25 @@ class Engine {
   // dead (every rebuild in the loop comes between the kick-drift and the force evaluation, which writes the awake
   // particles' a; the rebuild zeroes the sleepers'), so the sorts skip it and use its storage as their scratch.
   void rebuild(std::int64_t step, bool accel_live);
+  // The blocks of the next interval (see kWakeBuckets) and the blocks each block's force task reads.
+  void cut_blocks(std::vector<std::uint16_t>& wake_key, bool accel_live);
+  void find_block_deps();
   // Brings the idle particles' positions to `step` (see drift_idle); idempotent, changes no bit of the trajectory.
   void catch_up(std::int64_t step);
   void drift_buckets(int k0, int k1, std::int64_t step);
-  // Thread t's part of drift_buckets (its segments and boundary groups): `steps` drifts of buckets [k0, k1).
   template <int D>
-  void drift_mine(int t, int nt, int k0, int k1, std::int64_t steps);
+  void drift_block(int b, int k0, int k1, std::int64_t steps);
   template <int D, unsigned F>
   int loop();
-  // then_drift: the next step's first half (integrate_first<D, true>) runs in the same parallel region after a
-  // barrier, its result in fused_ds_ (one fork and join per step instead of two, for threads).
+  // The task graph of one step (see ARCHITECTURE.md): the drift of the buckets [woke_from, wake_) that woke at this
+  // step, the ghost refresh (refresh: several ranks), the force per block, and with then_drift the next step's
+  // kick-drift per block (its statistics in fused_ds_). Returns the force evaluation's statistics.
   template <int D, unsigned F>
-  ForceStats forces(bool refresh, bool then_drift = false);
+  ForceStats step_graph(bool refresh, int woke_from, bool then_drift);
   bool fused_ready_ = false;
   DriftStats fused_ds_;
-  // One rank with threads: the steps that need nothing but the force evaluation, the kick-drift and the waking of
-  // buckets (no rebuild, sample, checkpoint, stop or progress line) run in one parallel region, synchronized by flag
-  // barriers (kernels/team.hpp FlagBarrier), from the state the loop leaves after a fused force region at `step`;
-  // returns the last step done, the state as the loop would leave it after that step's force region. A fork, a
-  // libgomp barrier and a join per step cost several times what two flag barriers do (bench/RESULTS.md,
-  // BM_TeamSync), which matters in steps of a few hundred microseconds.
-  template <int D, unsigned F>
-  std::int64_t steady_steps(std::int64_t step);
-  // Whether the loop's step `next` needs only a force evaluation and a kick-drift, with `ds` the kick-drift's
-  // statistics that led to it, `fs` the last force evaluation's, `M` the displacement bound before it, `stop` an
-  // outside reason (signal, wall clock, progress line) as seen by the master
-  bool steady_next(std::int64_t next, const DriftStats& ds, const ForceStats& fs, double M, bool stop) const;
-  // (master) an outside reason to leave the steady steps before step next; progress_every < 0: no progress lines
-  bool steady_stop(std::int64_t next, double progress_every) const;
-  // What makes the loop stop at step s for other reasons than forces and the kick-drift (the loop and steady_next
-  // both ask these): a sample at s, a checkpoint by the step or simulated-time cadence at s, and (rank 0, wall clock
-  // now) the wall-clock checkpoint cadence and the wall-time budget.
+  // What is due at step s besides forces and the kick-drift: a sample at s, a checkpoint by the step or
+  // simulated-time cadence at s, and (rank 0, wall clock now) the wall-clock checkpoint cadence and the budget.
   std::int64_t ckpt_index(std::int64_t s) const {
     return sc_.checkpoint_every > 0 ? static_cast<std::int64_t>(std::floor(static_cast<double>(s) * sc_.dt / sc_.checkpoint_every + 1e-9)) : 0;
   }
@@ -247,34 +229,27 @@ class Engine {
     return sc_.walltime > 0 &&
            now - wall0_ >= sc_.walltime - std::max(2.0 * last_ckpt_seconds_ + 0.5, 0.05 * sc_.walltime);
   }
-  FlagBarrier bar_;
   template <int D, bool Pending>
   DriftStats integrate_first();
-  // The kick-drift's statistics of this step: the sleepers' (constant since the rebuild) merged with each thread's
-  // slot (thread_stats_[t].drift), which the region that ran it filled; the slots are cleared before such a region.
-  // Merged by the master after the region, not under a lock (an omp critical cost a lock's cache line round trip
-  // per thread per step).
+  template <int D, bool Pending>
+  DriftStats kick_drift_block(int b);
+  // The kick-drift's statistics of this step: the sleepers' (constant since the rebuild) merged with each block's.
   DriftStats merged_drift() const {
     DriftStats all;
     all.step2 = idle_step2_;
     all.finite = idle_finite_;
-    for (const auto& c : thread_stats_) {
-      all.step2 = std::max(all.step2, c.drift.step2);
-      all.finite = all.finite && c.drift.finite;
+    for (int b = 0; b < blocks(); ++b) {
+      const DriftStats& d = block_slots_[static_cast<std::size_t>(b)].drift;
+      all.step2 = std::max(all.step2, d.step2);
+      all.finite = all.finite && d.finite;
     }
     return all;
   }
-  // The force evaluation's statistics: each thread's slot (thread_stats_[t].f) merged.
   ForceStats merged_forces() const {
     ForceStats st;
-    for (const auto& c : thread_stats_) st.merge(c.f);
+    for (int b = 0; b < blocks(); ++b) st.merge(block_slots_[static_cast<std::size_t>(b)].f);
     return st;
   }
-  // Thread t's part of integrate_first (its segments and boundary groups), inside a parallel region.
-  template <int D, bool Pending>
-  DriftStats kick_drift_mine(int t, int nt) { return kick_drift_mine<D, Pending>(t, nt, wake_); }
-  template <int D, bool Pending>
-  DriftStats kick_drift_mine(int t, int nt, int level);
   // The second half kick is deferred into the next step's first pass unless the full-step velocity is needed
   // (analysis, checkpoint, stop): this applies it now.
   template <int D>
@@ -284,8 +259,7 @@ class Engine {
   }
   template <int D>
   void integrate_second();
-  // The exact sum over the awake particles (each thread its own segments and boundary groups) of what one(i, acc)
-  // adds for particle i: both energies use it.
+  // The exact sum over the awake particles of what one(i, acc) adds for particle i: both energies use it.
   template <class One>
   comm::ExactAccumulator sum_over_awake(One one);
   double kinetic_energy();
@@ -296,6 +270,7 @@ class Engine {
   void finish(std::int64_t step, const std::string& stop_reason);
   void progress(std::int64_t step, bool force_line);
   json timers_json();
+  json tasks_json();
 
  public:
   MPI_Comm comm_;
@@ -317,35 +292,61 @@ class Engine {
   double bal_busy0_ = -1, bal_cost_ = -1;
   double test_slow_ = 1;
   std::uint32_t time_weight(const std::vector<std::uint32_t>& load);
-  // and of the threads (balance.by = time, threads_ > 1): each thread's smoothed seconds per whole interval's work
-  // (its busy seconds over its share), from which the team shares of the next rebuild (kernels/team.hpp)
-  std::vector<double> team_cost_;
-  std::vector<double> seg_cum_;  // the threads' shares of the per-step work (segments, boundary groups); empty: equal
-  std::pair<int, double> test_slow_thread_{-1, 1.0};  // GRANULAR_TEST_SLOW_THREAD=t:f: thread t's measure times f
-  void update_team_shares();
   double imbalance_first_ = -1, imbalance_last_ = 1;  // load max/avg at the first balance check, latest
-  // Particles that cannot touch anything yet (an empty list, or a nearest list neighbour farther than twice the
-  // displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their
-  // straight line, caught up by catch_up() when positions are needed or when they wake (see kWakeBuckets). The
-  // interior particles (in no send range, [in_b_, in_e_)) are cut at the rebuild into one segment of consecutive
-  // cells per thread, and each segment is sorted by wake bucket, so the awake ones of segment s are the dense run
-  // [ist(s, 0), ist(s, wake_)); the boundary ones are the lists of group s of bnd_ (below), sorted by bucket. Thread
-  // s works on segment s and boundary group s
-  // in every per-step phase (kick-drift, force, kick), so a particle and most of its neighbours stay in one core's
-  // cache from step to step: with one run for all threads, sorted by bucket only, every thread's particles were
-  // spread over the whole box and each step moved their neighbours' lines between cores (threads then ran the force
-  // loop at half the speed of ranks).
+  // Blocks. Particles that cannot touch anything yet (an empty list, or a nearest list neighbour farther than twice
+  // the displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their
+  // straight line, caught up by catch_up() when positions are needed or when they wake (see kWakeBuckets). At each
+  // rebuild the owned particles are cut into blocks of consecutive cells, the unit of every task:
+  //  - interior segments (blocks 0 .. nseg_ - 1): the particles in no send range, [in_b_, in_e_), cut by the work
+  //    each is expected to need until the next rebuild, each segment stored sorted by wake bucket, so its awake ones
+  //    are the dense run [ist(s, 0), ist(s, wake_));
+  //  - boundary groups (blocks nseg_ ..): the particles of the send ranges, which stay in place (they are the send
+  //    lists), as index lists sorted by bucket: group g's awake ones are bnd_[bst(g, 0), bst(g, wake_)).
+  // A block's particles and most of their neighbours are one stretch of memory, which the runtime can keep on one
+  // core from step to step.
+  int nseg_ = 1, nbg_ = 1;
+  int blocks() const { return nseg_ + nbg_; }
+  void set_blocks(int nseg, int nbg) {
+    nseg_ = nseg;
+    nbg_ = nbg;
+    in_start_.assign(static_cast<std::size_t>(nseg_) * (kWakeBuckets + 1) + 1, 0);
+    bnd_start_.assign(static_cast<std::size_t>(nbg_) * (kWakeBuckets + 1) + 1, 0);
+    block_slots_.assign(static_cast<std::size_t>(blocks()), BlockSlot{});
+    dep_start_.assign(static_cast<std::size_t>(blocks()) + 1, 0);
+    dep_.clear();
+    tokens_.reset(new char[static_cast<std::size_t>(blocks()) + 4]);
+  }
   std::size_t in_b_ = 0, in_e_ = 0;
-  std::vector<std::size_t> in_start_;  // ist(s, k) = in_start_[s (K + 1) + k]; ist(s, K + 1) = ist(s + 1, 0)
-  // The boundary particles (those in a send range, [0, in_b_) and [in_e_, n), not permuted) in threads_ groups of
-  // consecutive indices, each group sorted by bucket: group g's awake ones are bnd_[bst(g, 0), bst(g, wake_)), and
-  // thread t works on the groups of its share. A split by position in one bucket-sorted list instead had both
-  // threads writing x, v and a of neighbouring indices, the same cache lines, every step (false sharing: with
-  // threads the kick-drift of a clustered state ran at half the speed of ranks).
+  std::vector<std::size_t> in_start_;   // ist(s, k) = in_start_[s (K + 1) + k]; ist(s, K + 1) = ist(s + 1, 0)
   std::vector<std::size_t> bnd_start_;  // bst(g, k) = bnd_start_[g (K + 1) + k]
   std::size_t bst(int g, int k) const { return bnd_start_[static_cast<std::size_t>(g) * (kWakeBuckets + 1) + k]; }
   std::size_t ist(int seg, int k) const { return in_start_[static_cast<std::size_t>(seg) * (kWakeBuckets + 1) + k]; }
   std::vector<std::uint32_t> bnd_;
+  // Calls f(at, i0, i1) for block b's particles of buckets [k0, k1): at maps a position in [i0, i1) to a particle
+  // index (Identity for a segment's dense run, bnd_at() for a boundary group's list). The one way to visit work.
+  template <class Fn>
+  void in_block(int b, int k0, int k1, Fn&& f) const {
+    if (b < nseg_) f(Identity{}, ist(b, k0), ist(b, k1));
+    else f(bnd_at(), bst(b - nseg_, k0), bst(b - nseg_, k1));
+  }
+  // The same for every block, blocks spread over the threads (a loop outside the step graph).
+  template <class Fn>
+  void for_blocks(Fn&& f) {
+    const int nb = blocks();
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int b = 0; b < nb; ++b) f(b);
+  }
+  // The force task of block b reads the positions of the blocks dep_[dep_start_[b] .. dep_start_[b + 1]) (itself
+  // among them: the blocks of its particles' list neighbours) and, for a boundary group on several ranks, the
+  // ghosts. A task that writes a block's positions (its kick-drift, its sleepers' drift) names the block's token
+  // inout; a force task names each block it reads in: so the graph orders them as the data needs, nothing more.
+  std::vector<std::uint32_t> dep_start_, dep_;
+  std::unique_ptr<char[]> tokens_;  // [blocks()]: one per block; then the ghosts, and the halo's three stages
+  std::vector<BlockSlot> block_slots_;
+  std::vector<ThreadSlot> thread_slots_;
+  std::vector<int> task_order_;  // the creation order of a phase's tasks (step_graph)
+  std::uint64_t graph_steps_ = 0;
+  double graph_seconds_ = 0;
   int wake_ = 0;                // buckets [0, wake_) are awake
   double wake_h_ = 0;           // bucket width in units of moved_bound_
   std::int64_t idle_step_ = 0;  // the step the sleeping particles' stored positions belong to
@@ -381,7 +382,8 @@ class Engine {
   std::size_t awake() const { return awake_at(wake_); }
   std::size_t awake_at(int level) const {
     std::size_t n = 0;
-    for (int seg = 0; seg < threads_; ++seg) n += ist(seg, level) - ist(seg, 0) + bst(seg, level) - bst(seg, 0);
+    for (int s = 0; s < nseg_; ++s) n += ist(s, level) - ist(s, 0);
+    for (int g = 0; g < nbg_; ++g) n += bst(g, level) - bst(g, 0);
     return n;
   }
   // position in bnd_ -> particle index, for the kernels' Idx parameter
@@ -389,14 +391,12 @@ class Engine {
     const std::uint32_t* bp = bnd_.data();
     return [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
   }
-  void wake(std::int64_t step);
-  // the segments and the boundary groups of thread t of a team of nt (nt <= threads_: a smaller team merges
-  // neighbouring parts)
-  std::pair<int, int> segs(int t, int nt) const { return {threads_ * t / nt, threads_ * (t + 1) / nt}; }
+  // After the displacement bound grew: the buckets that may touch something now join the awake (the step graph
+  // drifts them first). Returns the old level.
+  int wake();
 
   std::vector<std::uint32_t> sort_order_;  // the cell sort's order, then the wake partition's
   std::vector<double> sort_scratch_;
-  std::vector<ThreadStats> thread_stats_;
   Timers tm_;
   std::int64_t step0_ = 0, rebuilds_ = 0;
   double wall0_ = 0, last_ckpt_wall_ = 0, last_ckpt_seconds_ = 0, last_progress_ = 0;
@@ -500,33 +500,22 @@ void Engine::check_start_overlap(double local_max_overlap) {
   }
 }
 
-// Drifts the sleeping particles of buckets [k0, k1) from idle_step_ to step (each segment's and boundary group's
-// part of those buckets, on its thread).
+// Drifts the sleeping particles of buckets [k0, k1) from idle_step_ to step, block by block.
 void Engine::drift_buckets(int k0, int k1, std::int64_t step) {
   const std::int64_t steps = step - idle_step_;
   if (steps <= 0) return;
-  std::size_t count = 0;
-  for (int seg = 0; seg < threads_; ++seg) count += ist(seg, k1) - ist(seg, k0) + bst(seg, k1) - bst(seg, k0);
-  if (count == 0) return;
   Scoped s(tm_, kIntegrate);
-#pragma omp parallel if (count > 2048)
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    if (sc_.dim == 3) drift_mine<3>(t, nt, k0, k1, steps);
-    else drift_mine<2>(t, nt, k0, k1, steps);
-  }
+  for_blocks([&](int b) {
+    if (sc_.dim == 3) drift_block<3>(b, k0, k1, steps);
+    else drift_block<2>(b, k0, k1, steps);
+  });
 }
 
 template <int D>
-void Engine::drift_mine(int t, int nt, int k0, int k1, std::int64_t steps) {
+void Engine::drift_block(int b, int k0, int k1, std::int64_t steps) {
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
   const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
-  const auto bnd = bnd_at();
-  const auto [s0, s1] = segs(t, nt);
-  for (int seg = s0; seg < s1; ++seg) {
-    drift_idle<D>(x, v, Identity{}, ist(seg, k0), ist(seg, k1), steps, sc_.dt, sc_.L);
-    drift_idle<D>(x, v, bnd, bst(seg, k0), bst(seg, k1), steps, sc_.dt, sc_.L);
-  }
+  in_block(b, k0, k1, [&](auto at, std::size_t i0, std::size_t i1) { drift_idle<D>(x, v, at, i0, i1, steps, sc_.dt, sc_.L); });
 }
 
 void Engine::catch_up(std::int64_t step) {
@@ -534,13 +523,10 @@ void Engine::catch_up(std::int64_t step) {
   idle_step_ = step;
 }
 
-// After the displacement bound grew: the buckets that may touch something now are caught up and join the awake.
-void Engine::wake(std::int64_t step) {
-  int k = wake_;
-  while (k < kWakeBuckets && moved_bound_ >= wake_h_ * k) ++k;
-  if (k == wake_) return;
-  drift_buckets(wake_, k, step);
-  wake_ = k;
+int Engine::wake() {
+  const int old = wake_;
+  while (wake_ < kWakeBuckets && moved_bound_ >= wake_h_ * wake_) ++wake_;
+  return old;
 }
 
 // balance.by = time: this rank's weight per unit of load, in 1/1024ths of the ranks' mean: its compute seconds
@@ -567,64 +553,7 @@ std::uint32_t Engine::time_weight(const std::vector<std::uint32_t>& load) {
   return static_cast<std::uint32_t>(std::clamp(std::lround(1024.0 * bal_cost_ * size_ / sum), 256L, 4096L));
 }
 
-// balance.by = time with threads: each thread's busy seconds in the force loop and the kick-drift since the last
-// rebuild (from the master's start of the region, so a thread's late start counts as its own) over the share of the
-// per-step work it had gives its seconds per whole share (smoothed as time_weight's); the new shares are the
-// inverse of those, normalized, each at least a quarter of an equal share. The segments and boundary groups of the
-// next interval take them (seg_cum_), so a thread on a slower core, or one that starts each step later, gets less;
-// the rebuild's kernels (kernels/team.hpp) too, but only when the threads' speeds differ clearly (the dead bands below):
-// the measure does not cover the rebuild, whose parts differ in what a thread's late start costs them.
-void Engine::update_team_shares() {
-  const std::size_t T = static_cast<std::size_t>(threads_);
-  std::vector<double> equal(T + 1);
-  for (std::size_t t = 0; t <= T; ++t) equal[t] = static_cast<double>(t) / static_cast<double>(T);
-  const std::vector<double>& cum = seg_cum_.size() == T + 1 ? seg_cum_ : equal;
-  // how far apart two sets of shares are: the largest difference of a thread's share, in equal shares
-  auto dist = [T](const std::vector<double>& a, const std::vector<double>& b) {
-    double d = 0;
-    for (std::size_t t = 0; t < T; ++t) d = std::max(d, std::abs((a[t + 1] - a[t]) - (b[t + 1] - b[t])));
-    return d * static_cast<double>(T);
-  };
-  team_cost_.resize(T, -1);
-  bool measured = true;
-  for (std::size_t t = 0; t < T; ++t) {
-    const double share = cum[t + 1] - cum[t],
-                 busy = thread_stats_[t].busy *
-                        (static_cast<int>(t) == test_slow_thread_.first ? test_slow_thread_.second : 1.0);
-    thread_stats_[t].busy = 0;
-    if (!(busy > 0) || !(share > 0)) {
-      measured = false;
-      continue;
-    }
-    const double c = busy / share;
-    team_cost_[t] = team_cost_[t] < 0 ? c : 0.5 * (team_cost_[t] + c);
-  }
-  if (!measured) return;
-  std::vector<double> speed(T);
-  double sum = 0;
-  for (std::size_t t = 0; t < T; ++t) sum += speed[t] = 1.0 / team_cost_[t];
-  const double floor = 0.25 / static_cast<double>(T);
-  double acc = 0;
-  for (std::size_t t = 0; t < T; ++t) speed[t] = std::max(speed[t] / sum, floor), acc += speed[t];
-  // Dead bands: per-step shares that would move by less than a small fraction of an equal share stay as they are
-  // (noise); the kernels' shares stay equal while the speeds are near equal (following every small difference
-  // made equal cores slower) and move only in larger steps. The bands' values are in the code below.
-  std::vector<double> next(T + 1, 0.0);
-  for (std::size_t t = 0; t < T; ++t) next[t + 1] = next[t] + speed[t] / acc;
-  next[T] = 1;
-  const bool kernels_equal = dist(next, equal) < 0.1;
-  if (dist(next, cum) >= 0.02) seg_cum_ = next;
-  if (kernels_equal) {
-    if (!team_shares().empty()) set_team_shares({});
-    return;
-  }
-  const std::vector<double>& k = team_shares();
-  if (k.size() == T + 1 && dist(next, k) < 0.05) return;
-  set_team_shares(std::move(next));
-}
-
 void Engine::rebuild(std::int64_t step, bool accel_live) {
-  if (sc_.balance && sc_.balance_by_time && threads_ > 1 && rebuilds_ > 0) update_team_shares();
   catch_up(step);
   {
     // A position changes only by the finite step of a finite velocity (the kick-drift's check), from checked
@@ -694,7 +623,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     if (size_ == 1) {
       // One rank is its own neighbour: every ghost is a copy of one of its own particles, with the same id and
       // coordinates (unshifted: min_image wraps every pair). The lists name the particle itself instead, so no
-      // ghost copy has to be refreshed between rebuilds (forces() and steady_steps() skip the refresh), the lines
+      // ghost copy has to be refreshed between rebuilds (the step graph has no halo on one rank), the lines
       // a step reads are the particles' own (a ghost copy would be written by one thread and read by another every
       // step), and the free-flight gate can judge those pairs as owned
       // ones. Same ids, so each list stays sorted by id; the same values, so the same bits.
@@ -730,78 +659,33 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     }
     in_b_ = std::min(slab_.send_left_end(), n);
     in_e_ = std::max(in_b_, slab_.send_right_begin());
-    // One segment of consecutive interior particles (cell order) per thread, balanced by the work each particle is
-    // expected to need until the next rebuild: 1 + its list entries per step while awake, and bucket k is awake for
-    // about (K - k) / K of the interval (the displacement bound grows about linearly to K h); then each segment
-    // sorted by bucket: key (segment, bucket).
-    {
-      const std::uint32_t* off = nl_.offset.data();
-      const auto cuts = weighted_cuts(
-          in_e_ - in_b_,
-          [&](std::size_t q) {
-            const std::size_t i = in_b_ + q;
-            return static_cast<std::uint64_t>(kWakeBuckets - wake_key[i]) * (1u + off[i + 1] - off[i]);
-          },
-          static_cast<std::size_t>(threads_), seg_cum_);
-#pragma omp parallel for schedule(static, 1)
-      for (int seg = 1; seg < threads_; ++seg)  // (segment 0 keeps its keys)
-        for (std::size_t i = in_b_ + cuts[seg]; i < in_b_ + cuts[seg + 1]; ++i)
-          wake_key[i] = static_cast<std::uint16_t>(wake_key[i] + seg * (kWakeBuckets + 1));
-    }
-    partition_by_key(p_, nl_, in_b_, in_e_, wake_key.data(), threads_ * (kWakeBuckets + 1), in_start_.data(),
-                     sort_order_, sort_scratch_, accel_live);
-    std::vector<double>().swap(sort_scratch_);
-    // The boundary particles (not permuted: wake_key still holds their keys) by (group, bucket), as bnd_; and each
-    // send range's particles by bucket, as positions in the range, for the ghost refresh of the awake buckets only.
-    // by_key: a stable counting sort of the indices of [b0, e0) then [b1, e1), minus base, by key(pos, i) < nkeys
-    // (pos: the index's place in that sequence) into ord; starts (nkeys + 1 entries) receives where each key begins.
-    auto by_key = [&](std::size_t b0, std::size_t e0, std::size_t b1, std::size_t e1, std::size_t base,
-                      std::size_t nkeys, auto key, std::vector<std::uint32_t>& ord, auto* starts) {
-      using S = std::remove_pointer_t<decltype(starts)>;
-      std::fill(starts, starts + nkeys + 1, S{0});
-      std::size_t pos = 0;
-      for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
-        for (std::size_t i = b; i < e; ++i, ++pos) ++starts[key(pos, i) + 1];
-      for (std::size_t k = 0; k < nkeys; ++k) starts[k + 1] += starts[k];
-      ord.resize(starts[nkeys]);
-      std::vector<S> fill(starts, starts + nkeys);
-      pos = 0;
-      for (auto [b, e] : {std::pair{b0, e0}, std::pair{b1, e1}})
-        for (std::size_t i = b; i < e; ++i, ++pos) ord[fill[key(pos, i)]++] = static_cast<std::uint32_t>(i - base);
-    };
-    const std::size_t K1 = kWakeBuckets + 1;
-    auto bucket = [&](std::size_t, std::size_t i) { return static_cast<std::size_t>(wake_key[i]); };
-    {
-      // the boundary indices in order, [0, in_b_) then [in_e_, n), cut into threads_ groups by count (the per-step
-      // shares: equal unless balance.by = time measured unequal threads)
-      const std::size_t nb = std::max<std::size_t>(in_b_ + (n - in_e_), 1);
-      std::vector<std::size_t> gcut(static_cast<std::size_t>(threads_) + 1);
-      for (int g = 0; g <= threads_; ++g) gcut[static_cast<std::size_t>(g)] = share_cut(nb, g, threads_, seg_cum_);
-      auto group = [&](std::size_t pos) {
-        std::size_t g = 0;
-        while (g + 1 < static_cast<std::size_t>(threads_) && pos >= gcut[g + 1]) ++g;
-        return g;
-      };
-      by_key(
-          0, in_b_, in_e_, n, 0, threads_ * K1,
-          [&](std::size_t pos, std::size_t i) { return group(pos) * K1 + wake_key[i]; }, bnd_, bnd_start_.data());
-    }
+    cut_blocks(wake_key, accel_live);
     if (size_ > 1) {  // (one rank refreshes no ghost: its lists name none, above)
+      // each send range's particles by bucket, as positions in the range, for the ghost refresh of the awake
+      // buckets only (stable counting sorts)
+      auto by_bucket = [&](std::size_t b, std::size_t e, std::vector<std::uint32_t>& ord, std::vector<std::uint32_t>& starts) {
+        std::fill(starts.begin(), starts.end(), 0u);
+        for (std::size_t i = b; i < e; ++i) ++starts[wake_key[i] + 1u];
+        for (int k = 0; k <= kWakeBuckets; ++k) starts[k + 1] += starts[k];
+        ord.resize(starts[kWakeBuckets + 1]);
+        std::vector<std::uint32_t> fill(starts.begin(), starts.end() - 1);
+        for (std::size_t i = b; i < e; ++i) ord[fill[wake_key[i]]++] = static_cast<std::uint32_t>(i - b);
+      };
       const std::size_t srb = std::min(slab_.send_right_begin(), n);
-      by_key(0, std::min(slab_.send_left_end(), n), 0, 0, 0, K1, bucket, lo, ls.data());
-      by_key(srb, n, 0, 0, srb, K1, bucket, ro, rs.data());
+      by_bucket(0, std::min(slab_.send_left_end(), n), lo, ls);
+      by_bucket(srb, n, ro, rs);
     }
     std::vector<std::uint16_t>().swap(wake_key);  // its last use: not held through the rest of the rebuild
+    find_block_deps();
     wake_ = 1;
     // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
     // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
     idle_step2_ = 0;
     idle_finite_ = true;
     sleep_v2_.assign(kWakeBuckets + 1, comm::ExactAccumulator{});
-    // each thread its own segments and boundary groups; the largest step, the finite flag and the bucket sums reduced
+    // the largest step, the finite flag and the bucket sums reduced over the threads
 #pragma omp parallel
     {
-      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
       double top = 0;
       bool finite = true;
       std::vector<comm::ExactAccumulator> v2sum(kWakeBuckets + 1);
@@ -818,12 +702,13 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
         if (!(s2 <= 1e300)) finite = false;
         top = s2 > top ? s2 : top;
       };
-      const auto [s0, s1] = segs(t, nt);
-      for (int seg = s0; seg < s1; ++seg)
-        for (int k = 1; k <= kWakeBuckets; ++k) {
-          for (std::size_t i = ist(seg, k); i < ist(seg, k + 1); ++i) sleep(i, v2sum[k]);
-          for (std::size_t q = bst(seg, k); q < bst(seg, k + 1); ++q) sleep(bnd_[q], v2sum[k]);
-        }
+      const int nb = blocks();
+#pragma omp for schedule(dynamic, 1) nowait
+      for (int b = 0; b < nb; ++b)
+        for (int k = 1; k <= kWakeBuckets; ++k)
+          in_block(b, k, k + 1, [&](auto at, std::size_t i0, std::size_t i1) {
+            for (std::size_t q = i0; q < i1; ++q) sleep(at(q), v2sum[k]);
+          });
 #pragma omp critical
       {
         idle_step2_ = top > idle_step2_ ? top : idle_step2_;
@@ -859,229 +744,292 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
   slab_.set_refresh_order(std::move(lo), std::move(ls), std::move(ro), std::move(rs));
 }
 
-template <int D, unsigned F>
-ForceStats Engine::forces(bool refresh, bool then_drift) {
-  if (size_ == 1) refresh = false;  // the lists name no ghost (rebuild)
-  double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  for (auto& c : thread_stats_) {
-    c.f = ForceStats{};
-    c.drift = DriftStats{};
+// The blocks of the interval that starts at this rebuild (see set_blocks). Interior segments: consecutive interior
+// particles (cell order), about sc_.task_block each and at least one per thread, balanced by the work each particle is
+// expected to need until the next rebuild: 1 + its list entries per step while awake, and bucket k is awake for
+// about (K - k) / K of the interval (the displacement bound grows about linearly to K h); each segment then stored
+// sorted by bucket (key: segment, bucket). Boundary groups: each send range cut by count into groups of about
+// sc_.task_block, each an index list sorted by bucket. wake_key holds each particle's bucket on entry (then the
+// interior ones' keys are spent; the boundary ones' stay, for the refresh order).
+void Engine::cut_blocks(std::vector<std::uint16_t>& wake_key, bool accel_live) {
+  const std::size_t n = p_.nlocal, blk = static_cast<std::size_t>(sc_.task_block);
+  const std::size_t m = in_e_ - in_b_, nl = in_b_, nr = n - in_e_;
+  auto count = [&](std::size_t k, std::size_t lo, std::size_t hi) {
+    return static_cast<int>(std::clamp((k + blk - 1) / blk, lo, hi));
+  };
+  const int gl = count(nl, 1, 1024), gr = count(nr, 1, 1024);
+  set_blocks(count(m, static_cast<std::size_t>(threads_), 2048), gl + gr);
+  {
+    const std::uint32_t* off = nl_.offset.data();
+    const auto cuts = weighted_cuts(
+        m,
+        [&](std::size_t q) {
+          const std::size_t i = in_b_ + q;
+          return static_cast<std::uint64_t>(kWakeBuckets - wake_key[i]) * (1u + off[i + 1] - off[i]);
+        },
+        static_cast<std::size_t>(nseg_));
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int seg = 1; seg < nseg_; ++seg)  // (segment 0 keeps its keys)
+      for (std::size_t i = in_b_ + cuts[seg]; i < in_b_ + cuts[seg + 1]; ++i)
+        wake_key[i] = static_cast<std::uint16_t>(wake_key[i] + seg * (kWakeBuckets + 1));
   }
-  double t_post = MPI_Wtime();
-  // Several ranks and threads: the packing of the messages is split inside the parallel region below (the first
-  // thread packs the left side, the last the right; the master posts them once both are packed), instead of the
-  // master packing both before the region while the other threads wait; so each side is packed by the thread whose
-  // boundary group holds (most of) its send range, which has just moved those particles (on one rank, when it
-  // still copied its ghosts, with the master copying both sides the last thread's boundary kick-drift ran 5x slower
-  // than the first's: 1 x 2, 262144). One rank refreshes nothing (rebuild: its lists name no ghost).
-  const bool split = refresh && threads_ > 1 && slab_.refresh_gathers();
-  if (refresh && !split) slab_.begin_update(p_, with_v_, wake_);
-  const bool overlap = refresh && (split || slab_.in_flight());
-  std::atomic<std::int64_t> packed{0};
-  auto await = [](const std::atomic<std::int64_t>& flag) { await_at_least(flag, 1); };
-  const double t0 = MPI_Wtime();
-  tm_.add(kComm, t0 - t_post);
-  double wait = 0, wait_start = t0;
-  const auto bnd = bnd_at();
+  partition_by_key(p_, nl_, in_b_, in_e_, wake_key.data(), nseg_ * (kWakeBuckets + 1), in_start_.data(),
+                   sort_order_, sort_scratch_, accel_live);
+  std::vector<double>().swap(sort_scratch_);
+  // the boundary particles (not permuted) by (group, bucket): a stable counting sort of [0, in_b_) then [in_e_, n)
+  const std::size_t K1 = kWakeBuckets + 1, nkeys = static_cast<std::size_t>(nbg_) * K1;
+  auto key = [&](std::size_t i) {
+    const std::size_t g = i < in_b_ ? i * static_cast<std::size_t>(gl) / std::max<std::size_t>(nl, 1)
+                                    : static_cast<std::size_t>(gl) + (i - in_e_) * static_cast<std::size_t>(gr) / std::max<std::size_t>(nr, 1);
+    return g * K1 + wake_key[i];
+  };
+  std::size_t* starts = bnd_start_.data();
+  std::fill(starts, starts + nkeys + 1, std::size_t{0});
+  for (auto [b, e] : {std::pair{std::size_t{0}, in_b_}, std::pair{in_e_, n}})
+    for (std::size_t i = b; i < e; ++i) ++starts[key(i) + 1];
+  for (std::size_t k = 0; k < nkeys; ++k) starts[k + 1] += starts[k];
+  bnd_.resize(starts[nkeys]);
+  std::vector<std::size_t> fill(starts, starts + nkeys);
+  for (auto [b, e] : {std::pair{std::size_t{0}, in_b_}, std::pair{in_e_, n}})
+    for (std::size_t i = b; i < e; ++i) bnd_[fill[key(i)]++] = static_cast<std::uint32_t>(i);
+}
+
+// dep_ (see set_blocks): for each block, the blocks that hold its particles' owned list neighbours, itself
+// included, in increasing order. Found from the lists, so it holds for any grid, decomposition and wrap.
+void Engine::find_block_deps() {
+  const std::size_t n = p_.nlocal;
+  const int nb = blocks();
+  std::vector<std::uint16_t> blk(n);
+  for_blocks([&](int b) {
+    in_block(b, 0, kWakeBuckets + 1, [&](auto at, std::size_t i0, std::size_t i1) {
+      for (std::size_t q = i0; q < i1; ++q) blk[at(q)] = static_cast<std::uint16_t>(b);
+    });
+  });
+  std::vector<std::vector<std::uint32_t>> deps(static_cast<std::size_t>(nb));
+  const std::uint32_t* off = nl_.offset.data();
+  const std::uint32_t* idx = nl_.index.data();
+#pragma omp parallel
+  {
+    std::vector<char> seen(static_cast<std::size_t>(nb), 0);
+#pragma omp for schedule(dynamic, 1)
+    for (int b = 0; b < nb; ++b) {
+      std::vector<std::uint32_t>& d = deps[static_cast<std::size_t>(b)];
+      seen[static_cast<std::size_t>(b)] = 1;
+      d.push_back(static_cast<std::uint32_t>(b));
+      in_block(b, 0, kWakeBuckets + 1, [&](auto at, std::size_t i0, std::size_t i1) {
+        for (std::size_t q = i0; q < i1; ++q) {
+          const std::size_t i = at(q);
+          for (std::uint32_t e = off[i]; e < off[i + 1]; ++e) {
+            if (idx[e] >= n) continue;  // a ghost: the halo's token
+            const std::uint16_t c = blk[idx[e]];
+            if (!seen[c]) seen[c] = 1, d.push_back(c);
+          }
+        }
+      });
+      for (std::uint32_t c : d) seen[c] = 0;
+      std::sort(d.begin(), d.end());
+    }
+  }
+  dep_start_[0] = 0;
+  for (int b = 0; b < nb; ++b)
+    dep_start_[static_cast<std::size_t>(b) + 1] = dep_start_[static_cast<std::size_t>(b)] + static_cast<std::uint32_t>(deps[static_cast<std::size_t>(b)].size());
+  dep_.resize(dep_start_[static_cast<std::size_t>(nb)]);
+  for (int b = 0; b < nb; ++b)
+    std::copy(deps[static_cast<std::size_t>(b)].begin(), deps[static_cast<std::size_t>(b)].end(), dep_.begin() + dep_start_[static_cast<std::size_t>(b)]);
+}
+
+// The step's task graph. One task per block for each of: the drift of its sleepers that woke at this step, its
+// force, and (then_drift) the next step's kick-drift; on several ranks the ghost refresh as three tasks (pack the
+// left send range, pack the right, post) and one that completes it. Dependencies (tokens, see dep_):
+//   wake drift(b), kick-drift(b)  inout  block b         writes b's x, v
+//   force(b)                       in    each block b reads, and the ghosts if b is a boundary group
+//   pack(side)                     in    every boundary group (the send ranges are theirs)
+//   complete(halo)                 out   the ghosts
+// so a force task starts once the blocks it reads have moved, interior forces run while the messages are in flight,
+// and a block moves on (kick-drift) once every force that reads it is done: no barrier inside the step. MPI is
+// called from whichever thread runs a halo task, never from two at once (the halo tasks are a chain, and the
+// loop's own calls come after the graph): MPI_THREAD_SERIALIZED. The interior force tasks are created before the
+// one that completes the refresh, so that a thread blocks in it only once they have been taken.
+// Any order of running these tasks gives the same bits: each particle's force is the sum over its list in id order,
+// and the statistics merge by max and integer sums. tasks.order_seed creates each phase's tasks in a shuffled order,
+// for the tests that say so.
+template <int D, unsigned F>
+ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
+  const bool halo = refresh && size_ > 1;  // one rank: its lists name no ghost (rebuild)
+  const bool split = halo && slab_.refresh_gathers();
+  const int nb = blocks(), ns = nseg_;
+  for (auto& b : block_slots_) {
+    b.f = ForceStats{};
+    b.drift = DriftStats{};
+  }
+  double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
+  double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+  double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double M = moved_bound_;
   const FreeFlight ffs = free_flight_at(cur_step_);
   const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
-  double drift_time = 0;
-  const bool timed = sc_.balance && sc_.balance_by_time && threads_ > 1;  // each thread's busy seconds, not its waits
-  // Owner computes, each thread over its own part of the sorted awake particles: interior ones while the ghost
-  // refresh is in flight, then the master thread (the only one calling MPI: MPI_THREAD_SERIALIZED) waits for it,
-  // and after a barrier the boundary ones.
-#pragma omp parallel
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    ForceStats& st = thread_stats_[t].f;
-    const auto [s0, s1] = segs(t, nt);
-    double tb = t0;  // (timed: from the master's start of the region, so that a late start counts)
+  const std::int64_t woke_steps = cur_step_ - idle_step_;
+  const bool drift_woken = woke_from < wake_ && woke_steps > 0;
+  char* tok = tokens_.get();
+  char* ghosts = tok + nb;
+  char* hs = tok + nb + 1;  // the halo's stages: left packed, right packed, posted
+  const std::uint32_t* dp = dep_.data();
+  double t_post = 0, t_wait0 = 0, t_wait1 = 0;
+  // runs one task's body, charged to kind (0 force, 1 integrate, 2 comm) on the thread that runs it
+  // (tasks.order_seed with threads: each task first pauses 0-15 us, pseudo-randomly, so that the tasks run in many
+  // orders; a check of the dependencies, not a mode to run in)
+  const bool jitter = sc_.task_order_seed != 0 && threads_ > 1;
+  auto timed = [this, jitter](int kind, auto&& body) {
+    ThreadSlot& ts = thread_slots_[static_cast<std::size_t>(omp_get_thread_num())];
+    if (jitter) {
+      std::uint64_t r = (static_cast<std::uint64_t>(sc_.task_order_seed) + ts.executed) * 0x9e3779b97f4a7c15ull;
+      r ^= (r >> 31) ^ static_cast<std::uint64_t>(cur_step_) * 0xbf58476d1ce4e5b9ull;
+      const double until = omp_get_wtime() + 1e-6 * static_cast<double>((r >> 40) % 16);
+      while (omp_get_wtime() < until) {
+      }
+    }
+    const double t0 = omp_get_wtime();
+    body();
+    const double dt = omp_get_wtime() - t0;
+    ts.busy += dt;
+    ts.kind[kind] += dt;
+    ++ts.executed;
+  };
+  auto force = [&, this](int b) {
+    BlockSlot& bs = block_slots_[static_cast<std::size_t>(b)];
+    ThreadSlot& ts = thread_slots_[static_cast<std::size_t>(omp_get_thread_num())];
+    const int t = omp_get_thread_num();
+    if (bs.last_thread >= 0) ts.compared += 1, ts.same += bs.last_thread == t ? 1 : 0;
+    bs.last_thread = t;
+    in_block(b, 0, wake_, [&](auto at, std::size_t i0, std::size_t i1) {
+      compute_accel_at<D, F, decltype(at), true>(p_, nl_, law_, sc_.L, at, i0, i1, a, bs.f, M, ff);
+    });
+  };
+  // the creation order of each phase's tasks: blocks in order, or shuffled (tasks.order_seed)
+  std::vector<int>& ord = task_order_;
+  ord.resize(static_cast<std::size_t>(nb));
+  auto order = [&](int b0, int b1, std::uint64_t salt) {
+    for (int b = b0; b < b1; ++b) ord[static_cast<std::size_t>(b)] = b;
+    if (sc_.task_order_seed == 0) return;
+    std::uint64_t z = static_cast<std::uint64_t>(sc_.task_order_seed) ^ (static_cast<std::uint64_t>(cur_step_) * 0x9e3779b97f4a7c15ull) ^ salt;
+    for (int b = b1 - 1; b > b0; --b) {
+      z += 0x9e3779b97f4a7c15ull;  // splitmix64
+      std::uint64_t r = z;
+      r = (r ^ (r >> 30)) * 0xbf58476d1ce4e5b9ull;
+      r = (r ^ (r >> 27)) * 0x94d049bb133111ebull;
+      r ^= r >> 31;
+      std::swap(ord[static_cast<std::size_t>(b)], ord[static_cast<std::size_t>(b0) + r % static_cast<std::uint64_t>(b - b0 + 1)]);
+    }
+  };
+  auto make = [&] {
+    if (drift_woken) {
+      order(0, nb, 1);
+      for (int q = 0; q < nb; ++q) {
+        const int b = ord[static_cast<std::size_t>(q)];
+#pragma omp task default(shared) firstprivate(b) depend(inout : tok[b])
+        timed(1, [&] { in_block(b, woke_from, wake_, [&](auto at, std::size_t i0, std::size_t i1) {
+          drift_idle<D>(x, v, at, i0, i1, woke_steps, sc_.dt, sc_.L);
+        }); });
+      }
+    }
     if (split) {
-      if (t == nt - 1) {
-        slab_.gather_refresh(p_, with_v_, wake_, 1);
-        packed.store(1, std::memory_order_release);
+      for (int side = 0; side < 2; ++side) {
+#pragma omp task default(shared) firstprivate(side) depend(iterator(int k = ns : nb), in : tok[k]) depend(out : hs[side])
+        timed(2, [&] { slab_.gather_refresh(p_, with_v_, wake_, side); });
       }
-      if (t == 0) {  // the master: MPI is called from it only
-        slab_.gather_refresh(p_, with_v_, wake_, 0);
-        await(packed);
+#pragma omp task default(shared) depend(in : hs[0], hs[1]) depend(out : hs[2])
+      timed(2, [&] {
         slab_.post_refresh(p_.dim, with_v_, wake_);
-      }
+        t_post = omp_get_wtime();
+      });
+    } else if (halo) {
+#pragma omp task default(shared) depend(iterator(int k = ns : nb), in : tok[k]) depend(out : hs[2])
+      timed(2, [&] {
+        slab_.begin_update(p_, with_v_, wake_);
+        t_post = omp_get_wtime();
+      });
     }
-    for (int seg = s0; seg < s1; ++seg)
-      compute_accel_at<D, F, Identity, true>(p_, nl_, law_, sc_.L, Identity{}, ist(seg, 0), ist(seg, wake_), a, st, M, ff);
-    if (timed) thread_stats_[t].busy += MPI_Wtime() - tb;
-    if (overlap) {
-#pragma omp master
-      {
-        wait_start = MPI_Wtime();
+    order(0, ns, 2);
+    for (int q = 0; q < ns; ++q) {
+      const int b = ord[static_cast<std::size_t>(q)];
+      const std::uint32_t d0 = dep_start_[static_cast<std::size_t>(b)], d1 = dep_start_[static_cast<std::size_t>(b) + 1];
+#pragma omp task default(shared) firstprivate(b) depend(iterator(std::uint32_t k = d0 : d1), in : tok[dp[k]])
+      timed(0, [&] { force(b); });
+    }
+    if (halo) {
+#pragma omp task default(shared) depend(in : hs[2]) depend(out : ghosts[0])
+      timed(2, [&] {
+        t_wait0 = omp_get_wtime();
         slab_.end_update(p_);
-        wait = MPI_Wtime() - wait_start;
+        t_wait1 = omp_get_wtime();
+      });
+    }
+    order(ns, nb, 3);
+    for (int q = ns; q < nb; ++q) {
+      const int b = ord[static_cast<std::size_t>(q)];
+      const std::uint32_t d0 = dep_start_[static_cast<std::size_t>(b)], d1 = dep_start_[static_cast<std::size_t>(b) + 1];
+#pragma omp task default(shared) firstprivate(b) depend(iterator(std::uint32_t k = d0 : d1), in : tok[dp[k]]) depend(in : ghosts[0])
+      timed(0, [&] { force(b); });
+    }
+    if (then_drift) {  // the next step's first half: a block moves once every force that reads it is done
+      order(0, nb, 4);
+      for (int q = 0; q < nb; ++q) {
+        const int b = ord[static_cast<std::size_t>(q)];
+#pragma omp task default(shared) firstprivate(b) depend(inout : tok[b])
+        timed(1, [&] { block_slots_[static_cast<std::size_t>(b)].drift = kick_drift_block<D, true>(b); });
       }
-#pragma omp barrier
     }
-    if (timed) tb = MPI_Wtime();
-    for (int seg = s0; seg < s1; ++seg)
-      compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, sc_.L, bnd, bst(seg, 0), bst(seg, wake_), a, st, M, ff);
-    if (timed) thread_stats_[t].busy += MPI_Wtime() - tb;
-    if (then_drift) {  // every force read its neighbours' x and v: now they may move (integrate_first<D, true>)
-#pragma omp barrier
-      const double td = MPI_Wtime();
-      thread_stats_[t].drift = kick_drift_mine<D, true>(t, nt);  // (merged_drift, after the region)
-      if (t == 0) drift_time = MPI_Wtime() - td;  // the master's share stands for the phase
-      if (timed) thread_stats_[t].busy += MPI_Wtime() - td;
-    }
+  };
+  std::array<double, 3> before{};
+  for (const auto& ts : thread_slots_)
+    for (int k = 0; k < 3; ++k) before[static_cast<std::size_t>(k)] += ts.kind[k];
+  const double t0 = omp_get_wtime();
+  if (threads_ > 1) {
+#pragma omp parallel
+#pragma omp single
+    make();
+  } else {
+    make();  // outside a parallel region each task runs at once, in creation order (a valid order of the graph)
   }
-  const double total = MPI_Wtime() - t0;
-  tm_.add(kComm, wait);
-  tm_.add(kForce, total - wait - drift_time);
+  const double wall = omp_get_wtime() - t0;
+  // the region's wall time split between the phases as its tasks' seconds were
+  std::array<double, 3> busy{};
+  double sum = 0;
+  for (const auto& ts : thread_slots_)
+    for (int k = 0; k < 3; ++k) busy[static_cast<std::size_t>(k)] += ts.kind[k];
+  for (int k = 0; k < 3; ++k) sum += busy[static_cast<std::size_t>(k)] -= before[static_cast<std::size_t>(k)];
+  const double f_int = sum > 0 ? busy[1] / sum : 0, f_comm = sum > 0 ? busy[2] / sum : 0;
+  tm_.add(kIntegrate, wall * f_int);
+  tm_.add(kComm, wall * f_comm);
+  tm_.add(kForce, wall * (1.0 - f_int - f_comm));
+  if (halo && t_wait0 > t_post) tm_.comm_hidden += t_wait0 - t_post;
+  ++graph_steps_;
+  graph_seconds_ += wall;
   if (then_drift) {
-    tm_.add(kIntegrate, drift_time);
     fused_ds_ = merged_drift();
     fused_ready_ = true;
   }
-  if (overlap) tm_.comm_hidden += wait_start - t0;
   return merged_forces();
 }
 
 template <int D, bool Pending>
-DriftStats Engine::kick_drift_mine(int t, int nt, int level) {
+DriftStats Engine::kick_drift_block(int b) {
   double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  const auto bnd = bnd_at();
-  const auto [s0, s1] = segs(t, nt);
-  DriftStats mine;
-  for (int seg = s0; seg < s1; ++seg) {
-    const DriftStats ms = kick_drift<D, Pending>(x, v, a, ist(seg, 0), ist(seg, level), sc_.dt, sc_.L);
-    const DriftStats mb = kick_drift_at<D, Pending>(x, v, a, bnd, bst(seg, 0), bst(seg, level), sc_.dt, sc_.L);
-    mine.step2 = std::max({mine.step2, ms.step2, mb.step2});
-    mine.finite = mine.finite && ms.finite && mb.finite;
-  }
-  return mine;
+  DriftStats ds;
+  in_block(b, 0, wake_, [&](auto at, std::size_t i0, std::size_t i1) {
+    if constexpr (std::is_same_v<decltype(at), Identity>) ds = kick_drift<D, Pending>(x, v, a, i0, i1, sc_.dt, sc_.L);
+    else ds = kick_drift_at<D, Pending>(x, v, a, at, i0, i1, sc_.dt, sc_.L);
+  });
+  return ds;
 }
 
 template <int D, bool Pending>
 DriftStats Engine::integrate_first() {
   Scoped s(tm_, kIntegrate);
-  for (auto& c : thread_stats_) c.drift = DriftStats{};
-#pragma omp parallel
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    thread_stats_[t].drift = kick_drift_mine<D, Pending>(t, nt);
-  }
+  for_blocks([&](int b) { block_slots_[static_cast<std::size_t>(b)].drift = kick_drift_block<D, Pending>(b); });
   return merged_drift();
-}
-
-bool Engine::steady_next(std::int64_t next, const DriftStats& ds, const ForceStats& fs, double M, bool stop) const {
-  // the loop's step `next` with every branch but the force evaluation and the kick-drift not taken: no blow-up, no
-  // rebuild, no sample, checkpoint or stop, not the last step (its kick-drift is not fused)
-  if (stop || !ds.finite || fs.max_overlap > sc_.max_overlap_fraction * sc_.R || ds.step2 > sc_.skin * sc_.skin)
-    return false;
-  if (lists_expire(M + std::sqrt(ds.step2)) || next >= sc_.steps) return false;
-  return !sample_due(next) && !cadence_due(next);
-}
-
-bool Engine::steady_stop(std::int64_t next, double progress_every) const {
-  if (g_signal || (next == test_signal_step_ && rank_ == 0)) return true;
-  const double now = MPI_Wtime();
-  if (ckpt_wall_due(now) || budget_due(now)) return true;
-  return progress_every >= 0 && now - last_progress_ >= progress_every;  // the loop prints it
-}
-
-// Each step as the loop does it (wake, then forces(true, true)), every thread deciding alike from the same merged
-// statistics; the master keeps the counters and timers. Per step: the buckets that wake (each thread its own
-// segments' and groups', then a barrier), the forces as in forces() (one rank: no ghost refresh), a barrier, the
-// kick-drift, the statistics to the thread's slot (thread_stats_), a barrier, and every thread merges all slots
-// (merged_drift, merged_forces). A slot or the stop flag is written only after the next step's first barrier, which
-// no thread passes before all have read them. One rank only (the loop's `steady`).
-template <int D, unsigned F>
-std::int64_t Engine::steady_steps(std::int64_t step) {
-  const double every = opt_.quiet || rank_ != 0 ? -1.0 : isatty(2) ? 0.5 : sc_.progress_seconds;
-  bool halt = steady_stop(step + 1, every);
-  if (!steady_next(step + 1, fused_ds_, fstats_, moved_bound_, halt)) return step;
-  for (auto& c : thread_stats_) {  // (a smaller team leaves the other slots empty)
-    c.f = ForceStats{};
-    c.drift = DriftStats{};
-  }
-  double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  const auto bnd = bnd_at();
-  const bool timed = sc_.balance && sc_.balance_by_time;
-  const double L = sc_.L;
-  std::int64_t last = step;
-  double t_int = 0;  // the master's kick-drift and wake seconds
-  const std::int64_t ep0 = bar_.epoch();
-  const double t_begin = MPI_Wtime();
-#pragma omp parallel
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const auto [s0, s1] = segs(t, nt);
-    std::int64_t s = step, ep = ep0;
-    DriftStats ds = fused_ds_;
-    ForceStats fs = fstats_;
-    double M = moved_bound_;
-    int wk = wake_;
-    bool stop = halt;
-    FreeFlight ffs;
-    const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
-    while (steady_next(s + 1, ds, fs, M, stop)) {
-      M += std::sqrt(ds.step2);
-      ++s;
-      int k = wk;  // (Engine::wake)
-      while (k < kWakeBuckets && M >= wake_h_ * k) ++k;
-      if (k != wk) {
-        const double tw = MPI_Wtime();
-        drift_mine<D>(t, nt, wk, k, s - idle_step_);
-        wk = k;
-        bar_.wait(t, nt, ++ep);
-        if (t == 0) t_int += MPI_Wtime() - tw;
-      }
-      if (t == 0) {
-        active_count_ += static_cast<double>(awake_at(wk));
-        owned_count_ += static_cast<double>(p_.nlocal);
-      }
-      ForceStats st;  // (to the slot after the barrier: others may still be merging the last step's)
-      ffs = free_flight_at(s);
-      const double tf = MPI_Wtime();
-      for (int seg = s0; seg < s1; ++seg) {
-        compute_accel_at<D, F, Identity, true>(p_, nl_, law_, L, Identity{}, ist(seg, 0), ist(seg, wk), a, st, M, ff);
-        compute_accel_at<D, F, decltype(bnd), true>(p_, nl_, law_, L, bnd, bst(seg, 0), bst(seg, wk), a, st, M, ff);
-      }
-      if (timed) thread_stats_[t].busy += MPI_Wtime() - tf;
-      bar_.wait(t, nt, ++ep);  // every force read its neighbours' x and v: now they may move
-      const double td = MPI_Wtime();
-      thread_stats_[t].f = st;
-      thread_stats_[t].drift = kick_drift_mine<D, true>(t, nt, wk);
-      const double te = MPI_Wtime();
-      if (timed) thread_stats_[t].busy += te - td;
-      if (t == 0) {
-        t_int += te - td;
-        halt = steady_stop(s + 1, every);
-      }
-      bar_.wait(t, nt, ++ep);
-      ds = merged_drift();
-      fs = merged_forces();
-      stop = halt;
-      if (t == 0) max_overlap_run_ = std::max(max_overlap_run_, fs.max_overlap);
-    }
-    // The master leaves the state as the loop would after step s's force region. (No other thread reads these
-    // after its first barrier, which the master has passed: the first step always runs, steady_next said so.)
-    if (t == 0) {
-      last = s;
-      bar_.set_epoch(ep);
-      moved_bound_ = M;
-      wake_ = wk;
-      cur_step_ = s;
-      fstats_ = fs;
-      fused_ds_ = ds;
-    }
-  }
-  const double total = MPI_Wtime() - t_begin;
-  tm_.add(kIntegrate, t_int);
-  tm_.add(kForce, total - t_int);
-  fused_ready_ = true;
-  pending_kick_ = true;
-  return last;
 }
 
 template <int D>
@@ -1089,31 +1037,23 @@ void Engine::integrate_second() {
   Scoped s(tm_, kIntegrate);
   double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  const auto bnd = bnd_at();  // sleeping particles have a = 0: the awake parts only
-#pragma omp parallel
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const auto [s0, s1] = segs(t, nt);
-    for (int seg = s0; seg < s1; ++seg) {
-      kick<D>(v, a, ist(seg, 0), ist(seg, wake_), sc_.dt);
-      kick<D>(v, a, bst(seg, 0), bst(seg, wake_), sc_.dt, bnd);
-    }
-  }
+  for_blocks([&](int b) {  // sleeping particles have a = 0: the awake parts only
+    in_block(b, 0, wake_, [&](auto at, std::size_t i0, std::size_t i1) { kick<D>(v, a, i0, i1, sc_.dt, at); });
+  });
 }
 
 template <class One>
 comm::ExactAccumulator Engine::sum_over_awake(One one) {
   comm::ExactAccumulator acc;
-  const auto bnd = bnd_at();
 #pragma omp parallel
   {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
     comm::ExactAccumulator mine;  // per thread, merged exactly
-    const auto [s0, s1] = segs(t, nt);
-    for (int seg = s0; seg < s1; ++seg) {
-      for (std::size_t i = ist(seg, 0); i < ist(seg, wake_); ++i) one(i, mine);
-      for (std::size_t q = bst(seg, 0); q < bst(seg, wake_); ++q) one(bnd(q), mine);
-    }
+    const int nb = blocks();
+#pragma omp for schedule(dynamic, 1) nowait
+    for (int b = 0; b < nb; ++b)
+      in_block(b, 0, wake_, [&](auto at, std::size_t i0, std::size_t i1) {
+        for (std::size_t q = i0; q < i1; ++q) one(at(q), mine);
+      });
 #pragma omp critical
     acc.merge(mine);
   }
@@ -1273,8 +1213,7 @@ int Engine::loop() {
   std::int64_t step = step0_;
   const double skin2 = sc_.skin * sc_.skin;
   cur_step_ = step;
-  const bool steady = threads_ > 1 && size_ == 1 && !std::getenv("GRANULAR_TEST_NO_STEADY");
-  if (!restarted_) fstats_ = forces<D, F>(false);  // a(0); a restart takes a from the checkpoint
+  if (!restarted_) fstats_ = step_graph<D, F>(false, wake_, false);  // a(0); a restart takes a from the checkpoint
   if (from_file_) check_start_overlap(fstats_.max_overlap);
   max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
   if (sample_due(step)) {
@@ -1327,19 +1266,19 @@ int Engine::loop() {
           step, t, std::sqrt(glob[1]), sc_.skin, sc_.dt));
     moved_bound_ += std::sqrt(glob[1]);
     const bool rb = lists_expire(moved_bound_);
+    cur_step_ = step;
+    int woke_from = wake_;
     if (rb) rebuild(step, false);
-    else wake(step);
+    else woke_from = wake();
     active_count_ += static_cast<double>(awake());
     owned_count_ += static_cast<double>(p_.nlocal);
-    cur_step_ = step;
     const bool by_signal = glob[3] > 0, by_budget = glob[5] > 0;
     const bool sample_now = sample_due(step);
     const bool ckpt_now = step < sc_.steps && (cadence_due(step) || glob[4] > 0);
-    // with threads, the next step's kick-drift joins this force region unless something needs the state of this
-    // step first (a sample, a checkpoint, a stop, the end)
-    const bool then_drift =
-        threads_ > 1 && step < sc_.steps && !(sample_now || ckpt_now || by_signal || by_budget);
-    fstats_ = forces<D, F>(!rb, then_drift);
+    // the next step's kick-drift joins this step's graph unless something needs the state of this step first (a
+    // sample, a checkpoint, a stop, the end)
+    const bool then_drift = step < sc_.steps && !(sample_now || ckpt_now || by_signal || by_budget);
+    fstats_ = step_graph<D, F>(!rb, woke_from, then_drift);
     max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
     pending_kick_ = true;
     if (sample_now || ckpt_now || by_signal || by_budget || step == sc_.steps) complete_step<D>();
@@ -1354,10 +1293,6 @@ int Engine::loop() {
     }
     if (ckpt_now) write_checkpoint_now(step, "cadence");
     progress(step, false);
-    if (fused_ready_ && steady) {
-      step = steady_steps<D, F>(step);
-      progress(step, false);
-    }
   }
   if (sc_.checkpoint_at_end) write_checkpoint_now(step, "end of run");
   finish(step, "t_end");
@@ -1383,6 +1318,33 @@ json Engine::timers_json() {
   return j;
 }
 
+// The task runtime's statistics (collective): tasks run, the seconds each thread of each rank spent in them, and the
+// share of block force tasks that ran on the thread that ran that block's the step before (blocks are renumbered at
+// each rebuild; the first step after one is not compared).
+json Engine::tasks_json() {
+  std::vector<std::uint64_t> c{0, 0, 0, graph_steps_};
+  std::vector<double> busy;
+  for (const auto& ts : thread_slots_) {
+    c[0] += ts.executed;
+    c[1] += ts.same;
+    c[2] += ts.compared;
+    busy.push_back(ts.busy);
+  }
+  comm::sum_counts(comm_, c);
+  const auto per_rank = comm::all_gather(comm_, busy);
+  const auto graph = comm::all_gather(comm_, {graph_seconds_});
+  double gmax = 0;
+  for (const auto& g : graph) gmax = std::max(gmax, g[0]);
+  return {{"executed", c[0]},
+          {"per_thread_busy_seconds", per_rank},
+          {"same_thread_fraction", c[2] > 0 ? json(static_cast<double>(c[1]) / static_cast<double>(c[2])) : json(nullptr)},
+          {"graph_seconds_max", gmax},
+          {"graph_steps", c[3] / static_cast<std::uint64_t>(size_)},
+          {"blocks_last", blocks()},
+          {"block_particles", sc_.task_block},
+          {"order_seed", sc_.task_order_seed}};
+}
+
 void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   catch_up(step);
   const double wall = MPI_Wtime() - wall0_;
@@ -1398,6 +1360,7 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
     opt_.final_state->nghost = 0;
   }
   json timers = timers_json();
+  const json tasks = tasks_json();
   long nloc = static_cast<long>(p_.nlocal), nmin = 0, nmax = 0, nsum = 0;
   MPI_Allreduce(&nloc, &nmin, 1, MPI_LONG, MPI_MIN, comm_);
   MPI_Allreduce(&nloc, &nmax, 1, MPI_LONG, MPI_MAX, comm_);
@@ -1585,11 +1548,10 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   // the share of the particles that get per-step work
   const double active_fraction = act_all[1] > 0 ? act_all[0] / act_all[1] : 0.0;
   r["active_fraction"] = active_fraction;
+  r["tasks"] = tasks;
   r["balance"] = {{"rebalances", rebalances_},
                   {"by", sc_.balance_by_time ? "time" : sc_.balance_by_work ? "work" : "particles"},
                   {"layer_start", slab_.layer_start()},
-                  {"thread_shares", team_shares()},
-                  {"segment_shares", seg_cum_},
                   {"load_max_over_avg_first", imbalance_first_ < 0 ? json(nullptr) : json(imbalance_first_)},
                   {"load_max_over_avg_last", imbalance_last_}};
   r["particles_per_rank"] = {{"min", nmin}, {"avg", static_cast<double>(nsum) / size_}, {"max", nmax}};
@@ -1619,6 +1581,24 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
                timers["comm_hidden"]["avg"].get<double>(), nmin, static_cast<double>(nsum) / size_, nmax,
                static_cast<long long>(rebuilds_), 100.0 * active_fraction, static_cast<long long>(sc_.particles),
                static_cast<long long>(step - step0_), wall, r["particle_steps_per_second"].get<double>(), size_, threads_);
+  {
+    // the task line: tasks run, per-thread busy seconds of the slowest and fastest thread of all ranks over the
+    // step graphs' wall time, and how often a block's force task stayed on its thread
+    double bmin = INFINITY, bmax = 0;
+    for (const auto& rk : tasks["per_thread_busy_seconds"])
+      for (const auto& b : rk) bmin = std::min(bmin, b.get<double>()), bmax = std::max(bmax, b.get<double>());
+    const double g = tasks["graph_seconds_max"].get<double>();
+    std::fprintf(stderr,
+                 "tasks: %llu run in %llu step graphs (%.3f s), %d blocks of ~%lld particles; busy per thread %.3f-%.3f "
+                 "s (%.0f-%.0f%% of the graphs); same thread as the step before: %s\n",
+                 static_cast<unsigned long long>(tasks["executed"].get<std::uint64_t>()),
+                 static_cast<unsigned long long>(tasks["graph_steps"].get<std::uint64_t>()), g, blocks(),
+                 static_cast<long long>(sc_.task_block), bmin, bmax, g > 0 ? 100 * bmin / g : 0.0,
+                 g > 0 ? 100 * bmax / g : 0.0,
+                 tasks["same_thread_fraction"].is_null()
+                     ? "-"
+                     : fmt::format("{:.1f}%", 100 * tasks["same_thread_fraction"].get<double>()).c_str());
+  }
   if (fit.ok)
     std::fprintf(stderr, "energy fit over t in [%.3g, %.3g]: beta = %.3f +- %.3f, t_c = %.4g +- %.2g\n", fit.t_lo,
                  fit.t_hi, fit.beta, fit.beta_stderr, fit.t_c, fit.t_c_stderr);

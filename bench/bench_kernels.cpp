@@ -703,13 +703,10 @@ void BM_Step(benchmark::State& st) {
 }
 
 // What a synchronization of the OpenMP team costs (microseconds per sync, counter us_per_sync), 1000 per iteration:
-// variant 0 a parallel region (fork and join), 1 libgomp's barrier inside one region, 2 kernels/team.hpp's
-// FlagBarrier inside one region (the engine's steady steps meet at two of these a step where the loop paid a fork,
-// a barrier and a join). On one thread all three are nearly free.
+// variant 0 a parallel region (fork and join), 1 the runtime's barrier inside one region. On one thread both are
+// nearly free.
 void BM_TeamSync(benchmark::State& st, int variant) {
   constexpr int kSyncs = 1000;
-  FlagBarrier bar;
-  bar.resize(omp_get_max_threads());
   std::vector<std::int64_t> sink(static_cast<std::size_t>(omp_get_max_threads()) * 8, 0);
   double total = 0;
   for (auto _ : st) {
@@ -720,21 +717,14 @@ void BM_TeamSync(benchmark::State& st, int variant) {
         sink[static_cast<std::size_t>(omp_get_thread_num()) * 8] += r;
       }
     } else {
-      const std::int64_t ep0 = bar.epoch();
 #pragma omp parallel
       {
-        const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-        std::int64_t ep = ep0;
+        const int t = omp_get_thread_num();
         for (int r = 0; r < kSyncs; ++r) {
           sink[static_cast<std::size_t>(t) * 8] += r;
-          if (variant == 1) {
 #pragma omp barrier
-          } else {
-            bar.wait(t, nt, ++ep);
-          }
         }
       }
-      bar.set_epoch(ep0 + kSyncs);
     }
     total += seconds_since(t0);
     benchmark::DoNotOptimize(sink.data());
@@ -754,8 +744,7 @@ void register_all() {
   rt(benchmark::RegisterBenchmark("BM_StreamCopy", BM_StreamCopy))->Arg(stream_n);
   rt(benchmark::RegisterBenchmark("BM_CellSort", BM_CellSort))->Arg(n_kernel);
   rt(benchmark::RegisterBenchmark("BM_NeighborBuild", BM_NeighborBuild))->Arg(n_kernel);
-  for (const auto& [name, variant] : {std::pair{"BM_TeamSync/fork_join", 0}, std::pair{"BM_TeamSync/omp_barrier", 1},
-                                      std::pair{"BM_TeamSync/flag_barrier", 2}})
+  for (const auto& [name, variant] : {std::pair{"BM_TeamSync/fork_join", 0}, std::pair{"BM_TeamSync/omp_barrier", 1}})
     rt(benchmark::RegisterBenchmark(name, BM_TeamSync, variant));
   // Each specialization right after the general kernel on the same state (speedup_vs_general needs that
   // order).

@@ -68,4 +68,25 @@ std::int64_t exscan(MPI_Comm comm, std::int64_t mine, std::int64_t* total) {
   return off;
 }
 
+std::vector<std::vector<double>> all_gather(MPI_Comm comm, const std::vector<double>& mine) {
+  int size = 1;
+  MPI_Comm_size(comm, &size);
+  const int n = static_cast<int>(mine.size());
+  std::vector<int> counts(static_cast<std::size_t>(size)), displs(static_cast<std::size_t>(size) + 1, 0);
+  check_mpi(MPI_Allgather(&n, 1, MPI_INT, counts.data(), 1, MPI_INT, comm), "all_gather counts");
+  for (int r = 0; r < size; ++r) displs[static_cast<std::size_t>(r) + 1] = displs[static_cast<std::size_t>(r)] + counts[static_cast<std::size_t>(r)];
+  std::vector<double> flat(static_cast<std::size_t>(displs.back()));
+  check_mpi(MPI_Allgatherv(mine.data(), n, MPI_DOUBLE, flat.data(), counts.data(), displs.data(), MPI_DOUBLE, comm),
+            "all_gather");
+  std::vector<std::vector<double>> out(static_cast<std::size_t>(size));
+  for (int r = 0; r < size; ++r)
+    out[static_cast<std::size_t>(r)].assign(flat.begin() + displs[static_cast<std::size_t>(r)], flat.begin() + displs[static_cast<std::size_t>(r) + 1]);
+  return out;
+}
+
+void sum_counts(MPI_Comm comm, std::vector<std::uint64_t>& counts) {
+  check_mpi(MPI_Allreduce(MPI_IN_PLACE, counts.data(), static_cast<int>(counts.size()), MPI_UINT64_T, MPI_SUM, comm),
+            "sum_counts");
+}
+
 }  // namespace granular::comm

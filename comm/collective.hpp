@@ -41,6 +41,11 @@ struct ExactAccumulator {
   double global(MPI_Comm comm) const;  // collective
 };
 
+// Every rank's vector (of any length), in rank order, on every rank.
+std::vector<std::vector<double>> all_gather(MPI_Comm comm, const std::vector<double>& mine);
+// Sums of 64-bit counts over the ranks, in place (every rank the same length).
+void sum_counts(MPI_Comm comm, std::vector<std::uint64_t>& counts);
+
 // Exclusive prefix sum of a 64-bit count (offset of this rank's block) and the total.
 std::int64_t exscan(MPI_Comm comm, std::int64_t mine, std::int64_t* total);
 

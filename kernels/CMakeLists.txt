@@ -1,7 +1,6 @@
 # Pure per-rank compute: OpenMP only, no MPI or HDF5 (the link line enforces it), so every kernel is testable alone.
 add_library(granular_kernels STATIC
   cells.cpp
-  team.cpp
   restitution.cpp
   fit.cpp
   density.cpp

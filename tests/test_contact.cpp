@@ -354,54 +354,14 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
   }
 }
 
-// The rebuild's kernels split their loops by the team's shares (kernels/team.hpp: balance.by = time gives a slower
-// thread less); the shares change no output. Three threads, equal and very unequal shares, against one thread (whose
-// cell sort is a single pass; the threads' sort goes by layer, then by cell): the cell sort, the lists, the gap pass
-// and the wake partition give the same ids, positions, offsets, entries and gaps.
-// kernels/team.hpp FlagBarrier orders a team as a barrier does: in each round every thread writes its slot, meets
-// the others at a barrier, reads every slot (each must hold this round: written before the barrier, none yet
-// overwritten by the next round), and meets them again; over two regions, the second starting from the epoch the
-// first reached. 3 threads (oversubscribed on 2 cores too). Fails if wait() returns before all have arrived.
-TEST(Team, FlagBarrierOrdersTheTeam) {
-  const int saved = omp_get_max_threads();
-  omp_set_num_threads(3);
-  FlagBarrier bar;
-  bar.resize(3);
-  std::vector<std::atomic<int>> slot(3);
-  for (auto& v : slot) v.store(-1);
-  int wrong = 0, rounds_seen = 0;
-  for (int region = 0; region < 2; ++region) {
-    const std::int64_t ep0 = bar.epoch();
-    std::int64_t ep_end = ep0;
-#pragma omp parallel reduction(+ : wrong, rounds_seen)
-    {
-      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-      std::int64_t ep = ep0;
-      for (int r = 0; r < 3000; ++r) {
-        const int round = region * 3000 + r;
-        slot[static_cast<std::size_t>(t)].store(round, std::memory_order_relaxed);
-        bar.wait(t, nt, ++ep);
-        for (int u = 0; u < nt; ++u) wrong += slot[static_cast<std::size_t>(u)].load(std::memory_order_relaxed) != round;
-        ++rounds_seen;
-        bar.wait(t, nt, ++ep);
-      }
-#pragma omp master
-      ep_end = ep;
-    }
-    bar.set_epoch(ep_end);
-  }
-  omp_set_num_threads(saved);
-  EXPECT_EQ(wrong, 0);
-  EXPECT_GE(rounds_seen, 2 * 3000);
-  EXPECT_EQ(bar.epoch(), 2 * 2 * 3000);
-}
-
-TEST(Neighbors, TeamSharesChangeNoOutput) {
+// The rebuild's kernels split their loops by thread (kernels/team.hpp); the split changes no output. Two and three
+// threads against one (whose cell sort is a single pass; the threads' sort goes by layer, then by cell): the cell
+// sort, the lists, the gap pass and the wake partition give the same ids, positions, offsets, entries and gaps.
+TEST(Neighbors, TeamSplitChangesNoOutput) {
   const int saved = omp_get_max_threads();
   omp_set_num_threads(3);
   for (int dim : {3, 2}) {
-    auto run = [&](std::vector<double> cum) {
-      set_team_shares(std::move(cum));
+    auto run = [&] {
       ListState s = make_list_state(dim, 23.0, 2.6, dim == 3 ? 400 : 300, 13);
       EntryBounds eb;
       eb.two_r = 2.0;
@@ -418,18 +378,17 @@ TEST(Neighbors, TeamSharesChangeNoOutput) {
       std::size_t starts[18];  // keys 0..16: bucket 16 for an empty list
       std::vector<std::uint32_t> order;
       partition_by_key(s.p, s.nl, s.n_first, s.n - s.n_last, key.data(), 17, starts, order, scratch);
-      set_team_shares({});
       return std::make_tuple(std::vector<std::uint64_t>(s.p.id.begin(), s.p.id.begin() + s.n),
                              std::vector<double>(s.p.x[0].begin(), s.p.x[0].begin() + s.n), s.nl.offset, s.nl.index,
                              s.nl.gap, s.nl.flight);
     };
     omp_set_num_threads(1);
-    const auto one = run({});  // one thread: the one-pass cell sort
-    omp_set_num_threads(3);
+    const auto one = run();  // one thread: the one-pass cell sort
     EXPECT_GT(std::get<3>(one).size(), 100u);  // many entries
-    EXPECT_TRUE(run({}) == one) << "dim " << dim << " equal shares";
-    for (const std::vector<double>& cum : {std::vector<double>{0, 0.05, 0.15, 1}, std::vector<double>{0, 0.7, 0.98, 1}})
-      EXPECT_TRUE(run(cum) == one) << "dim " << dim << " shares " << cum[1] << " " << cum[2];
+    for (int t : {2, 3}) {
+      omp_set_num_threads(t);
+      EXPECT_TRUE(run() == one) << "dim " << dim << ", " << t << " threads";
+    }
   }
   omp_set_num_threads(saved);
 }

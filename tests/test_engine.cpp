@@ -169,29 +169,6 @@ TEST(Engine, BalanceByTimeGivesASlowRankLess) {
   }
 }
 
-// The same for the threads of a rank: balance.by = time with the last thread's measure made 10x slower
-// (GRANULAR_TEST_SLOW_THREAD) gives it less than an equal share of the loops that split by thread (the segments,
-// the rebuild's kernels: kernels/team.hpp), and the bits stay those of the even split.
-TEST(Engine, BalanceByTimeGivesASlowThreadLess) {
-  const int threads = omp_get_max_threads();
-  if (threads < 2) GTEST_SKIP() << "needs 2 or more threads";
-  int rank = 0;
-  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
-  const auto [ref, bal] = by_work_and_slowed("GRANULAR_TEST_SLOW_THREAD", std::to_string(threads - 1) + ":10", {}, "tthr");
-  if (rank == 0) {
-    const auto cum = read_report(bal.dir)["balance"]["thread_shares"].get<std::vector<double>>();
-    ASSERT_EQ(cum.size(), static_cast<std::size_t>(threads + 1));
-    const double last = cum[threads] - cum[threads - 1];
-    // a tenth of the speed: the least share allowed (a quarter of an equal one) or near it; asserted loosely, since
-    // with ranks x threads oversubscribed on the CI's cores each thread's own measure varies by 2x
-    EXPECT_LT(last, 0.6 / threads) << "last thread's share " << last;
-    const auto seg = read_report(bal.dir)["balance"]["segment_shares"].get<std::vector<double>>();  // per step
-    ASSERT_EQ(seg.size(), static_cast<std::size_t>(threads + 1));
-    EXPECT_LT(seg[threads] - seg[threads - 1], 0.6 / threads);
-    EXPECT_TRUE(read_report(ref.dir)["balance"]["thread_shares"].empty());  // by work: equal, none set
-  }
-}
-
 // The force loop's free-flight gate (neighbor.free_flight, kernels/force.hpp FreeFlight) skips entries, never a
 // contact: the busy scene (many collisions, so many particles leave free flight during an interval) ends in the same
 // bits with the gate on and off, here and with the test's ranks x threads.
@@ -214,11 +191,13 @@ TEST(Engine, FreeFlightGateKeepsTheBits) {
   }
 }
 
-// One rank with threads runs the steps between rebuilds in one parallel region (Engine::steady_steps), leaving it
-// for every rebuild, sample, checkpoint and stop: the same bits, series, counters and stop as the loop's own steps
-// (GRANULAR_TEST_NO_STEADY=1), with analysis samples, a checkpoint every 250 steps, the free-flight gate on and off,
-// and a signal at step 777. (On other layouts both runs take the loop's steps: equal too.)
-TEST(Engine, SteadyStepsKeepTheLoopsResults) {
+// The step's task graph gives the same bits, series, counters and stop whatever the blocks and the order its tasks
+// are created and run in: the reference (tasks.block = 4096: one segment per thread) against small blocks (64 and
+// 300 particles: dozens of blocks, each with several neighbours) created in an order shuffled per step, each task
+// after a random pause of a few microseconds when threads share the graph (tasks.order_seed), so that blocks run in
+// many orders and on many threads. With analysis samples, a checkpoint every 250 steps, the free-flight gate on and
+// off, and a signal at step 777.
+TEST(Engine, TaskOrderAndBlocksChangeNoBit) {
   int rank = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   for (const bool flight : {true, false})
@@ -228,30 +207,37 @@ TEST(Engine, SteadyStepsKeepTheLoopsResults) {
       s.insert(s.end(), {"analysis.enabled=true", "analysis.samples=12", "output.checkpoint_steps=250",
                          flight ? "neighbor.free_flight=true" : "neighbor.free_flight=false"});
       if (signal) setenv("GRANULAR_TEST_SIGNAL_AT_STEP", "777", 1);
-      const RunOut steady = run_scene(MPI_COMM_WORLD, s, "steady");
-      setenv("GRANULAR_TEST_NO_STEADY", "1", 1);
-      const RunOut loop = run_scene(MPI_COMM_WORLD, s, "loop");
-      unsetenv("GRANULAR_TEST_NO_STEADY");
+      const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tasks_ref");
+      std::vector<RunOut> runs;
+      for (const char* v : {"tasks.block=64,tasks.order_seed=7", "tasks.block=300,tasks.order_seed=12345"}) {
+        auto t = s;
+        const std::string kv = v;
+        t.push_back(kv.substr(0, kv.find(',')));
+        t.push_back(kv.substr(kv.find(',') + 1));
+        runs.push_back(run_scene(MPI_COMM_WORLD, t, "tasks_shuffled"));
+      }
       unsetenv("GRANULAR_TEST_SIGNAL_AT_STEP");
       const std::string what = std::string(flight ? "free flight" : "no free flight") + (signal ? ", signal" : "");
-      ASSERT_EQ(steady.rc, 0) << what;
-      ASSERT_EQ(loop.rc, 0) << what;
-      EXPECT_EQ(steady.hash, loop.hash) << what;
-      if (rank != 0) continue;
-      const auto a = read_report(steady.dir), b = read_report(loop.dir);
-      for (const char* key : {"steps", "rebuilds", "active_fraction", "stop_reason", "last_checkpoint"}) {
-        const std::string ka = a[key].dump(), kb = b[key].dump();
-        // (the checkpoint's path names its run's folder)
-        if (std::string(key) == "last_checkpoint")
-          EXPECT_EQ(std::filesystem::path(a[key].get<std::string>()).filename(),
-                    std::filesystem::path(b[key].get<std::string>()).filename()) << what;
-        else
-          EXPECT_EQ(ka, kb) << key << ", " << what;
+      ASSERT_EQ(ref.rc, 0) << what;
+      for (const RunOut& r : runs) {
+        ASSERT_EQ(r.rc, 0) << what;
+        EXPECT_EQ(r.hash, ref.hash) << what;
+        if (rank != 0) continue;
+        const auto a = read_report(ref.dir), b = read_report(r.dir);
+        EXPECT_GT(b["tasks"]["executed"].get<std::uint64_t>(), a["tasks"]["executed"].get<std::uint64_t>()) << what;
+        for (const char* key : {"steps", "rebuilds", "active_fraction", "stop_reason", "last_checkpoint"}) {
+          // (the checkpoint's path names its run's folder)
+          if (std::string(key) == "last_checkpoint")
+            EXPECT_EQ(std::filesystem::path(a[key].get<std::string>()).filename(),
+                      std::filesystem::path(b[key].get<std::string>()).filename()) << what;
+          else
+            EXPECT_EQ(a[key].dump(), b[key].dump()) << key << ", " << what;
+        }
+        EXPECT_EQ(b["steps"].get<std::int64_t>(), signal ? 777 : 1500) << what;
+        const std::vector<char> sa = file_bytes(ref.dir + "/series.csv"), sb = file_bytes(r.dir + "/series.csv");
+        EXPECT_GT(sa.size(), 100u) << what;
+        EXPECT_TRUE(sa == sb) << "series.csv differs, " << what;
       }
-      EXPECT_EQ(a["steps"].get<std::int64_t>(), signal ? 777 : 1500) << what;
-      const std::vector<char> sa = file_bytes(steady.dir + "/series.csv"), sb = file_bytes(loop.dir + "/series.csv");
-      EXPECT_GT(sa.size(), 100u) << what;
-      EXPECT_TRUE(sa == sb) << "series.csv differs, " << what;
     }
 }
 

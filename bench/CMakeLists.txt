@@ -2,7 +2,7 @@ find_package(benchmark 1.5 REQUIRED)
 
 # Google Benchmark kernels: they link granular_core, the same code the app runs. MPI is initialised in the
 # benchmark's own main (the checkpoint and spectrum benchmarks are collective, on MPI_COMM_SELF).
-add_executable(granular_bench bench_kernels.cpp)
+add_executable(granular_bench bench_kernels.cpp bench_tasks.cpp)
 target_link_libraries(granular_bench PRIVATE granular_core benchmark::benchmark)
 
 if(GRANULAR_BUILD_TESTS)

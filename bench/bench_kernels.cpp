@@ -1,7 +1,7 @@
 // Google Benchmark kernels of one rank: cell sort, neighbour build, contact force (each compile-time
 // specialization against a run-time "general" kernel), integration, ghost refresh, density binning, spectrum,
 // checkpoint write, a STREAM-like bandwidth kernel, and a whole step compared with its memory-bandwidth
-// floor.
+// floor. bench_tasks.cpp adds OpenMP tasks over blocks of particles (register_task_benchmarks).
 //
 // Every state is built the way app/simulation.cpp builds it: the embedded default scene (load_scene, so the
 // volume fraction is the default alpha = 0.074) with --set style overrides, velocities from the counter-based
@@ -33,6 +33,7 @@
 #include <vector>
 
 #include "app/scene.hpp"
+#include "bench/bench_common.hpp"
 #include "comm/fft_grid.hpp"
 #include "comm/slab.hpp"
 #include "io/checkpoint.hpp"
@@ -46,11 +47,6 @@
 
 namespace granular::bench {
 namespace {
-
-using Clock = std::chrono::steady_clock;
-double seconds_since(Clock::time_point t0) {
-  return std::chrono::duration<double>(Clock::now() - t0).count();
-}
 
 bool g_small = false;  // --granular_size=small
 
@@ -780,6 +776,7 @@ void register_all() {
         ->Arg(n_kernel);
   }
   rt(benchmark::RegisterBenchmark("BM_Integrate", BM_Integrate))->Arg(n_kernel);
+  register_task_benchmarks(g_small);
   rt(benchmark::RegisterBenchmark("BM_HaloPack", BM_HaloPack))->Arg(n_kernel);
   rt(benchmark::RegisterBenchmark("BM_DensityBinning", BM_DensityBinning))
       ->Args({n_kernel, 0})

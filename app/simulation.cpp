@@ -10,6 +10,7 @@
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
+#include <exception>
 #include <filesystem>
 #include <fmt/core.h>
 #include <memory>
@@ -165,6 +166,21 @@ struct alignas(64) ThreadSlot {
 // with an empty list, which never wake before the next rebuild.
 constexpr int kWakeBuckets = 16;
 
+// One step's decision, taken by all ranks together after its kick-drift (one max over the ranks): whether any
+// particle went non-finite, the largest step length (the displacement bound grows by its root), the largest overlap
+// of the last force evaluation, and the outside reasons to stop or checkpoint (a signal, and rank 0's wall clock).
+struct StepDecision {
+  double step2 = 0, max_overlap = 0;
+  bool non_finite = false, signal = false, ckpt_wall = false, budget = false;
+  void reduce(MPI_Comm comm) {
+    double v[6] = {step2, max_overlap, non_finite ? 1.0 : 0.0, signal ? 1.0 : 0.0, ckpt_wall ? 1.0 : 0.0,
+                   budget ? 1.0 : 0.0};
+    comm::max_over_ranks(comm, v, 6);
+    step2 = v[0], max_overlap = v[1];
+    non_finite = v[2] > 0, signal = v[3] > 0, ckpt_wall = v[4] > 0, budget = v[5] > 0;
+  }
+};
+
 class Engine {
  public:
   Engine(MPI_Comm comm, Scene sc, const RunOptions& opt)
@@ -208,6 +224,12 @@ class Engine {
   void drift_block(int b, int k0, int k1, std::int64_t steps);
   template <int D, unsigned F>
   int loop();
+  template <int D>
+  StepDecision decide(std::int64_t step);
+  template <int D>
+  void check_stability(std::int64_t step, const StepDecision& d);
+  template <class Fn>
+  void on_team(Fn&& fn);
   // The task graph of one step (see ARCHITECTURE.md): the drift of the buckets [woke_from, wake_) that woke at this
   // step, the ghost refresh (refresh: several ranks), the force per block, and with then_drift the next step's
   // kick-drift per block (its statistics in fused_ds_). Returns the force evaluation's statistics.
@@ -329,10 +351,19 @@ class Engine {
     if (b < nseg_) f(Identity{}, ist(b, k0), ist(b, k1));
     else f(bnd_at(), bst(b - nseg_, k0), bst(b - nseg_, k1));
   }
-  // The same for every block, blocks spread over the threads (a loop outside the step graph).
+  // f(b) for every block, the blocks spread over the threads: as tasks on the team's master (on_team), else as a
+  // parallel loop.
   template <class Fn>
   void for_blocks(Fn&& f) {
     const int nb = blocks();
+    if (omp_in_parallel()) {
+      for (int b = 0; b < nb; ++b) {
+#pragma omp task default(shared) firstprivate(b)
+        f(b);
+      }
+#pragma omp taskwait
+      return;
+    }
 #pragma omp parallel for schedule(dynamic, 1)
     for (int b = 0; b < nb; ++b) f(b);
   }
@@ -984,7 +1015,10 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
   for (const auto& ts : thread_slots_)
     for (int k = 0; k < 3; ++k) before[static_cast<std::size_t>(k)] += ts.kind[k];
   const double t0 = omp_get_wtime();
-  if (threads_ > 1) {
+  if (omp_in_parallel()) {  // on the team's master (on_team): the others are waiting for tasks
+    make();
+#pragma omp taskwait
+  } else if (threads_ > 1) {
 #pragma omp parallel
 #pragma omp single
     make();
@@ -1208,10 +1242,91 @@ void Engine::progress(std::int64_t step, bool force_line) {
   if (tty && force_line) std::fprintf(stderr, "\n");
 }
 
+template <int D>
+StepDecision Engine::decide(std::int64_t step) {
+  const DriftStats ds = fused_ready_ ? fused_ds_ : pending_kick_ ? integrate_first<D, true>() : integrate_first<D, false>();
+  fused_ready_ = false;
+  pending_kick_ = false;
+  if (step == test_signal_step_ && rank_ == 0) g_signal = SIGUSR1;  // test hook: a signal at a known step
+  StepDecision d;
+  d.step2 = ds.step2;
+  d.non_finite = !ds.finite;
+  d.max_overlap = fstats_.max_overlap;
+  d.signal = g_signal != 0;
+  if (rank_ == 0) {
+    const double now = MPI_Wtime();
+    d.ckpt_wall = ckpt_wall_due(now);
+    d.budget = budget_due(now);
+  }
+  {
+    Scoped s(tm_, kComm);
+    d.reduce(comm_);
+  }
+  check_stability<D>(step, d);
+  return d;
+}
+
+// The stability checks of a step (collective: every rank throws the same error): a non-finite position or velocity,
+// an overlap beyond stability.max_overlap, a step longer than the skin.
+template <int D>
+void Engine::check_stability(std::int64_t step, const StepDecision& d) {
+  const double t = static_cast<double>(step) * sc_.dt;
+  if (d.non_finite) {
+    std::unique_ptr<UnstableError> e;
+    const double* xs[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+    const double* vs[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+    const std::size_t i = std::min(first_non_finite(xs, D, p_.nlocal), first_non_finite(vs, D, p_.nlocal));
+    if (i < p_.nlocal)
+      e = std::make_unique<UnstableError>(fmt::format(
+          "step {} (t = {:.6g}): particle {} has a non-finite position or velocity (last force evaluation: max "
+          "overlap {:.3g} R): the integration blew up; reduce run.dt (now {:g}, stability limit {:.3g})",
+          step, t, p_.id[i], fstats_.max_overlap / sc_.R, sc_.dt, stability_limit_dt(exact_.omega0, exact_.b)));
+    comm::agree(comm_, e.get());
+    throw UnstableError(fmt::format("step {}: a non-finite value appeared", step));
+  }
+  if (d.max_overlap > sc_.max_overlap_fraction * sc_.R)
+    throw UnstableError(fmt::format(
+        "step {} (t = {:.6g}): an overlap of {:.3g} R exceeds stability.max_overlap = {:g} R: contacts are not "
+        "resolved; reduce run.dt (now {:g}; {:.1f} steps per collision) or the impact speeds, or raise "
+        "contact.stiffness",
+        step, t, d.max_overlap / sc_.R, sc_.max_overlap_fraction, sc_.dt, exact_.t_coll / sc_.dt));
+  if (d.step2 > sc_.skin * sc_.skin)
+    throw UnstableError(fmt::format(
+        "step {} (t = {:.6g}): a particle moved {:.3g} in one step, more than the neighbour skin {:g}: contacts "
+        "would be missed; reduce run.dt (now {:g}) or raise neighbor.skin",
+        step, t, std::sqrt(d.step2), sc_.skin, sc_.dt));
+}
+
+// Runs fn on the master thread inside one parallel region, the team's other threads waiting at its end, where they
+// run the tasks fn creates: the steps between two rebuilds (or samples, checkpoints, stops) share one region, so a
+// step costs its tasks and one taskwait, not a fork and a join. An exception leaves the region as a value and is
+// thrown again outside it.
+template <class Fn>
+void Engine::on_team(Fn&& fn) {
+  if (threads_ <= 1) {
+    fn();
+    return;
+  }
+  std::exception_ptr err;
+#pragma omp parallel
+#pragma omp master
+  {
+    try {
+      fn();
+    } catch (...) {
+      err = std::current_exception();
+    }
+  }
+  if (err) std::rethrow_exception(err);
+}
+
+// The step loop. Each step: the kick-drift (joined to the previous step's graph when nothing came between), the
+// decision, the rebuild when the lists expire, the step's task graph, then what is due (sample, checkpoint, stop).
+// The team runs the steps until one needs a rebuild or has something due: those run outside its region (their
+// kernels have parallel loops of their own), and the team takes the loop up again after them.
 template <int D, unsigned F>
 int Engine::loop() {
   std::int64_t step = step0_;
-  const double skin2 = sc_.skin * sc_.skin;
   cur_step_ = step;
   if (!restarted_) fstats_ = step_graph<D, F>(false, wake_, false);  // a(0); a restart takes a from the checkpoint
   if (from_file_) check_start_overlap(fstats_.max_overlap);
@@ -1220,75 +1335,53 @@ int Engine::loop() {
     sample(step);
     ++next_sample_;
   }
-  while (step < sc_.steps) {
-    const DriftStats ds = fused_ready_ ? fused_ds_ : pending_kick_ ? integrate_first<D, true>() : integrate_first<D, false>();
-    fused_ready_ = false;
-    pending_kick_ = false;
-    ++step;
-    if (step == test_signal_step_ && rank_ == 0) g_signal = SIGUSR1;  // test hook: a signal at a known step
-    // One Allreduce (MAX) per step decides everything collective: rebuild, blow-up, signals, wall clock.
-    double loc[7] = {0.0, ds.step2, ds.finite ? 0.0 : 1.0, g_signal ? 1.0 : 0.0, 0.0, 0.0, fstats_.max_overlap};
-    if (rank_ == 0) {
-      const double now = MPI_Wtime();
-      if (ckpt_wall_due(now)) loc[4] = 1.0;
-      if (budget_due(now)) loc[5] = 1.0;
+  StepDecision d;
+  bool rebuilt = false, graph_pending = false;
+  int woke_from = wake_;
+  auto something_due = [&] { return sample_due(step) || d.signal || d.budget || (step < sc_.steps && (cadence_due(step) || d.ckpt_wall)); };
+  while (step < sc_.steps || graph_pending) {
+    bool rebuild_now = false;
+    on_team([&] {
+      for (;;) {
+        if (!graph_pending) {
+          ++step;
+          d = decide<D>(step);
+          moved_bound_ += std::sqrt(d.step2);
+          cur_step_ = step;
+          if (lists_expire(moved_bound_)) {
+            rebuild_now = true;
+            return;
+          }
+          woke_from = wake();
+        }
+        graph_pending = false;
+        active_count_ += static_cast<double>(awake());
+        owned_count_ += static_cast<double>(p_.nlocal);
+        const bool due = something_due();
+        // the next step's kick-drift joins this step's graph unless something needs this step's state first
+        fstats_ = step_graph<D, F>(!rebuilt, woke_from, !due && step < sc_.steps);
+        rebuilt = false;
+        max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
+        pending_kick_ = true;
+        if (due || step == sc_.steps) return;
+        progress(step, false);
+      }
+    });
+    if (rebuild_now) {
+      rebuild(step, false);
+      rebuilt = graph_pending = true;
+      woke_from = wake_;
+      continue;
     }
-    double glob[7];
-    {
-      Scoped s(tm_, kComm);
-      if (size_ == 1) std::copy(loc, loc + 7, glob);  // (one rank: nothing to reduce, so no call)
-      else comm::check_mpi(MPI_Allreduce(loc, glob, 7, MPI_DOUBLE, MPI_MAX, comm_), "step decision");
-    }
-    const double t = static_cast<double>(step) * sc_.dt;
-    if (glob[2] > 0) {
-      std::unique_ptr<UnstableError> e;
-      const double* xs[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
-      const double* vs[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
-      const std::size_t i = std::min(first_non_finite(xs, D, p_.nlocal), first_non_finite(vs, D, p_.nlocal));
-      if (i < p_.nlocal)
-        e = std::make_unique<UnstableError>(fmt::format(
-            "step {} (t = {:.6g}): particle {} has a non-finite position or velocity (last force evaluation: max "
-            "overlap {:.3g} R): the integration blew up; reduce run.dt (now {:g}, stability limit {:.3g})",
-            step, t, p_.id[i], fstats_.max_overlap / sc_.R, sc_.dt, stability_limit_dt(exact_.omega0, exact_.b)));
-      comm::agree(comm_, e.get());
-      throw UnstableError(fmt::format("step {}: a non-finite value appeared", step));
-    }
-    if (glob[6] > sc_.max_overlap_fraction * sc_.R)
-      throw UnstableError(fmt::format(
-          "step {} (t = {:.6g}): an overlap of {:.3g} R exceeds stability.max_overlap = {:g} R: contacts are not "
-          "resolved; reduce run.dt (now {:g}; {:.1f} steps per collision) or the impact speeds, or raise "
-          "contact.stiffness",
-          step, t, glob[6] / sc_.R, sc_.max_overlap_fraction, sc_.dt, exact_.t_coll / sc_.dt));
-    if (glob[1] > skin2)
-      throw UnstableError(fmt::format(
-          "step {} (t = {:.6g}): a particle moved {:.3g} in one step, more than the neighbour skin {:g}: contacts "
-          "would be missed; reduce run.dt (now {:g}) or raise neighbor.skin",
-          step, t, std::sqrt(glob[1]), sc_.skin, sc_.dt));
-    moved_bound_ += std::sqrt(glob[1]);
-    const bool rb = lists_expire(moved_bound_);
-    cur_step_ = step;
-    int woke_from = wake_;
-    if (rb) rebuild(step, false);
-    else woke_from = wake();
-    active_count_ += static_cast<double>(awake());
-    owned_count_ += static_cast<double>(p_.nlocal);
-    const bool by_signal = glob[3] > 0, by_budget = glob[5] > 0;
-    const bool sample_now = sample_due(step);
-    const bool ckpt_now = step < sc_.steps && (cadence_due(step) || glob[4] > 0);
-    // the next step's kick-drift joins this step's graph unless something needs the state of this step first (a
-    // sample, a checkpoint, a stop, the end)
-    const bool then_drift = step < sc_.steps && !(sample_now || ckpt_now || by_signal || by_budget);
-    fstats_ = step_graph<D, F>(!rb, woke_from, then_drift);
-    max_overlap_run_ = std::max(max_overlap_run_, fstats_.max_overlap);
-    pending_kick_ = true;
-    if (sample_now || ckpt_now || by_signal || by_budget || step == sc_.steps) complete_step<D>();
-    if (sample_now) {
+    const bool ckpt_now = step < sc_.steps && (cadence_due(step) || d.ckpt_wall);
+    complete_step<D>();
+    if (sample_due(step)) {
       sample(step);
       ++next_sample_;
     }
-    if (by_signal || by_budget) {
-      write_checkpoint_now(step, by_signal ? "signal" : "wall-time budget");
-      finish(step, by_signal ? "signal" : "walltime");
+    if (d.signal || d.budget) {
+      write_checkpoint_now(step, d.signal ? "signal" : "wall-time budget");
+      finish(step, d.signal ? "signal" : "walltime");
       return kExitOk;
     }
     if (ckpt_now) write_checkpoint_now(step, "cadence");

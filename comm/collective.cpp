@@ -84,6 +84,12 @@ std::vector<std::vector<double>> all_gather(MPI_Comm comm, const std::vector<dou
   return out;
 }
 
+void max_over_ranks(MPI_Comm comm, double* values, int n) {
+  int size = 1;
+  MPI_Comm_size(comm, &size);
+  if (size > 1) check_mpi(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_DOUBLE, MPI_MAX, comm), "max_over_ranks");
+}
+
 void sum_counts(MPI_Comm comm, std::vector<std::uint64_t>& counts) {
   check_mpi(MPI_Allreduce(MPI_IN_PLACE, counts.data(), static_cast<int>(counts.size()), MPI_UINT64_T, MPI_SUM, comm),
             "sum_counts");

@@ -43,6 +43,8 @@ struct ExactAccumulator {
 
 // Every rank's vector (of any length), in rank order, on every rank.
 std::vector<std::vector<double>> all_gather(MPI_Comm comm, const std::vector<double>& mine);
+// The largest of each value over the ranks, in place (every rank the same length; one rank: no call).
+void max_over_ranks(MPI_Comm comm, double* values, int n);
 // Sums of 64-bit counts over the ranks, in place (every rank the same length).
 void sum_counts(MPI_Comm comm, std::vector<std::uint64_t>& counts);
 

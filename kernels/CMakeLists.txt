@@ -1,6 +1,9 @@
 # Pure per-rank compute: OpenMP only, no MPI or HDF5 (the link line enforces it), so every kernel is testable alone.
 add_library(granular_kernels STATIC
-  cells.cpp
+  cell_grid.cpp
+  cell_sort.cpp
+  neighbor_build.cpp
+  activity.cpp
   team.cpp
   restitution.cpp
   fit.cpp

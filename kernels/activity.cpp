@@ -1,0 +1,286 @@
+// The activity pass of a rebuild: each list entry's gap bound and free-flight steps and each particle's wake key
+// (entry_bounds, AVX-512 or scalar), and the stable partition of the owned particles by key (partition_by_key).
+#include "kernels/activity.hpp"
+#include "kernels/cells_detail.hpp"
+#include "kernels/team.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <type_traits>
+#include <utility>
+#include <omp.h>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
+#include "kernels/contact.hpp"
+#include "kernels/force.hpp"
+
+namespace granular {
+
+void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key) {
+  const std::size_t n = p.nlocal;
+  const int D = p.dim;
+  const double hL = 0.5 * L;
+  const std::uint32_t* off = nl.offset.data();
+  const std::uint32_t* idx = nl.index.data();
+  nl.gap.resize(nl.index.size());
+  float* gap = nl.gap.data();
+  if (eb.flight) nl.flight.resize(nl.index.size());
+  std::uint16_t* fl = nl.flight.data();
+  auto key_of = [&](double g) {
+    return g < eb.wake_h ? std::uint16_t{0}
+                         : static_cast<std::uint16_t>(std::min<double>(eb.buckets - 1, std::floor(g / eb.wake_h)));
+  };
+#pragma omp parallel
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    const std::size_t lo = team_cut(n, t, nt), hi = team_cut(n, t + 1, nt);
+    std::size_t i0 = lo;
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+    // Eight entries at a time: blocks of particles, each entry's owner in own[], the owner's and the neighbour's x
+    // (and v) gathered; the half gaps go to gqb[] for the per-particle minimum.
+    {
+      constexpr std::size_t kBlock = 512;  // entries per block (a particle's list may make a block longer)
+      std::vector<std::uint32_t> own;
+      std::vector<double> gqb;
+      const double* X[3] = {p.x[0].data(), p.x[1].data(), D == 3 ? p.x[2].data() : nullptr};
+      const double* V[3] = {p.v[0].data(), p.v[1].data(), D == 3 ? p.v[2].data() : nullptr};
+      const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
+                    trv = _mm512_set1_pd(eb.two_r), mgv = _mm512_set1_pd(eb.margin), halfv = _mm512_set1_pd(0.5),
+                    dtv = _mm512_set1_pd(eb.dt), rho2v = _mm512_set1_pd(eb.rho2), zero = _mm512_setzero_pd(),
+                    big = _mm512_set1_pd(1e300), shrink = _mm512_set1_pd(1.0 - 1e-6), one = _mm512_set1_pd(1.0),
+                    cap = _mm512_set1_pd(65535.0);
+      const __m256i nv = _mm256_set1_epi32(static_cast<int>(n));
+      while (i0 < hi) {
+        std::size_t i1 = i0;
+        while (i1 < hi && off[i1] - off[i0] < kBlock) ++i1;
+        const std::size_t qb = off[i0], m = off[i1] - qb;
+        own.resize(m + 8);
+        gqb.resize(m + 8);
+        // each entry's owner without a loop per list (list lengths 0, 1, 2 at random mispredict): mark where each
+        // list starts (in index order, so a list's owner overwrites the empty lists before it), then a running max
+        std::fill(own.begin(), own.begin() + static_cast<std::ptrdiff_t>(m + 1), 0u);
+        for (std::size_t i = i0; i < i1; ++i) own[off[i] - qb] = static_cast<std::uint32_t>(i);
+        std::uint32_t run = static_cast<std::uint32_t>(i0);
+        for (std::size_t q = 0; q < m; ++q) {
+          run = own[q] > run ? own[q] : run;
+          own[q] = run;
+        }
+        for (std::size_t c = 0; c < m; c += 8) {
+          const std::size_t cnt = m - c < 8 ? m - c : 8;
+          const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
+          const __m256i iv = _mm256_maskz_loadu_epi32(lanes, own.data() + c);
+          const __m256i jv = _mm256_maskz_loadu_epi32(lanes, idx + qb + c);
+          __m512d d[3], r2 = zero;
+          for (int k = 0; k < D; ++k) {
+            const __m512d xi = _mm512_mask_i32gather_pd(zero, lanes, iv, X[k], 8);
+            const __m512d xj = _mm512_mask_i32gather_pd(zero, lanes, jv, X[k], 8);
+            __m512d dk = _mm512_sub_pd(xi, xj);  // min_image
+            dk = _mm512_mask_sub_pd(dk, _mm512_cmp_pd_mask(dk, hv, _CMP_GT_OQ), dk, Lv);
+            dk = _mm512_mask_add_pd(dk, _mm512_cmp_pd_mask(dk, nhv, _CMP_LT_OQ), dk, Lv);
+            d[k] = dk;
+            r2 = k == 0 ? _mm512_mul_pd(dk, dk) : _mm512_add_pd(r2, _mm512_mul_pd(dk, dk));
+          }
+          const __m512d gq =
+              _mm512_sub_pd(_mm512_mul_pd(halfv, _mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, r2), trv)), mgv);
+          _mm512_mask_storeu_pd(gqb.data() + c, lanes, gq);
+          _mm256_mask_storeu_ps(gap + qb + c, lanes,
+                                _mm512_maskz_cvt_roundpd_ps(0xFF, gq, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
+          if (!eb.flight) continue;
+          __m512d a2 = zero, b = zero, c0 = zero;
+          for (int k = 0; k < D; ++k) {
+            const __m512d vi = _mm512_mask_i32gather_pd(zero, lanes, iv, V[k], 8);
+            const __m512d vj = _mm512_mask_i32gather_pd(zero, lanes, jv, V[k], 8);
+            const __m512d w = _mm512_sub_pd(_mm512_mul_pd(vi, dtv), _mm512_mul_pd(vj, dtv));
+            a2 = k == 0 ? _mm512_mul_pd(w, w) : _mm512_add_pd(a2, _mm512_mul_pd(w, w));
+            b = k == 0 ? _mm512_mul_pd(d[k], w) : _mm512_add_pd(b, _mm512_mul_pd(d[k], w));
+            c0 = k == 0 ? _mm512_mul_pd(d[k], d[k]) : _mm512_add_pd(c0, _mm512_mul_pd(d[k], d[k]));
+          }
+          c0 = _mm512_sub_pd(c0, rho2v);
+          const __m512d disc = _mm512_sub_pd(_mm512_mul_pd(b, b), _mm512_mul_pd(a2, c0));
+          const __m512d ns = _mm512_div_pd(c0, _mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, _mm512_maskz_max_pd(0xFF, disc, zero)), b));
+          const __mmask8 root = _mm512_cmp_pd_mask(b, zero, _CMP_LT_OQ) & _mm512_cmp_pd_mask(disc, zero, _CMP_GE_OQ);
+          __m512d first = _mm512_mask_blend_pd(root, big, ns);
+          first = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(c0, zero, _CMP_GT_OQ), zero, first);
+          __m512d lo = _mm512_sub_pd(_mm512_maskz_roundscale_pd(0xFF, _mm512_mul_pd(first, shrink), _MM_FROUND_TO_NEG_INF), one);
+          lo = _mm512_maskz_max_pd(0xFF, lo, zero);  // (vmaxpd gives its second operand for a NaN: 0)
+          lo = _mm512_maskz_min_pd(0xFF, lo, cap);
+          __m256i s32 = _mm512_maskz_cvttpd_epi32(0xFF, lo);
+          // a ghost neighbour: 0
+          s32 = _mm256_mask_blend_epi32(_mm256_cmpge_epu32_mask(jv, nv), s32, _mm256_setzero_si256());
+          _mm_mask_storeu_epi16(fl + qb + c, lanes, _mm256_cvtepi32_epi16(s32));
+        }
+        // each particle's nearest entry: a running minimum per owner, then the keys (empty lists: buckets)
+        double* near = gqb.data();  // reused in place: near[q] = the minimum of the owner's entries up to q
+        for (std::size_t q = 1; q < m; ++q)
+          near[q] = own[q] == own[q - 1] && near[q - 1] < near[q] ? near[q - 1] : near[q];
+        for (std::size_t i = i0; i < i1; ++i) {
+          const bool empty = off[i + 1] == off[i];
+          const double g = near[(empty ? off[i] + 1 : off[i + 1]) - qb - 1];
+          const std::uint16_t k = key_of(g);
+          wake_key[i] = empty ? static_cast<std::uint16_t>(eb.buckets) : k;
+        }
+        i0 = i1;
+      }
+    }
+#endif
+    for (std::size_t i = i0; i < hi; ++i) {  // (all of them without AVX-512)
+      if (off[i + 1] == off[i]) {
+        wake_key[i] = static_cast<std::uint16_t>(eb.buckets);
+        continue;
+      }
+      double g = INFINITY;
+      for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
+        const std::uint32_t j = idx[q];
+        double r0[3] = {0, 0, 0}, r2 = 0;
+        for (int k = 0; k < D; ++k) {
+          r0[k] = min_image(p.x[k][i] - p.x[k][j], L, hL);
+          r2 += r0[k] * r0[k];
+        }
+        gap[q] = gap_bound_of(r2, eb.two_r, eb.margin);
+        const double gq = half_gap(r2, eb.two_r, eb.margin);
+        g = gq < g ? gq : g;
+        if (!eb.flight) continue;
+        if (j >= n) {
+          fl[q] = 0;
+          continue;
+        }
+        double w[3] = {0, 0, 0};
+        for (int k = 0; k < D; ++k) w[k] = p.v[k][i] * eb.dt - p.v[k][j] * eb.dt;
+        fl[q] = D == 3 ? free_flight_steps<3>(r0, w, eb.rho2) : free_flight_steps<2>(r0, w, eb.rho2);
+      }
+      wake_key[i] = key_of(g);
+    }
+  }
+}
+
+void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
+                      int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
+                      std::vector<double>& scratch, bool accel_live) {
+  const std::size_t n = p.nlocal, m = e - b;
+  // A stable counting sort on the threads: [b, e) in C chunks (fixed, so the two passes below agree whichever thread
+  // runs which chunk), counted per chunk; chunk c's particles of key k land after those of the earlier chunks.
+  const std::size_t C = static_cast<std::size_t>(std::max(1, omp_get_max_threads()));
+  const std::size_t K = static_cast<std::size_t>(nkeys);
+  std::vector<std::size_t> pos(C * K, 0);  // counts per (chunk, key), then where each chunk's group begins
+  const int Ci = static_cast<int>(C);
+  auto chunk = [&](std::size_t c) {
+    const int ci = static_cast<int>(c);
+    return std::pair{b + team_cut(m, ci, Ci), b + team_cut(m, ci + 1, Ci)};
+  };
+  bool sorted = true;
+#pragma omp parallel for schedule(static) reduction(&& : sorted)
+  for (std::size_t c = 0; c < C; ++c) {
+    const auto [lo, hi] = chunk(c);
+    std::size_t* cnt = pos.data() + c * K;
+    for (std::size_t i = lo; i < hi; ++i) {
+      ++cnt[key[i]];
+      if (i > b && key[i - 1] > key[i]) sorted = false;
+    }
+  }
+  starts[0] = b;
+  for (std::size_t k = 0; k < K; ++k) {
+    std::size_t at = starts[k];
+    for (std::size_t c = 0; c < C; ++c) {
+      const std::size_t here = pos[c * K + k];
+      pos[c * K + k] = at - b;
+      at += here;
+    }
+    starts[k + 1] = at;
+  }
+  if (sorted) return;  // nothing moves
+  order.resize(std::max(order.size(), 2 * m));  // [0, m): new position - b -> old index
+  std::uint32_t* where = order.data() + m;  // old index - b -> new index
+  std::uint32_t* ord = order.data();
+  // the lists in the new order, their entries renumbered: new offsets o2 by a prefix sum over the same chunks
+  const std::uint32_t* off = nl.offset.data();
+  auto old_of = [&](std::size_t i) -> std::size_t { return i >= b && i < e ? ord[i - b] : i; };  // new -> old
+  std::vector<std::uint32_t>& o2 = nl.offset_scratch;
+  o2.resize(n + 1);
+  o2[0] = 0;
+  std::vector<std::uint32_t> part(C + 1, 0);  // entries in each chunk of [0, n), then the chunk's first offset
+  auto nchunk = [&](std::size_t c) {
+    const int ci = static_cast<int>(c);
+    return std::pair{team_cut(n, ci, Ci), team_cut(n, ci + 1, Ci)};
+  };
+#pragma omp parallel
+  {
+#pragma omp for schedule(static)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = chunk(c);
+      std::size_t* fill = pos.data() + c * K;
+      for (std::size_t i = lo; i < hi; ++i) ord[fill[key[i]]++] = static_cast<std::uint32_t>(i);
+    }
+#pragma omp for schedule(static)
+    for (std::size_t q = 0; q < m; ++q) where[ord[q] - b] = static_cast<std::uint32_t>(b + q);
+    if (C > 1) {  // (one chunk needs no chunk sums: part[0] = 0 is its start)
+#pragma omp for schedule(static)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = nchunk(c);
+      std::uint32_t sum = 0;
+      for (std::size_t i = lo; i < hi; ++i) {
+        const std::size_t old = old_of(i);
+        sum += off[old + 1] - off[old];
+      }
+      part[c + 1] = sum;
+    }
+#pragma omp single
+    for (std::size_t c = 0; c < C; ++c) part[c + 1] += part[c];
+    }
+#pragma omp for schedule(static)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = nchunk(c);
+      std::uint32_t at = part[c];
+      for (std::size_t i = lo; i < hi; ++i) {
+        const std::size_t old = old_of(i);
+        at += off[old + 1] - off[old];
+        o2[i + 1] = at;
+      }
+    }
+  }
+  // The entries first, then the gaps (which follow their entries), each old array freed as soon as it is copied:
+  // at most one array of the lists exists twice (peak memory), for one more pass over the offsets.
+  {
+    const std::uint32_t* idx = nl.index.data();
+    std::vector<std::uint32_t>& i2 = nl.index_scratch;
+    i2.resize(nl.index.size());
+#pragma omp parallel for schedule(static, 1)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = nchunk(c);
+      for (std::size_t i = lo; i < hi; ++i) {
+        const std::size_t old = old_of(i);
+        std::uint32_t at = o2[i];
+        for (std::uint32_t q = off[old]; q < off[old + 1]; ++q, ++at) {
+          const std::uint32_t j = idx[q];
+          i2[at] = j >= b && j < e ? where[j - b] : j;
+        }
+      }
+    }
+    nl.index.swap(i2);
+    std::vector<std::uint32_t>().swap(i2);
+  }
+  // the per-entry arrays (gaps, free-flight steps) follow their entries, one at a time
+  auto move_entries = [&](auto& arr, auto& scratch) {
+    if (arr.empty()) return;
+    const auto* src = arr.data();
+    scratch.resize(arr.size());
+#pragma omp parallel for schedule(static, 1)
+    for (std::size_t c = 0; c < C; ++c) {
+      const auto [lo, hi] = nchunk(c);
+      for (std::size_t i = lo; i < hi; ++i) {
+        const std::size_t old = old_of(i);
+        std::copy(src + off[old], src + off[old + 1], scratch.data() + o2[i]);
+      }
+    }
+    arr.swap(scratch);
+    std::remove_reference_t<decltype(scratch)>().swap(scratch);
+  };
+  move_entries(nl.gap, nl.gap_scratch);
+  move_entries(nl.flight, nl.flight_scratch);
+  nl.offset.swap(o2);
+  std::vector<std::uint32_t>().swap(o2);
+  detail::permute_owned(p, order.data(), b, m, scratch, accel_live);
+}
+
+}  // namespace granular

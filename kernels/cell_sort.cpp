@@ -1,0 +1,164 @@
+// The cell sort: the owned particles in cell order (sort_owned_by_cell), the start of every local cell
+// (index_cells), and the permutation of the owned particles that this sort and the wake partition share.
+#include "kernels/cell_sort.hpp"
+#include "kernels/cells_detail.hpp"
+#include "kernels/team.hpp"
+
+#include <algorithm>
+#include <cstring>
+#include <utility>
+#include <omp.h>
+
+namespace granular {
+
+namespace {
+// Inside a parallel region: this thread's share [lo, hi) of [0, n) (kernels/team.hpp).
+inline std::pair<std::size_t, std::size_t> my_share(std::size_t n) {
+  const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+  return {team_cut(n, t, nt), team_cut(n, t + 1, nt)};
+}
+
+// cell of an owned particle, in storage order (owned layer 1 is slot 0)
+inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
+  const int slot = g.global_layer(p.x[0][i]) - g.cx0;
+  return slot * g.cells_per_layer() + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0);
+}
+}  // namespace
+
+namespace detail {
+// (kernels/cells_detail.hpp says what it does)
+void permute_owned(Particles& p, const std::uint32_t* order, std::size_t b, std::size_t m,
+                   std::vector<double>& scratch, bool accel_live) {
+  const std::size_t total = p.total();
+  double* sc;
+  if (accel_live) {
+    scratch.resize(std::max(scratch.size(), m));
+    sc = scratch.data();
+    auto permute = [&](double* arr) {
+#pragma omp parallel
+      {
+        const auto [lo, hi] = my_share(m);
+        for (std::size_t q = lo; q < hi; ++q) sc[q] = arr[order[q]];
+#pragma omp barrier
+        for (std::size_t q = lo; q < hi; ++q) arr[b + q] = sc[q];
+      }
+    };
+    for (int k = 0; k < p.dim; ++k) {
+      permute(p.x[k].data());
+      permute(p.v[k].data());
+      permute(p.a[k].data());
+    }
+  } else {
+    std::vector<double>& spare = p.a[0];
+    for (int k = 0; k < p.dim; ++k)
+      for (std::vector<double>* arr : {&p.x[k], &p.v[k]}) {
+        const double* src = arr->data();
+        double* dst = spare.data();
+#pragma omp parallel
+        {
+          const auto [lo, hi] = my_share(m);
+          for (std::size_t q = lo; q < hi; ++q) dst[b + q] = src[order[q]];
+#pragma omp single nowait
+          {
+            std::copy(src, src + b, dst);
+            std::copy(src + b + m, src + total, dst + b + m);
+          }
+        }
+        arr->swap(spare);
+      }
+    sc = p.a[0].data();
+  }
+  std::uint64_t* ids = p.id.data();
+#pragma omp parallel
+  {
+    const auto [lo, hi] = my_share(m);
+    for (std::size_t q = lo; q < hi; ++q) std::memcpy(&sc[q], &ids[order[q]], sizeof(double));
+#pragma omp barrier
+    for (std::size_t q = lo; q < hi; ++q) std::memcpy(&ids[b + q], &sc[q], sizeof(double));
+  }
+}
+}  // namespace detail
+
+void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32_t>& order,
+                        std::vector<double>& scratch, bool accel_live, std::vector<std::uint32_t>* cell_start) {
+  // Counting sort by cell, stable (each cell's particles keep their index order). No order by id inside a cell:
+  // nothing depends on it (the lists are sorted by id, every sum over particles is exact or per particle, and the
+  // state hash is a sum over ids); it cost a quarter of the sort.
+  const std::size_t n = p.nlocal;
+  const int nc = g.nl * g.cells_per_layer();  // the owned cells
+  // 32-bit cell offsets: a box can hold a cell per particle, and these arrays are per cell. end[c] = where cell c
+  // ends; the scatter (backwards, so each cell keeps index order) moves it down to where c begins. The particles'
+  // cells (the divisions, on the threads) go into the second half of order, which the wake partition sizes to 2 n
+  // anyway: no extra memory at the peak.
+  std::vector<std::uint32_t> own_end;
+  if (cell_start) cell_start->assign(static_cast<std::size_t>(g.ncells()) + 1, 0);
+  else own_end.assign(static_cast<std::size_t>(nc), 0);
+  std::uint32_t* end = cell_start ? cell_start->data() : own_end.data();
+  order.resize(std::max(order.size(), 2 * n));
+  std::uint32_t* cell = order.data() + n;
+  // The counting sort on the threads without a count array per thread: thread t owns the cells [c0, c1) (an equal
+  // share), reads every particle's cell and counts, then places, only those in its share. Each thread reads the n
+  // cells twice, but the random increments and writes, the slow part, are shared out; and the order is the same as
+  // one thread's (each cell's particles by index).
+  std::vector<std::size_t> share_total;
+#pragma omp parallel
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+#pragma omp single
+    share_total.assign(static_cast<std::size_t>(nt) + 1, 0);
+    {
+      const auto [lo, hi] = my_share(n);
+      for (std::size_t i = lo; i < hi; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
+    }
+#pragma omp barrier
+    if (nt == 1) {  // (no share tests)
+      for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];
+      for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
+      for (std::size_t i = n; i-- > 0;) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
+    } else {  // (every thread takes this branch: the barrier inside is met by all)
+      const std::uint32_t c0 = static_cast<std::uint32_t>(team_cut(static_cast<std::size_t>(nc), t, nt)),
+                          c1 = static_cast<std::uint32_t>(team_cut(static_cast<std::size_t>(nc), t + 1, nt));
+      for (std::size_t i = 0; i < n; ++i)
+        if (cell[i] - c0 < c1 - c0) ++end[cell[i]];  // (unsigned: one compare for c0 <= cell < c1)
+      std::size_t sum = 0;
+      for (std::uint32_t c = c0; c < c1; ++c) {
+        sum += end[c];
+        end[c] = static_cast<std::uint32_t>(sum);
+      }
+      share_total[static_cast<std::size_t>(t) + 1] = sum;
+#pragma omp barrier
+      std::size_t base = 0;
+      for (int u = 0; u < t; ++u) base += share_total[static_cast<std::size_t>(u) + 1];
+      for (std::uint32_t c = c0; c < c1; ++c) end[c] += static_cast<std::uint32_t>(base);  // where cell c ends
+      for (std::size_t i = n; i-- > 0;)
+        if (cell[i] - c0 < c1 - c0) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
+    }
+  }
+  // now end[c] is where cell c begins (the owned part of index_cells' cell_start, when asked for)
+  if (cell_start) end[nc] = static_cast<std::uint32_t>(n);
+  detail::permute_owned(p, order.data(), 0, n, scratch, accel_live);
+}
+
+void index_cells(const Particles& p, const CellGrid& g, std::size_t n_left, NeighborLists& nl, bool owned_known) {
+  const int nc = g.ncells(), cpl = g.cells_per_layer(), owned = g.nl * cpl;
+  // Cells are numbered in storage order (CellGrid::slot): owned layers 1..nl, then ghost layer 0, then ghost layer
+  // nl + 1, so one prefix sum of the counts gives every cell's start and cell c ends where c + 1 starts.
+  std::vector<std::uint32_t>& start = nl.cell_start;
+  int from = 0;  // the prefix sum starts here
+  if (owned_known) {  // the sort left the owned starts and start[owned] = nlocal: count the ghosts only
+    std::fill(start.begin() + owned + 1, start.end(), 0u);
+    from = owned;
+  } else {
+    start.assign(nc + 1, 0);
+    for (std::size_t i = 0; i < p.nlocal; ++i) ++start[owned_cell(p, g, i) + 1];
+  }
+  const std::size_t ng = p.nghost;
+  for (std::size_t j = 0; j < ng; ++j) {
+    const std::size_t i = p.nlocal + j;
+    const int slot = g.slot(j < n_left ? 0 : g.nl + 1);
+    ++start[slot * cpl + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0) + 1];
+  }
+  for (int c = from; c < nc; ++c) start[c + 1] += start[c];
+}
+
+}  // namespace granular

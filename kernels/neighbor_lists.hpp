@@ -1,0 +1,38 @@
+// Verlet neighbour lists of one rank (no MPI): NeighborLists and build_neighbor_lists, which fills them from the
+// cell grid (kernels/cell_grid.hpp) and the cell starts (index_cells, kernels/cell_sort.hpp).
+#pragma once
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "kernels/cell_grid.hpp"
+#include "kernels/particles.hpp"
+
+namespace granular {
+
+struct NeighborLists {
+  // per local cell in storage order (CellGrid::slot), plus one: cell c holds particles [cell_start[c],
+  // cell_start[c + 1]) (owned layers 1..nl, then ghost layer 0, then ghost layer nl+1)
+  std::vector<std::uint32_t> cell_start;
+  std::vector<std::uint32_t> offset;    // per owned particle i: neighbours in index[offset[i], offset[i+1])
+  std::vector<std::uint32_t> index;     // local particle indices (owned or ghost), sorted by global id
+  // Optional, per entry (filled by the engine at a rebuild): a lower bound on half the entry's gap, (r - 2R) / 2 at
+  // the rebuild. While the displacement bound M is below it the pair cannot touch, so the force loop skips it.
+  std::vector<float> gap;
+  // Optional, per entry (filled by the engine at a rebuild): the free-flight steps (kernels/force.hpp FreeFlight).
+  std::vector<std::uint16_t> flight;
+  std::size_t entries_hint = 0;  // entries of the previous lists (a caller that frees them early sets it)
+  std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
+  std::vector<std::uint32_t> offset_scratch, index_scratch;  // reused by partition_by_key
+  std::vector<float> gap_scratch;
+  std::vector<std::uint16_t> flight_scratch;
+};
+
+// Builds full neighbour lists (each pair in both particles' lists) of pairs closer than rlist, each list
+// sorted by global id: the canonical summation order that makes the forces independent of the decomposition.
+// Pairs are found once (a half stencil) where the grid has at least 3 cells across the slab, and both particles'
+// lists get them; the lists do not depend on which way they were found. Clears gap and flight (they described the
+// old lists).
+void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
+
+}  // namespace granular

@@ -75,7 +75,7 @@ const std::vector<Key>& schema() {
        "skip the list entries whose two particles, flying straight since the rebuild (no contact yet), cannot touch "
        "before a step found at the rebuild (false: only the displacement bound skips entries; same results, slower)",
        false},
-      {"tasks.block", T::Int, "4096", 16, 1e9, false, false, "",
+      {"tasks.block", T::Int, "65536", 16, 1e9, false, false, "",
        "particles per block: the owned particles are cut into blocks of consecutive cells of about this many (at "
        "least one per thread), and each step runs one task per block for the drift, the force and the kick",
        false},

@@ -31,7 +31,7 @@ struct Scene {
   std::int64_t steps = 0;  // number of steps to run (derived from t_end unless run.steps is given)
   double skin = 0;
   bool free_flight = true;  // the force loop's free-flight gate (kernels/force.hpp FreeFlight)
-  std::int64_t task_block = 4096;   // particles per block of the step's tasks (about)
+  std::int64_t task_block = 65536;  // particles per block of the step's tasks (about)
   std::int64_t task_order_seed = 0; // 0: tasks created in block order; else shuffled per step from this seed
   // analysis
   bool analysis = true;

@@ -344,6 +344,11 @@ class Engine {
   std::size_t bst(int g, int k) const { return bnd_start_[static_cast<std::size_t>(g) * (kWakeBuckets + 1) + k]; }
   std::size_t ist(int seg, int k) const { return in_start_[static_cast<std::size_t>(seg) * (kWakeBuckets + 1) + k]; }
   std::vector<std::uint32_t> bnd_;
+  // position in bnd_ -> particle index, for the kernels' Idx parameter
+  auto bnd_at() const {
+    const std::uint32_t* bp = bnd_.data();
+    return [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
+  }
   // Calls f(at, i0, i1) for block b's particles of buckets [k0, k1): at maps a position in [i0, i1) to a particle
   // index (Identity for a segment's dense run, bnd_at() for a boundary group's list). The one way to visit work.
   template <class Fn>
@@ -416,11 +421,6 @@ class Engine {
     for (int s = 0; s < nseg_; ++s) n += ist(s, level) - ist(s, 0);
     for (int g = 0; g < nbg_; ++g) n += bst(g, level) - bst(g, 0);
     return n;
-  }
-  // position in bnd_ -> particle index, for the kernels' Idx parameter
-  auto bnd_at() const {
-    const std::uint32_t* bp = bnd_.data();
-    return [bp](std::size_t q) { return static_cast<std::size_t>(bp[q]); };
   }
   // After the displacement bound grew: the buckets that may touch something now join the awake (the step graph
   // drifts them first). Returns the old level.
@@ -905,7 +905,7 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
   char* ghosts = tok + nb;
   char* hs = tok + nb + 1;  // the halo's stages: left packed, right packed, posted
   const std::uint32_t* dp = dep_.data();
-  double t_post = 0, t_wait0 = 0, t_wait1 = 0;
+  double t_post = 0, t_wait0 = 0;
   // runs one task's body, charged to kind (0 force, 1 integrate, 2 comm) on the thread that runs it
   // (tasks.order_seed with threads: each task first pauses 0-15 us, pseudo-randomly, so that the tasks run in many
   // orders; a check of the dependencies, not a mode to run in)
@@ -992,7 +992,6 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
       timed(2, [&] {
         t_wait0 = omp_get_wtime();
         slab_.end_update(p_);
-        t_wait1 = omp_get_wtime();
       });
     }
     order(ns, nb, 3);

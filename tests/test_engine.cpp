@@ -192,7 +192,7 @@ TEST(Engine, FreeFlightGateKeepsTheBits) {
 }
 
 // The step's task graph gives the same bits, series, counters and stop whatever the blocks and the order its tasks
-// are created and run in: the reference (tasks.block = 4096: one segment per thread) against small blocks (64 and
+// are created and run in: the reference (the default tasks.block: one segment per thread) against small blocks (64 and
 // 300 particles: dozens of blocks, each with several neighbours) created in an order shuffled per step, each task
 // after a random pause of a few microseconds when threads share the graph (tasks.order_seed), so that blocks run in
 // many orders and on many threads. With analysis samples, a checkpoint every 250 steps, the free-flight gate on and

@@ -75,7 +75,7 @@ inline std::uint16_t free_flight_steps(const double* r0, const double* w, double
   c0 -= rho2;
   const double disc = b * b - a2 * c0;
   const double ns = c0 / (-b + std::sqrt(disc > 0.0 ? disc : 0.0));  // the smaller root, if b < 0 <= disc
-  double first = (b < 0.0) & (disc >= 0.0) ? ns : 1e300;
+  double first = ((b < 0.0) & (disc >= 0.0)) ? ns : 1e300;
   first = c0 > 0.0 ? first : 0.0;
   const double lo = std::floor(first * (1.0 - 1e-6)) - 1.0;
   const double claim = lo > 0.0 ? lo : 0.0;  // (a NaN goes to 0: no claim)

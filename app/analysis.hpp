@@ -11,7 +11,7 @@
 //            it has its own size), boxes across slab boundaries completed by a reduction
 // What cfg does not ask for is neither allocated nor computed: no FFTW plan without spectrum, no float grid
 // without fields. Results are equal on every rank; the sums that feed E_k and drho2 are exact (same bits on any
-// rank count), the spectrum agrees to round-off.
+// rank count), and so is the spectrum (a row-column transform with its shells summed in fixed point).
 #pragma once
 #include <mpi.h>
 

@@ -5,7 +5,8 @@
 // packs those ranges, or (set_refresh_order) only their particles of the levels asked for, in an order both sides
 // agreed at the rebuild: the engine refreshes only the awake particles. The refresh is non-blocking (begin_update / end_update) so the force on
 // interior particles is computed while it is in flight. With one rank both neighbours are this rank itself and
-// the same code runs: there is no special case (migrate returns at once: nothing can leave).
+// the same code runs, except that build_ghosts copies the rank's own first and last layers without MPI (and
+// migrate returns at once: nothing can leave).
 #pragma once
 #include <mpi.h>
 

@@ -38,8 +38,8 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
 // the sort), permuting id, x, v, a and renumbering the lists (gap and flight move with their entries); starts[k]
 // (k = 0..nkeys) receives where group k begins (starts[nkeys] = e). The engine sorts the particles that are
-// nobody's ghosts by (thread, when they can first touch something), so the send ranges keep their order and the
-// particles that need per-step work are one dense run per thread.
+// nobody's ghosts by (block, when they can first touch something), so the send ranges keep their order and the
+// particles that need per-step work are one dense run per block.
 // Storage order changes no result: the lists stay sorted by id. cell_start goes stale.
 // scratch_order: 2 (e - b) indices (the engine passes the cell sort's, free by then). accel_live as for the sort
 // (sort_owned_by_cell, kernels/cell_sort.hpp).

@@ -1,6 +1,6 @@
 // Errors carry the exit status of the contract: 2 bad input, 3 numerical instability, 4 I/O failure.
 // They are thrown where the problem is seen and turned into one message and one exit status on every rank by
-// comm/collective.hpp (run_collectively), so no rank hangs in a collective another rank never reaches.
+// comm/collective.hpp (comm::agree), so no rank hangs in a collective another rank never reaches.
 #pragma once
 #include <stdexcept>
 #include <string>

@@ -3,6 +3,14 @@ add_library(granular_app STATIC
   scene.cpp
   admission.cpp
   simulation.cpp
+  engine.cpp
+  initial.cpp
+  step_graph.cpp
+  active_set.cpp
+  rebuild.cpp
+  balance.cpp
+  diagnostics.cpp
+  report.cpp
   converge.cpp
   analysis.cpp
 )

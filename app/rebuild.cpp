@@ -1,0 +1,209 @@
+// The rebuild: the positions checked finite, the rank balancing, migration, the cell sort, ghosts, neighbour lists
+// with their gap bounds, the blocks and wake buckets of the next interval, the sleepers put to sleep, the
+// free-flight gate and the ghost refresh order.
+#include "app/engine.hpp"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <fmt/core.h>
+#include <memory>
+#include <vector>
+
+#include "kernels/errors.hpp"
+
+namespace granular::detail {
+
+void Engine::rebuild(std::int64_t step, bool accel_live) {
+  catch_up(step);
+  {
+    // A position changes only by the finite step of a finite velocity (the kick-drift's check), from checked
+    // inputs; the cell sort would index with a non-finite one, so every rebuild makes sure first.
+    const double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
+    const std::size_t bad = first_non_finite(x, sc_.dim, p_.nlocal);
+    std::unique_ptr<Error> e;
+    if (bad < p_.nlocal)
+      e = std::make_unique<UnstableError>(fmt::format(
+          "step {} (t = {:.6g}): particle {} has a non-finite position ({}, {}, {}): the integration blew up; reduce "
+          "run.dt (now {:g})",
+          step, static_cast<double>(step) * sc_.dt, p_.id[bad], p_.x[0][bad], p_.x[1][bad],
+          sc_.dim == 3 ? p_.x[2][bad] : 0.0, sc_.dt));
+    comm::agree(comm_, e.get());
+  }
+  {
+    Scoped s(tm_, kComm);
+    // by time, also at the second rebuild: the first interval measured is enough to see unequal cores
+    if (sc_.balance && size_ > 1 &&
+        (rebuilds_ % sc_.balance_every == 0 || (sc_.balance_by_time && rebuilds_ == 1))) {
+      double before = 1, after = 1;
+      // load per particle: 1 + its list entries at the last build (the lists are in the current storage order)
+      std::vector<std::uint32_t> load;
+      if (sc_.balance_by_work && nl_.offset.size() == p_.nlocal + 1) {
+        load.resize(p_.nlocal);
+        for (std::size_t i = 0; i < p_.nlocal; ++i) load[i] = 1 + nl_.offset[i + 1] - nl_.offset[i];
+      }
+      if (sc_.balance_by_time) {
+        const std::uint32_t q = time_weight(load);
+        for (auto& w : load) w *= q;
+      }
+      const std::uint32_t* w = load.empty() ? nullptr : load.data();
+      const bool moved = slab_.rebalance(p_, sc_.balance_threshold, &before, &after, w);
+      if (moved) {
+        ++rebalances_;
+        if (rank_ == 0 && !opt_.quiet && std::getenv("GRANULAR_VERBOSE_BALANCE"))
+          std::fprintf(stderr, "rebalance: %s max/avg %.3f -> %.3f\n",
+                       sc_.balance_by_time ? "time" : w ? "work" : "particles", before, after);
+      }
+      if (imbalance_first_ < 0) imbalance_first_ = before;
+      imbalance_last_ = after;
+    }
+    // The old lists are dead from here on (migration and the sort renumber the particles): freed before the sort,
+    // so that they and its scratch are never held together (peak memory).
+    nl_.entries_hint = nl_.index.size();
+    std::vector<std::uint32_t>().swap(nl_.offset);
+    std::vector<std::uint32_t>().swap(nl_.index);
+    std::vector<float>().swap(nl_.gap);
+    slab_.migrate(p_, moved_bound_);  // moved_bound_: every particle's displacement since the last build
+  }
+  {
+    Scoped s(tm_, kNeighbor);
+    sort_owned_by_cell(p_, slab_.grid(), sort_order_, sort_scratch_, accel_live, &nl_.cell_start);
+    // and the sort's scratch (if a was live) goes before the lists are built: the partition allocates it again once
+    // it has let the old copy of the lists go (with glibc keeping freed memory, from the heap: no page faults)
+    std::vector<double>().swap(sort_scratch_);
+  }
+  {
+    Scoped s(tm_, kComm);
+    slab_.build_ghosts(p_, with_v_);
+  }
+  std::vector<std::uint32_t> lo, ls(kWakeBuckets + 2), ro, rs(kWakeBuckets + 2);  // the refresh order (below)
+  {
+    Scoped s(tm_, kNeighbor);
+    index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_, true);
+    build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
+    if (size_ == 1) {
+      // One rank is its own neighbour: every ghost is a copy of one of its own particles, with the same id and
+      // coordinates (unshifted: min_image wraps every pair). The lists name the particle itself instead, so no
+      // ghost copy has to be refreshed between rebuilds (the step graph has no halo on one rank), the lines
+      // a step reads are the particles' own (a ghost copy would be written by one thread and read by another every
+      // step), and the free-flight gate can judge those pairs as owned
+      // ones. Same ids, so each list stays sorted by id; the same values, so the same bits.
+      const std::size_t n = p_.nlocal;
+      std::uint32_t* idx = nl_.index.data();
+      const std::size_t m = nl_.index.size();
+#pragma omp parallel for schedule(static)
+      for (std::size_t q = 0; q < m; ++q)
+        if (idx[q] >= n) idx[q] = static_cast<std::uint32_t>(slab_.ghost_source(idx[q], n));
+    }
+    std::vector<std::uint32_t>().swap(nl_.cell_start);  // the partition below reorders the particles: not needed
+    moved_bound_ = 0;
+    // Gap bounds of the list entries and wake buckets from each particle's nearest one (a margin of 1e-9 R covers the
+    // rounding of r and M; the float is rounded down).
+    // With neighbor.free_flight, also each entry's free-flight steps (kernels/force.hpp free_flight_steps): for j
+    // owned, from the positions now and s = v dt (a particle with no contact keeps its v bit for bit: a = 0); 0 for a
+    // ghost j (its copy is refreshed from elsewhere: no claim).
+    const std::size_t n = p_.nlocal;
+    wake_h_ = 0.5 * sc_.skin / kWakeBuckets;
+    // per particle during this rebuild: (segment, bucket) of the interior ones, bucket of the boundary ones
+    std::vector<std::uint16_t> wake_key(n);
+    {
+      EntryBounds eb;
+      eb.two_r = 2.0 * sc_.R;
+      eb.margin = bound_margin();
+      eb.dt = sc_.dt;
+      eb.flight = sc_.free_flight;
+      const double rho = free_flight_radius(eb.two_r, sc_.L, sc_.dim);
+      eb.rho2 = rho * rho;
+      eb.wake_h = wake_h_;
+      eb.buckets = kWakeBuckets;
+      entry_bounds(p_, sc_.L, nl_, eb, wake_key.data());
+    }
+    in_b_ = std::min(slab_.send_left_end(), n);
+    in_e_ = std::max(in_b_, slab_.send_right_begin());
+    cut_blocks(wake_key, accel_live);
+    if (size_ > 1) {  // (one rank refreshes no ghost: its lists name none, above)
+      // each send range's particles by bucket, as positions in the range, for the ghost refresh of the awake
+      // buckets only (stable counting sorts)
+      auto by_bucket = [&](std::size_t b, std::size_t e, std::vector<std::uint32_t>& ord, std::vector<std::uint32_t>& starts) {
+        std::fill(starts.begin(), starts.end(), 0u);
+        for (std::size_t i = b; i < e; ++i) ++starts[wake_key[i] + 1u];
+        for (int k = 0; k <= kWakeBuckets; ++k) starts[k + 1] += starts[k];
+        ord.resize(starts[kWakeBuckets + 1]);
+        std::vector<std::uint32_t> fill(starts.begin(), starts.end() - 1);
+        for (std::size_t i = b; i < e; ++i) ord[fill[wake_key[i]]++] = static_cast<std::uint32_t>(i - b);
+      };
+      const std::size_t srb = std::min(slab_.send_right_begin(), n);
+      by_bucket(0, std::min(slab_.send_left_end(), n), lo, ls);
+      by_bucket(srb, n, ro, rs);
+    }
+    std::vector<std::uint16_t>().swap(wake_key);  // its last use: not held through the rest of the rebuild
+    find_block_deps();
+    wake_ = 1;
+    // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
+    // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
+    idle_step2_ = 0;
+    idle_finite_ = true;
+    sleep_v2_.assign(kWakeBuckets + 1, comm::ExactAccumulator{});
+    // the largest step, the finite flag and the bucket sums reduced over the threads
+#pragma omp parallel
+    {
+      double top = 0;
+      bool finite = true;
+      std::vector<comm::ExactAccumulator> v2sum(kWakeBuckets + 1);
+      auto sleep = [&](std::size_t i, comm::ExactAccumulator& v2acc) {
+        double s2 = 0, v2 = 0;
+        for (int k = 0; k < sc_.dim; ++k) {
+          p_.a[k][i] = 0.0;
+          p_.v[k][i] += 0.0;
+          const double st = p_.v[k][i] * sc_.dt;
+          s2 += st * st;
+          v2 += p_.v[k][i] * p_.v[k][i];  // as kinetic_energy sums it
+        }
+        v2acc.add(v2);
+        if (!(s2 <= 1e300)) finite = false;
+        top = s2 > top ? s2 : top;
+      };
+      const int nb = blocks();
+#pragma omp for schedule(dynamic, 1) nowait
+      for (int b = 0; b < nb; ++b)
+        for (int k = 1; k <= kWakeBuckets; ++k)
+          in_block(b, k, k + 1, [&](auto at, std::size_t i0, std::size_t i1) {
+            for (std::size_t q = i0; q < i1; ++q) sleep(at(q), v2sum[k]);
+          });
+#pragma omp critical
+      {
+        idle_step2_ = top > idle_step2_ ? top : idle_step2_;
+        idle_finite_ = idle_finite_ && finite;
+        for (int k = 1; k <= kWakeBuckets; ++k) sleep_v2_[k].merge(v2sum[k]);
+      }
+    }
+    idle_step_ = step;
+    built_step_ = step;
+    if (sc_.free_flight) {
+      fly_until_.resize(n);
+      const std::uint32_t* off = nl_.offset.data();
+      const std::uint16_t* fl = nl_.flight.data();
+#pragma omp parallel for schedule(static)
+      for (std::size_t i = 0; i < n; ++i) {
+        std::uint16_t m = 65535;
+        for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) m = fl[q] < m ? fl[q] : m;
+        fly_until_[i] = m;
+      }
+      touched_.assign(p_.total(), 0);
+      std::fill(touched_.begin() + static_cast<std::ptrdiff_t>(n), touched_.end(), std::uint8_t{1});
+      if (accel_live)  // a restart's a is live: the particles with a != 0 have had their contact already
+        for (std::size_t i = 0; i < n; ++i) {
+          bool hit = false;
+          for (int k = 0; k < sc_.dim; ++k) hit = hit || p_.a[k][i] != 0.0;
+          if (hit) mark_touched(touched_.data(), off, nl_.index.data(), n, i);
+        }
+    }
+    ++rebuilds_;
+  }
+  if (size_ == 1) return;
+  Scoped c(tm_, kComm);
+  slab_.set_refresh_order(std::move(lo), std::move(ls), std::move(ro), std::move(rs));
+}
+
+}  // namespace granular::detail

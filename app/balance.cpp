@@ -1,4 +1,5 @@
-// Rank balancing by time (balance.by = time): each rank's weight per unit of load from its measured compute time.
+// Rank balancing: at a rebuild, when due, the slab layers move between the ranks so that each holds about the same
+// load (particles, list entries, or measured compute time: time_weight).
 #include "app/engine.hpp"
 
 #include <algorithm>
@@ -31,6 +32,34 @@ std::uint32_t Engine::time_weight(const std::vector<std::uint32_t>& load) {
     sum += c;
   }
   return static_cast<std::uint32_t>(std::clamp(std::lround(1024.0 * bal_cost_ * size_ / sum), 256L, 4096L));
+}
+
+void Engine::rebalance_slabs() {
+  // by time, also at the second rebuild: the first interval measured is enough to see unequal cores
+  if (sc_.balance && size_ > 1 &&
+      (rebuilds_ % sc_.balance_every == 0 || (sc_.balance_by_time && rebuilds_ == 1))) {
+    double before = 1, after = 1;
+    // load per particle: 1 + its list entries at the last build (the lists are in the current storage order)
+    std::vector<std::uint32_t> load;
+    if (sc_.balance_by_work && nl_.offset.size() == p_.nlocal + 1) {
+      load.resize(p_.nlocal);
+      for (std::size_t i = 0; i < p_.nlocal; ++i) load[i] = 1 + nl_.offset[i + 1] - nl_.offset[i];
+    }
+    if (sc_.balance_by_time) {
+      const std::uint32_t q = time_weight(load);
+      for (auto& w : load) w *= q;
+    }
+    const std::uint32_t* w = load.empty() ? nullptr : load.data();
+    const bool moved = slab_.rebalance(p_, sc_.balance_threshold, &before, &after, w);
+    if (moved) {
+      ++rebalances_;
+      if (rank_ == 0 && !opt_.quiet && std::getenv("GRANULAR_VERBOSE_BALANCE"))
+        std::fprintf(stderr, "rebalance: %s max/avg %.3f -> %.3f\n",
+                     sc_.balance_by_time ? "time" : w ? "work" : "particles", before, after);
+    }
+    if (imbalance_first_ < 0) imbalance_first_ = before;
+    imbalance_last_ = after;
+  }
 }
 
 }  // namespace granular::detail

@@ -185,6 +185,8 @@ class Engine {
   double bal_busy0_ = -1, bal_cost_ = -1;
   double test_slow_ = 1;
   std::uint32_t time_weight(const std::vector<std::uint32_t>& load);
+  // The rank balancing of a rebuild (balance.cpp): when due, moves slab layers between the ranks before the migration.
+  void rebalance_slabs();
   double imbalance_first_ = -1, imbalance_last_ = 1;  // load max/avg at the first balance check, latest
   // Blocks. Particles that cannot touch anything yet (an empty list, or a nearest list neighbour farther than twice
   // the displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their

@@ -33,31 +33,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
   }
   {
     Scoped s(tm_, kComm);
-    // by time, also at the second rebuild: the first interval measured is enough to see unequal cores
-    if (sc_.balance && size_ > 1 &&
-        (rebuilds_ % sc_.balance_every == 0 || (sc_.balance_by_time && rebuilds_ == 1))) {
-      double before = 1, after = 1;
-      // load per particle: 1 + its list entries at the last build (the lists are in the current storage order)
-      std::vector<std::uint32_t> load;
-      if (sc_.balance_by_work && nl_.offset.size() == p_.nlocal + 1) {
-        load.resize(p_.nlocal);
-        for (std::size_t i = 0; i < p_.nlocal; ++i) load[i] = 1 + nl_.offset[i + 1] - nl_.offset[i];
-      }
-      if (sc_.balance_by_time) {
-        const std::uint32_t q = time_weight(load);
-        for (auto& w : load) w *= q;
-      }
-      const std::uint32_t* w = load.empty() ? nullptr : load.data();
-      const bool moved = slab_.rebalance(p_, sc_.balance_threshold, &before, &after, w);
-      if (moved) {
-        ++rebalances_;
-        if (rank_ == 0 && !opt_.quiet && std::getenv("GRANULAR_VERBOSE_BALANCE"))
-          std::fprintf(stderr, "rebalance: %s max/avg %.3f -> %.3f\n",
-                       sc_.balance_by_time ? "time" : w ? "work" : "particles", before, after);
-      }
-      if (imbalance_first_ < 0) imbalance_first_ = before;
-      imbalance_last_ = after;
-    }
+    rebalance_slabs();
     // The old lists are dead from here on (migration and the sort renumber the particles): freed before the sort,
     // so that they and its scratch are never held together (peak memory).
     nl_.entries_hint = nl_.index.size();

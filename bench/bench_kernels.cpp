@@ -3,11 +3,11 @@
 // checkpoint write, a STREAM-like bandwidth kernel, and a whole step compared with its memory-bandwidth
 // floor. bench_tasks.cpp adds OpenMP tasks over blocks of particles (register_task_benchmarks).
 //
-// Every state is built the way app/simulation.cpp builds it: the embedded default scene (load_scene, so the
-// volume fraction is the default alpha = 0.074) with --set style overrides, velocities from the counter-based
-// RNG (positions: see init_gas), then migrate, cell sort, ghosts, cell index and id-sorted neighbour lists
-// through the same granular_core functions. One rank (MPI_COMM_SELF): the slab's neighbours are the rank
-// itself, which is the engine's own 1-rank path, so the ghost refresh moves real bytes through MPI.
+// Every state is built the way the engine builds it (app/initial.cpp, app/rebuild.cpp): the embedded default scene
+// (load_scene, so the volume fraction is the default alpha = 0.074) with --set style overrides, velocities from the
+// counter-based RNG (positions: see init_gas), then migrate, cell sort, ghosts, cell index and id-sorted neighbour
+// lists through the same granular_core functions. One rank (MPI_COMM_SELF): the slab's neighbours are the rank itself,
+// which is the engine's own 1-rank path, so the ghost refresh moves real bytes through MPI.
 //
 // Timing is wall clock (UseRealTime): the kernels run OpenMP threads (OMP_NUM_THREADS), whose work the main
 // thread's CPU time would not show. Rates are Counter::kIsRate, so they divide by that wall time.

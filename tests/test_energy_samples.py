@@ -2,7 +2,8 @@
 """The energies of series.csv against the states they describe, recomputed from the checkpoints alone.
 
 The engine sums the kinetic energy of the sleeping particles once per wake bucket at the rebuild, and the elastic
-energy over the awake particles' gated list entries only (app/simulation.cpp). Both shortcuts are claimed exact.
+energy over the awake particles' gated list entries only (app/rebuild.cpp, app/diagnostics.cpp).
+Both shortcuts are claimed exact.
 This test runs the paper's scene (a dissipative gas with contacts and sleepers), on 2 ranks x 1 thread and on
 1 rank x 2 threads, with a sample and a checkpoint every 150 steps. Then it checks every sampled row against the
 checkpoint of its step, independently of the code's lists and buckets:

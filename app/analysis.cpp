@@ -51,8 +51,7 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
   const std::size_t plane = grid_.plane(), width = plane * fields;
   const double cells = static_cast<double>(grid_.cells());
 
-  std::int64_t mine = static_cast<std::int64_t>(n), ntot = 0;
-  comm::check_mpi(MPI_Allreduce(&mine, &ntot, 1, MPI_INT64_T, MPI_SUM, comm_), "Analyzer::measure");
+  const std::int64_t ntot = comm::all_reduced(comm_, static_cast<std::int64_t>(n), comm::Reduce::Sum);
   if (ntot == 0) throw InputError("analysis: no particles to measure");
 
   // bin: the planes this rank's particles touch
@@ -62,8 +61,8 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
   // in fixed point, so that every cell's sums, and all that is measured from them, are the same bits on any
   // decomposition and in any particle order
   partial_.assign(planes_.size() * width, 0);
-  int bad = density::deposit_fixed(grid_, cfg_.cic, x, v, n, slot_.data(), fields, partial_.data()) ? 0 : 1, anybad = 0;
-  comm::check_mpi(MPI_Allreduce(&bad, &anybad, 1, MPI_INT, MPI_MAX, comm_), "Analyzer::measure");
+  const int bad = density::deposit_fixed(grid_, cfg_.cic, x, v, n, slot_.data(), fields, partial_.data()) ? 0 : 1;
+  const int anybad = comm::all_reduced(comm_, bad, comm::Reduce::Max);
   if (anybad)
     throw UnstableError(fmt::format("t = {:g}: a velocity of 2^40 or more (or not finite) reached the density grid", t));
 
@@ -98,8 +97,7 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
   // <(rho - 1)^2> = 1/n_bar; cloud-in-cell shares a particle over 2^d cells, <w^2> = (2/3) per axis
   f.shot_noise = (cfg_.cic ? std::pow(2.0 / 3.0, d) : 1.0) / rho_m;
   f.drho2_excess = f.drho2 - f.shot_noise;
-  double gmax = 0;
-  comm::check_mpi(MPI_Allreduce(&rmax, &gmax, 1, MPI_DOUBLE, MPI_MAX, comm_), "Analyzer::measure");
+  const double gmax = comm::all_reduced(comm_, rmax, comm::Reduce::Max);
 
   if (cfg_.pdf && !cfg_.cic) {
     // counts are integers: bins of m whole counts with edges half-way between counts, (b m - 1/2) / rho_m, so no
@@ -109,12 +107,12 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
                                               : static_cast<std::int64_t>(std::llround(gmax * rho_m)) + 1;
     const std::int64_t m = std::max<std::int64_t>(1, (top + cfg_.pdf_bins - 1) / cfg_.pdf_bins);
     const int bins = static_cast<int>(std::max<std::int64_t>(1, (top + m - 1) / m));
-    std::vector<std::int64_t> lc(bins, 0), gc(bins, 0);
+    std::vector<std::int64_t> gc(bins, 0);  // this rank's counts, then every rank's
     for (std::size_t c = 0; c < local; ++c) {
       const std::int64_t cnt = std::llround(slab_[c * fields]);
-      if (cnt < top) lc[static_cast<std::size_t>(cnt / m)] += 1;
+      if (cnt < top) gc[static_cast<std::size_t>(cnt / m)] += 1;
     }
-    comm::check_mpi(MPI_Allreduce(lc.data(), gc.data(), bins, MPI_INT64_T, MPI_SUM, comm_), "Analyzer::measure");
+    comm::all_reduce(comm_, gc.data(), bins, comm::Reduce::Sum);
     const double w = static_cast<double>(m) / rho_m;
     f.pdf_edges.resize(bins + 1);
     for (int b = 0; b <= bins; ++b) f.pdf_edges[b] = (static_cast<double>(b * m) - 0.5) / rho_m;
@@ -124,9 +122,9 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
   } else if (cfg_.pdf) {
     const int bins = cfg_.pdf_bins;
     const double hi = cfg_.pdf_max > 0 ? cfg_.pdf_max : (gmax > 0 ? std::nextafter(gmax, INFINITY) : 1.0);
-    std::vector<std::int64_t> lc(bins, 0), gc(bins, 0);
-    density::histogram(rho_.data(), local, hi, bins, lc.data());
-    comm::check_mpi(MPI_Allreduce(lc.data(), gc.data(), bins, MPI_INT64_T, MPI_SUM, comm_), "Analyzer::measure");
+    std::vector<std::int64_t> gc(bins, 0);  // this rank's counts, then every rank's
+    density::histogram(rho_.data(), local, hi, bins, gc.data());
+    comm::all_reduce(comm_, gc.data(), bins, comm::Reduce::Sum);
     const double w = hi / bins;
     f.pdf_edges.resize(bins + 1);
     for (int b = 0; b <= bins; ++b) f.pdf_edges[b] = hi * b / bins;

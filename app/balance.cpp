@@ -24,12 +24,10 @@ std::uint32_t Engine::time_weight(const std::vector<std::uint32_t>& load) {
     bal_cost_ = bal_cost_ < 0 ? c : 0.5 * (bal_cost_ + c);
   }
   bal_busy0_ = busy;
-  std::vector<double> all(static_cast<std::size_t>(size_));
-  comm::check_mpi(MPI_Allgather(&bal_cost_, 1, MPI_DOUBLE, all.data(), 1, MPI_DOUBLE, comm_), "balance by time");
   double sum = 0;
-  for (double c : all) {
-    if (!(c > 0)) return 1024;  // no measure yet (or none positive): all ranks alike
-    sum += c;
+  for (const auto& c : comm::all_gather(comm_, {bal_cost_})) {
+    if (!(c[0] > 0)) return 1024;  // no measure yet (or none positive): all ranks alike
+    sum += c[0];
   }
   return static_cast<std::uint32_t>(std::clamp(std::lround(1024.0 * bal_cost_ * size_ / sum), 256L, 4096L));
 }

@@ -81,8 +81,8 @@ std::string Engine::state_hash() {
     }
     h.add(p_.id[i], w, 2 * sc_.dim);
   }
-  std::uint64_t mine[2] = {h.a, h.b}, all[2] = {0, 0};
-  comm::check_mpi(MPI_Allreduce(mine, all, 2, MPI_UINT64_T, MPI_SUM, comm_), "state hash");
+  std::uint64_t all[2] = {h.a, h.b};
+  comm::all_reduce(comm_, all, 2, comm::Reduce::Sum);
   return fmt::format("{:016x}{:016x}", all[0], all[1]);
 }
 
@@ -92,10 +92,8 @@ void Engine::sample(std::int64_t step) {
   const double t = static_cast<double>(step) * sc_.dt;
   const double E = kinetic_energy();
   const double E_el = elastic_energy();
-  std::uint64_t c = fstats_.contacts, call = 0;
-  double mo = fstats_.max_overlap, moall = 0;
-  comm::check_mpi(MPI_Allreduce(&c, &call, 1, MPI_UINT64_T, MPI_SUM, comm_), "sample");
-  comm::check_mpi(MPI_Allreduce(&mo, &moall, 1, MPI_DOUBLE, MPI_MAX, comm_), "sample");
+  const std::uint64_t call = comm::all_reduced(comm_, static_cast<std::uint64_t>(fstats_.contacts), comm::Reduce::Sum);
+  const double moall = comm::all_reduced(comm_, fstats_.max_overlap, comm::Reduce::Max);
   if (std::isnan(E_initial_)) E_initial_ = E;
   if (std::isnan(Eel_initial_)) Eel_initial_ = E_el;
   Eel_last_ = E_el;

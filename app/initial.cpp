@@ -74,8 +74,7 @@ void Engine::init_from_file() {
 }
 
 void Engine::check_start_overlap(double local_max_overlap) {
-  double m = local_max_overlap;
-  comm::check_mpi(MPI_Allreduce(&local_max_overlap, &m, 1, MPI_DOUBLE, MPI_MAX, comm_), "start overlap");
+  const double m = comm::all_reduced(comm_, local_max_overlap, comm::Reduce::Max);
   if (m > sc_.max_overlap_fraction * sc_.R) {
     // a refused input leaves no results: the series this fresh run has just begun goes
     if (rank_ == 0) {

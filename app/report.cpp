@@ -42,12 +42,13 @@ json Engine::timers_json() {
   for (int q = 0; q < kOther; ++q) known += mine[q];
   mine[kOther] = std::max(0.0, loop - known);
   // the phases and the hidden comm time, reduced together: one min, max and sum over ranks
-  std::array<double, kPhases + 1> all{}, mn{}, mx{}, sm{};
-  std::copy(mine.begin(), mine.end(), all.begin());
-  all[kPhases] = tm_.comm_hidden;
-  MPI_Allreduce(all.data(), mn.data(), kPhases + 1, MPI_DOUBLE, MPI_MIN, comm_);
-  MPI_Allreduce(all.data(), mx.data(), kPhases + 1, MPI_DOUBLE, MPI_MAX, comm_);
-  MPI_Allreduce(all.data(), sm.data(), kPhases + 1, MPI_DOUBLE, MPI_SUM, comm_);
+  std::array<double, kPhases + 1> mn{};
+  std::copy(mine.begin(), mine.end(), mn.begin());
+  mn[kPhases] = tm_.comm_hidden;
+  std::array<double, kPhases + 1> mx = mn, sm = mn;
+  comm::all_reduce(comm_, mn.data(), kPhases + 1, comm::Reduce::Min);
+  comm::all_reduce(comm_, mx.data(), kPhases + 1, comm::Reduce::Max);
+  comm::all_reduce(comm_, sm.data(), kPhases + 1, comm::Reduce::Sum);
   for (int q = 0; q <= kPhases; ++q)
     j[q < kPhases ? phase_name(q) : "comm_hidden"] = {{"min", mn[q]}, {"avg", sm[q] / size_}, {"max", mx[q]}};
   return j;
@@ -96,20 +97,18 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
   }
   json timers = timers_json();
   const json tasks = tasks_json();
-  long nloc = static_cast<long>(p_.nlocal), nmin = 0, nmax = 0, nsum = 0;
-  MPI_Allreduce(&nloc, &nmin, 1, MPI_LONG, MPI_MIN, comm_);
-  MPI_Allreduce(&nloc, &nmax, 1, MPI_LONG, MPI_MAX, comm_);
-  MPI_Allreduce(&nloc, &nsum, 1, MPI_LONG, MPI_SUM, comm_);
-  double rss = peak_rss_bytes(), rss_max = 0, rss_sum = 0;
-  MPI_Allreduce(&rss, &rss_max, 1, MPI_DOUBLE, MPI_MAX, comm_);
-  MPI_Allreduce(&rss, &rss_sum, 1, MPI_DOUBLE, MPI_SUM, comm_);
-  double mo = max_overlap_run_, mo_all = 0;
-  MPI_Allreduce(&mo, &mo_all, 1, MPI_DOUBLE, MPI_MAX, comm_);
+  const std::int64_t nloc = static_cast<std::int64_t>(p_.nlocal);
+  const long nmin = static_cast<long>(comm::all_reduced(comm_, nloc, comm::Reduce::Min)),
+             nmax = static_cast<long>(comm::all_reduced(comm_, nloc, comm::Reduce::Max)),
+             nsum = static_cast<long>(comm::all_reduced(comm_, nloc, comm::Reduce::Sum));
+  const double rss = peak_rss_bytes(), rss_max = comm::all_reduced(comm_, rss, comm::Reduce::Max),
+               rss_sum = comm::all_reduced(comm_, rss, comm::Reduce::Sum);
+  const double mo_all = comm::all_reduced(comm_, max_overlap_run_, comm::Reduce::Max);
   const auto cc = slab_.counters();
-  std::uint64_t cnt[4] = {cc.ghost_messages, cc.ghost_bytes, cc.migrated, cc.migrate_bytes}, cnt_all[4];
-  MPI_Allreduce(cnt, cnt_all, 4, MPI_UINT64_T, MPI_SUM, comm_);
-  double act[2] = {active_count_, owned_count_}, act_all[2] = {0, 0};
-  MPI_Allreduce(act, act_all, 2, MPI_DOUBLE, MPI_SUM, comm_);
+  std::uint64_t cnt_all[4] = {cc.ghost_messages, cc.ghost_bytes, cc.migrated, cc.migrate_bytes};
+  comm::all_reduce(comm_, cnt_all, 4, comm::Reduce::Sum);
+  double act_all[2] = {active_count_, owned_count_};
+  comm::all_reduce(comm_, act_all, 2, comm::Reduce::Sum);
   if (rank_ != 0) return;
 
   json r;

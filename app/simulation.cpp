@@ -27,8 +27,7 @@ volatile std::sig_atomic_t g_signal = 0;
 // exists to checkpoint and nothing has been written but the folder and its lock, so the run just ends (exit 0)
 // and says so; the input (scene, checkpoint) is only ever read.
 bool stopped_before_start(MPI_Comm comm, const char* during) {
-  int mine = g_signal, any = 0;
-  comm::check_mpi(MPI_Allreduce(&mine, &any, 1, MPI_INT, MPI_MAX, comm), "signal check");
+  const int any = comm::all_reduced(comm, static_cast<int>(g_signal), comm::Reduce::Max);
   if (!any) return false;
   int rank = 0;
   MPI_Comm_rank(comm, &rank);

@@ -53,7 +53,7 @@ void Engine::rebalance_slabs() {
     const bool moved = slab_.rebalance(p_, sc_.balance_threshold, &before, &after, w);
     if (moved) {
       ++rebalances_;
-      if (rank_ == 0 && !opt_.quiet && std::getenv("GRANULAR_VERBOSE_BALANCE"))
+      if (rank_ == 0 && !opt_.quiet && opt_.hooks.verbose_balance)
         std::fprintf(stderr, "rebalance: %s max/avg %.3f -> %.3f\n",
                      sc_.balance_by_time ? "time" : w ? "work" : "particles", before, after);
     }

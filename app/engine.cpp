@@ -55,11 +55,7 @@ Engine::Engine(MPI_Comm comm, Scene sc, const RunOptions& opt)
   p_.dim = sc_.dim;
   with_v_ = (law_.flags() & (kNormalDamping | kTangentialDamping)) != 0;
   dissipative_ = with_v_;
-  // test hook "who:factor" (a slower core, for the tests): the measure of rank `who` times factor
-  const char* e = std::getenv("GRANULAR_TEST_SLOW_RANK");
-  int who = -1;
-  double f = 1;
-  if (e && std::sscanf(e, "%d:%lf", &who, &f) == 2 && f > 0 && who == rank_) test_slow_ = f;
+  if (opt_.hooks.slow_rank == rank_ && opt_.hooks.slow_factor > 0) test_slow_ = opt_.hooks.slow_factor;
 }
 
 void Engine::write_checkpoint_now(std::int64_t step, const char* why) {
@@ -75,7 +71,10 @@ void Engine::write_checkpoint_now(std::int64_t step, const char* why) {
   m.scene_toml = sc_.resolved;
   m.seed = sc_.seed;
   m.rebuilds = rebuilds_;
-  last_checkpoint_ = write_checkpoint(comm_, out_ + "/checkpoints", p_, m, sc_.keep);
+  CheckpointWriteOptions wo;
+  wo.fail_half_way = opt_.hooks.fail_checkpoint_write;
+  wo.stall_seconds = opt_.hooks.stall_checkpoint_write_seconds;
+  last_checkpoint_ = write_checkpoint(comm_, out_ + "/checkpoints", p_, m, sc_.keep, wo);
   last_ckpt_seconds_ = MPI_Wtime() - w0;
   last_ckpt_wall_ = MPI_Wtime();
   if (rank_ == 0 && !opt_.quiet)
@@ -106,7 +105,7 @@ StepDecision Engine::decide(std::int64_t step) {
   const DriftStats ds = fused_ready_ ? fused_ds_ : pending_kick_ ? integrate_first<D, true>() : integrate_first<D, false>();
   fused_ready_ = false;
   pending_kick_ = false;
-  if (step == test_signal_step_ && rank_ == 0) g_signal = SIGUSR1;  // test hook: a signal at a known step
+  if (step == opt_.hooks.signal_at_step && rank_ == 0) g_signal = SIGUSR1;  // test hook: a signal at a known step
   StepDecision d;
   d.step2 = ds.step2;
   d.non_finite = !ds.finite;

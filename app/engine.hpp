@@ -181,7 +181,7 @@ class Engine {
   double moved_bound_ = 0;
   std::int64_t rebalances_ = 0;
   // balance.by = time (time_weight): compute seconds at the last check, smoothed seconds per unit of load (-1: none
-  // yet); GRANULAR_TEST_SLOW_RANK=r:f scales rank r's measure by f (a slow core, for the tests)
+  // yet); test_slow_: the factor on this rank's measure (opt_.hooks' slow_rank and slow_factor, a slow core)
   double bal_busy0_ = -1, bal_cost_ = -1;
   double test_slow_ = 1;
   std::uint32_t time_weight(const std::vector<std::uint32_t>& load);
@@ -321,11 +321,6 @@ class Engine {
   bool restarted_ = false;
   std::string restart_note_;
   comm::Placement placement_;
-  // GRANULAR_TEST_SIGNAL_AT_STEP: rank 0 behaves as if SIGUSR1 arrived at that step (deterministic signal tests)
-  std::int64_t test_signal_step_ = [] {
-    const char* e = std::getenv("GRANULAR_TEST_SIGNAL_AT_STEP");
-    return e ? std::atoll(e) : -1LL;
-  }();
 };
 
 }  // namespace granular::detail

@@ -4,11 +4,19 @@
 
 #include <CLI/CLI.hpp>
 #include <malloc.h>
+#include <algorithm>
+#include <cerrno>
 #include <chrono>
+#include <climits>
+#include <cmath>
 #include <csignal>
+#include <cstdint>
+#include <cstdlib>
 #include <new>
 #include <cstdio>
 #include <iostream>
+#include <string>
+#include <vector>
 #include <nlohmann/json.hpp>
 #include <thread>
 
@@ -64,6 +72,57 @@ std::string clip_words(const std::string& msg) {
   return out;
 }
 
+constexpr const char* kHookKeys =
+    "signal_at_step=STEP, slow_rank=RANK:FACTOR, verbose_balance=BOOL, fail_checkpoint_write=BOOL, "
+    "stall_checkpoint_write=SECONDS";
+
+// One test hook, "KEY=VALUE", into h; `from` (the flag or the variable) and the entry name a bad one, which is an
+// InputError.
+void apply_test_hook(granular::TestHooks& h, const std::string& entry, const std::string& from) {
+  const auto bad = [&](const std::string& why) {
+    throw granular::InputError(from + " '" + entry + "': " + why);
+  };
+  const auto eq = entry.find('=');
+  if (eq == std::string::npos || eq == 0) bad(std::string("expected KEY=VALUE (keys: ") + kHookKeys + ")");
+  const std::string key = entry.substr(0, eq), val = entry.substr(eq + 1);
+  const auto integer = [&](const std::string& t, long long lo, long long hi, const std::string& what) {
+    errno = 0;
+    char* end = nullptr;
+    const long long v = std::strtoll(t.c_str(), &end, 10);
+    if (t.empty() || t[0] == ' ' || *end != '\0' || errno == ERANGE || v < lo || v > hi) bad(key + " must be " + what);
+    return v;
+  };
+  const auto number = [&](const std::string& t, bool zero_ok, const std::string& what) {
+    errno = 0;
+    char* end = nullptr;
+    const double v = std::strtod(t.c_str(), &end);
+    const bool ok = !t.empty() && t[0] != ' ' && *end == '\0' && errno != ERANGE && std::isfinite(v) && v >= 0;
+    if (!ok || (v == 0 && !zero_ok)) bad(key + " must be " + what);
+    return v;
+  };
+  const auto boolean = [&] {
+    if (val == "1" || val == "true") return true;
+    if (val != "0" && val != "false") bad(key + " must be true, false, 1 or 0");
+    return false;
+  };
+  if (key == "signal_at_step") {
+    h.signal_at_step = integer(val, 0, INT64_MAX, "a step >= 0");
+  } else if (key == "slow_rank") {
+    const auto colon = val.find(':');
+    if (colon == std::string::npos) bad("slow_rank must be RANK:FACTOR");
+    h.slow_rank = static_cast<int>(integer(val.substr(0, colon), 0, INT_MAX, "RANK:FACTOR with a rank >= 0"));
+    h.slow_factor = number(val.substr(colon + 1), false, "RANK:FACTOR with a factor > 0");
+  } else if (key == "verbose_balance") {
+    h.verbose_balance = boolean();
+  } else if (key == "fail_checkpoint_write") {
+    h.fail_checkpoint_write = boolean();
+  } else if (key == "stall_checkpoint_write") {
+    h.stall_checkpoint_write_seconds = number(val, true, "a number of seconds >= 0");
+  } else {
+    bad("unknown key " + key + " (keys: " + kHookKeys + ")");
+  }
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -102,6 +161,12 @@ int main(int argc, char** argv) {
   run->add_option("--restart", ro.restart, "continue from a checkpoint file (or the newest in a folder)");
   run->add_flag("--allow-physics-change", ro.allow_physics_change, "let --set change the physics on restart");
   run->add_flag("--quiet", ro.quiet, "no progress lines or summary");
+  std::vector<std::string> test_hooks;
+  run->add_option("--test-hook", test_hooks,
+                  std::string("a test hook (repeatable; also GRANULAR_TEST_HOOKS=KEY=VALUE,...): ") + kHookKeys +
+                      ". Testing aids, not for production runs")
+      ->type_name("KEY=VALUE")
+      ->group("Testing");
 
   std::string info_scene;
   std::vector<std::string> info_sets;
@@ -141,6 +206,18 @@ int main(int argc, char** argv) {
     if (help_keys) {
       if (rank == 0) std::printf("Scene keys (section.key = default    meaning):\n%s", granular::scene_key_help().c_str());
     } else if (*run) {
+      // the hooks of the environment (for runs started by job scripts), then those of the command line
+      if (const char* e = std::getenv("GRANULAR_TEST_HOOKS"); e && *e) {
+        const std::string all = e;
+        std::size_t b = 0;
+        while (true) {
+          const std::size_t c = std::min(all.find(',', b), all.size());
+          apply_test_hook(ro.hooks, all.substr(b, c - b), "GRANULAR_TEST_HOOKS");
+          if (c == all.size()) break;
+          b = c + 1;
+        }
+      }
+      for (const auto& h : test_hooks) apply_test_hook(ro.hooks, h, "--test-hook");
       const int rc = granular::run_simulation(MPI_COMM_WORLD, ro);
       MPI_Finalize();
       return rc;

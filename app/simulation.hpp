@@ -5,6 +5,7 @@
 #pragma once
 #include <mpi.h>
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -12,6 +13,18 @@
 #include "kernels/particles.hpp"
 
 namespace granular {
+
+// Test hooks: deterministic stand-ins for events a test cannot time (a signal, a slow core, a failing or slow
+// checkpoint write). A production run leaves them at their defaults; granular sets them from --test-hook and
+// GRANULAR_TEST_HOOKS (app/main.cpp).
+struct TestHooks {
+  std::int64_t signal_at_step = -1;         // >= 0: rank 0 acts as if SIGUSR1 arrived at this step
+  int slow_rank = -1;                       // >= 0: this rank's measure for balance.by = time is scaled by slow_factor
+  double slow_factor = 1;
+  bool verbose_balance = false;             // rank 0 prints each rebalance (unless quiet)
+  bool fail_checkpoint_write = false;       // every checkpoint write throws IOError half-way
+  double stall_checkpoint_write_seconds = 0;  // every checkpoint write holds this long half-way
+};
 
 struct RunOptions {
   std::string scene_file;          // empty: the embedded default
@@ -21,6 +34,7 @@ struct RunOptions {
   bool allow_physics_change = false;
   bool overwrite = false;          // --overwrite: a fresh run may replace the results in its folder
   bool quiet = false;              // no progress lines (tests)
+  TestHooks hooks;
   // For tests and embedding: when set, receive this rank's final owned particles and the state hash.
   Particles* final_state = nullptr;
   std::string* final_hash = nullptr;

@@ -537,19 +537,6 @@ void fsync_path(const std::string& path, const Checker& ck) {
   if (rc != 0) ck.fail("fsync " + path + ": " + std::strerror(err));
 }
 
-bool test_write_failure_requested() {
-  const char* e = std::getenv("GRANULAR_TEST_FAIL_CHECKPOINT_WRITE");
-  return e && *e && std::strcmp(e, "0") != 0;
-}
-
-// Test hook: GRANULAR_TEST_STALL_CHECKPOINT_WRITE=SECONDS holds every write that long after half of its datasets,
-// so that a test can kill the process inside a write for certain.
-double test_write_stall_seconds() {
-  const char* e = std::getenv("GRANULAR_TEST_STALL_CHECKPOINT_WRITE");
-  const double s = e ? std::atof(e) : 0.0;
-  return s > 0 ? s : 0.0;
-}
-
 }  // namespace
 
 std::string checkpoint_name(std::int64_t step) {
@@ -655,8 +642,8 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
   const u64 checksum = global_checksum(comm, particle_hash_sum(p, p.nlocal, nullptr), meta);
 
   // 3. The temporary file; any failure from here on removes it and leaves the final name alone.
-  const bool inject_failure = test_write_failure_requested();
-  const double stall = test_write_stall_seconds();
+  const bool inject_failure = opt.fail_half_way;
+  const double stall = opt.stall_seconds > 0 ? opt.stall_seconds : 0.0;
   try {
     collectively(comm, [&] {
       if (rank == 0 && !dir.empty()) {  // "" is the working directory
@@ -729,7 +716,7 @@ std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Partic
         collectively(comm, [&] {
           ck.fail(
               "injected failure after writing /particles/id and /particles/position "
-              "(GRANULAR_TEST_FAIL_CHECKPOINT_WRITE is set)");
+              "(the fail_half_way test hook is set)");
         });
     }
     group = Hid();

@@ -56,6 +56,10 @@ struct CheckpointWriteOptions {
   // checkpoint.cpp (bounded extra memory). Nonzero also forces the rounds where the ranks hold their blocks.
   std::size_t chunk_rows = 0;
   long long* rounds = nullptr;  // if set, receives the number of rounds taken (0: each rank wrote its own)
+  // Test hooks (the same on every rank): after half of the datasets, throw IOError (fail_half_way) or wait
+  // stall_seconds first (so that a test can kill the process inside a write).
+  bool fail_half_way = false;
+  double stall_seconds = 0;
 };
 
 // Collective. Writes <dir>/checkpoint_<step, 10 digits>.h5 atomically: the data go to <final>.tmp in the same
@@ -64,10 +68,8 @@ struct CheckpointWriteOptions {
 // newest `keep` are removed (keep <= 0 keeps all; later ones are never touched). Returns the final path. p's owned particles [0, nlocal) are written; p itself is not
 // modified. Over all ranks the ids must be exactly 0..N-1 with N == meta.particles, and meta.dim == p.dim
 // (else InputError). On failure (IOError, InputError, on every rank) the temporary is removed and no file of
-// the final name is created or touched, so the previous checkpoint stays intact. Test hook: if the
-// environment variable GRANULAR_TEST_FAIL_CHECKPOINT_WRITE is set (and not "0") on the ranks, the write
-// throws IOError after half of the datasets have been written; GRANULAR_TEST_STALL_CHECKPOINT_WRITE=SECONDS holds
-// every write that long at the same point (to kill a process inside a write).
+// the final name is created or touched, so the previous checkpoint stays intact (opt's
+// fail_half_way and stall_seconds exercise that).
 std::string write_checkpoint(MPI_Comm comm, const std::string& dir, const Particles& p,
                              const CheckpointMeta& meta, int keep, const CheckpointWriteOptions& opt = {});
 

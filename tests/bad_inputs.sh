@@ -51,25 +51,40 @@ cases=(
   "2|2|change the physics \(contact\.stiffness|run --restart $ckpt --set contact.stiffness=2e5 --set run.t_end=1"
   "1|2|already at or past run\.t_end|run --restart $ckpt"
   "1|2|--levels must be at least 5|converge --levels 3"
+  "1|2|--test-hook 'bogus=1': unknown key bogus|run --test-hook bogus=1"
+  "2|2|--test-hook 'slow_rank=1': slow_rank must be RANK:FACTOR|run --test-hook slow_rank=1"
+  "1|2|--test-hook 'stall_checkpoint_write=-1': stall_checkpoint_write must be a number of seconds|run --test-hook stall_checkpoint_write=-1"
   "1|2|analysis\.grid must be in \[2|info --set analysis.grid=1"
 )
 pass=0
 fail=0
-for c in "${cases[@]}"; do
-  IFS='|' read -r np code pattern args <<<"$c"
-  read -r -a argv <<<"$args"
-  out=()
+# check NP CODE PATTERN ENV ARGS...: granular ARGS on NP ranks, with the variable assignments ENV (space-separated)
+check() {
+  local np=$1 code=$2 pattern=$3 envs=$4
+  shift 4
+  local argv=("$@") out=() vars=()
   [[ ${argv[0]} == info ]] || out=(--out "$tmp/run")
-  OMP_NUM_THREADS=1 timeout 120 "${mpirun[@]}" -np "$np" "$bin" "${argv[@]}" "${out[@]}" >"$tmp/out" 2>"$tmp/err"
-  rc=$?
+  read -r -a vars <<<"$envs"
+  env "${vars[@]}" OMP_NUM_THREADS=1 timeout 120 "${mpirun[@]}" -np "$np" "$bin" "${argv[@]}" "${out[@]}" >"$tmp/out" 2>"$tmp/err"
+  local rc=$?
+  local nerr
   nerr=$(grep -c '^error:' "$tmp/err")
   if [[ $rc -eq $code && $nerr -eq 1 ]] && grep '^error:' "$tmp/err" | grep -Eq -- "$pattern"; then
     pass=$((pass + 1))
   else
     fail=$((fail + 1))
-    echo "FAIL: np=$np granular $args -> exit $rc (want $code), $nerr error lines:"
+    echo "FAIL: np=$np $envs granular ${argv[*]} -> exit $rc (want $code), $nerr error lines:"
     sed 's/^/    /' "$tmp/err" | head -n 5
   fi
+}
+for c in "${cases[@]}"; do
+  IFS='|' read -r np code pattern args <<<"$c"
+  read -r -a argv <<<"$args"
+  check "$np" "$code" "$pattern" "" "${argv[@]}"
 done
+# the test hooks of the environment are read as those of --test-hook
+check 2 2 "GRANULAR_TEST_HOOKS 'fail_checkpoint_write=maybe': fail_checkpoint_write must be true" \
+  "GRANULAR_TEST_HOOKS=verbose_balance=1,fail_checkpoint_write=maybe" run
+check 1 2 "GRANULAR_TEST_HOOKS 'signal_at_step': expected KEY=VALUE" "GRANULAR_TEST_HOOKS=signal_at_step" run
 echo "bad inputs: $pass passed, $fail failed"
 [[ $fail -eq 0 ]]

@@ -5,7 +5,7 @@
 #
 # Usage: tests/chain_local.sh MODE SCRIPT GRANULAR [WORKDIR]
 #   MODE hook:   exactly two links. Link 1 is stopped at a known step by the engine's test hook
-#                (GRANULAR_TEST_SIGNAL_AT_STEP, an absolute step, so link 2 runs through to the end).
+#                (GRANULAR_TEST_HOOKS=signal_at_step=STEP, an absolute step, so link 2 runs through to the end).
 #   MODE signal: a real SIGUSR1 sent by the job script's timer (CHAIN_LOCAL_SECONDS, sized from the unbroken run:
 #                start-up plus half its step loop) to mpirun, which forwards it to the ranks, as Slurm's --signal=B:USR1@T does; at least two
 #                links, as many as the timer makes.
@@ -68,7 +68,7 @@ echo "unbroken run: $steps steps, ${elapsed} s (step loop ${loop} s); timer ${li
 env_extra=()
 if [[ $mode == hook ]]; then
   # link 1 stops at step 1234 (the hook), link 2 starts there and is not stopped again
-  env_extra=(GRANULAR_TEST_SIGNAL_AT_STEP=1234 CHAIN_LOCAL_SECONDS=0)
+  env_extra=(GRANULAR_TEST_HOOKS=signal_at_step=1234 CHAIN_LOCAL_SECONDS=0)
 else
   env_extra=(CHAIN_LOCAL_SECONDS="${CHAIN_TEST_SECONDS:-$limit}")
 fi

@@ -82,7 +82,7 @@ else
 fi
 
 rc=0
-env "${common[@]}" "${job1[@]}" GRANULAR_TEST_SIGNAL_AT_STEP=700 "$script" > "$work/link1.log" 2>&1 || rc=$?
+env "${common[@]}" "${job1[@]}" GRANULAR_TEST_HOOKS=signal_at_step=700 "$script" > "$work/link1.log" 2>&1 || rc=$?
 cat "$work/link1.log"
 check "link 1 exits 0 after the signal (got $rc)" "[[ $rc -eq 0 ]]"
 check "link 1 checkpointed at the signal's step" "[[ -f '$work/chain/checkpoints/checkpoint_0000000700.h5' ]]"
@@ -93,7 +93,7 @@ for e in "${expect[@]}"; do
   check "the next link is submitted with $e" "[[ \"\$sub\" == *'$e'* ]]"
 done
 rc=0
-env "${common[@]}" "${job2[@]}" GRANULAR_TEST_SIGNAL_AT_STEP=700 "$script" > "$work/link2.log" 2>&1 || rc=$?
+env "${common[@]}" "${job2[@]}" GRANULAR_TEST_HOOKS=signal_at_step=700 "$script" > "$work/link2.log" 2>&1 || rc=$?
 cat "$work/link2.log"
 check "link 2 exits 0 (got $rc)" "[[ $rc -eq 0 ]]"
 check "link 2 finished the run (CHAIN_DONE) and submitted nothing" \

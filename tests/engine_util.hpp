@@ -39,8 +39,10 @@ struct RunOut {
   std::string dir;
 };
 
+// Runs the scene of `sets` in a fresh folder (or, with `restart`, continues in the folder `tag`) with the test
+// hooks `hooks`.
 inline RunOut run_scene(MPI_Comm comm, const std::vector<std::string>& sets, const std::string& tag,
-                        const std::string& restart = "") {
+                        const std::string& restart = "", const TestHooks& hooks = {}) {
   RunOut r;
   r.dir = restart.empty() ? temp_dir(comm, tag) : tag;
   RunOptions o;
@@ -48,6 +50,7 @@ inline RunOut run_scene(MPI_Comm comm, const std::vector<std::string>& sets, con
   o.out_dir = r.dir;
   o.quiet = true;
   o.restart = restart;
+  o.hooks = hooks;
   o.final_state = &r.state;
   o.final_hash = &r.hash;
   r.rc = run_simulation(comm, o);

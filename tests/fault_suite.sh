@@ -185,7 +185,7 @@ fi
 # next one's temporary exists, the kill lands inside that write
 caught=0
 rm -rf "$tmp/k9"
-GRANULAR_TEST_STALL_CHECKPOINT_WRITE=1 "$bin" run --set system.particles=8000 --set run.steps=100000 \
+"$bin" run --test-hook stall_checkpoint_write=1 --set system.particles=8000 --set run.steps=100000 \
   --set analysis.enabled=false --set output.checkpoint_steps=10 --set output.keep=2 --quiet --out "$tmp/k9" \
   > /dev/null 2>&1 &
 pid=$!

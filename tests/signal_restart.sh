@@ -34,7 +34,7 @@ check "SIGUSR1 stop exits 0 (got $rc)" "[[ $rc -eq 0 && \$(field '$tmp/kill' sto
 check "a checkpoint was written on the signal" "ls '$tmp'/kill/checkpoints/checkpoint_*.h5 >/dev/null 2>&1"
 
 # the same stop at a known step (test hook: rank 0 sees the signal at step 12345), on 2 ranks x 1 thread
-GRANULAR_TEST_SIGNAL_AT_STEP=12345 OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --quiet --out "$tmp/sig"
+OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --test-hook signal_at_step=12345 --quiet --out "$tmp/sig"
 rc=$?
 check "signal stop exits 0 (got $rc)" "[[ $rc -eq 0 && \$(field '$tmp/sig' stop_reason) == signal ]]"
 check "stopped at the signal's step" "[[ \$(field '$tmp/sig' steps_this_run) -eq 12345 && -f '$tmp'/sig/checkpoints/checkpoint_0000012345.h5 ]]"

@@ -346,19 +346,19 @@ TEST(Checkpoint, FailedWriteLeavesPreviousIntact) {
   const std::string good = write_checkpoint(MPI_COMM_WORLD, dir.path, p, m10, 3);
   const std::vector<char> good_bytes = world_rank() == 0 ? granular::testing::file_bytes(good) : std::vector<char>();
 
-  setenv("GRANULAR_TEST_FAIL_CHECKPOINT_WRITE", "1", 1);
+  CheckpointWriteOptions fail;
+  fail.fail_half_way = true;
   // a new step, and a rewrite of the same step (over the existing final name)
   CheckpointMeta m20 = make_meta(20, n, dim), m10b = m10;
   m10b.time = 99.0;
   for (const CheckpointMeta* m : {&m20, &m10b}) {
     try {
-      write_checkpoint(MPI_COMM_WORLD, dir.path, p, *m, 3);
+      write_checkpoint(MPI_COMM_WORLD, dir.path, p, *m, 3, fail);
       ADD_FAILURE() << "the injected failure did not throw";
     } catch (const IOError& e) {
       EXPECT_NE(std::string(e.what()).find("injected failure"), std::string::npos) << e.what();
     }
   }
-  unsetenv("GRANULAR_TEST_FAIL_CHECKPOINT_WRITE");
   MPI_Barrier(MPI_COMM_WORLD);
   EXPECT_FALSE(fs::exists(dir / checkpoint_name(20)));
   EXPECT_FALSE(fs::exists(dir / (checkpoint_name(20) + ".tmp")));

@@ -32,19 +32,17 @@ std::string bcast_string(std::string s, int root, MPI_Comm comm) {
   return s;
 }
 
-// The busy scene by work (the reference: even layers, equal shares, no measured times), then by time with a test
-// hook set (env_var = value scales one rank's or thread's measure, as a slower core would) and the extra keys.
+// The busy scene by work (the reference: even layers, equal shares, no measured times), then by time with the test
+// hooks `hooks` (which scale one rank's measure, as a slower core would) and the extra keys.
 // Both must run, and end in the same bits.
-std::pair<RunOut, RunOut> by_work_and_slowed(const char* env_var, const std::string& value,
-                                             const std::vector<std::string>& extra, const std::string& tag) {
+std::pair<RunOut, RunOut> by_work_and_slowed(const TestHooks& hooks, const std::vector<std::string>& extra,
+                                             const std::string& tag) {
   auto s = busy_scene();
   s.push_back("balance.by=work");
   RunOut ref = run_scene(MPI_COMM_WORLD, s, tag + "_ref");
   s.back() = "balance.by=time";
   s.insert(s.end(), extra.begin(), extra.end());
-  setenv(env_var, value.c_str(), 1);
-  RunOut bal = run_scene(MPI_COMM_WORLD, s, tag + "_slow");
-  unsetenv(env_var);
+  RunOut bal = run_scene(MPI_COMM_WORLD, s, tag + "_slow", "", hooks);
   EXPECT_EQ(ref.rc, 0);
   EXPECT_EQ(bal.rc, 0);
   EXPECT_EQ(bal.hash, ref.hash) << tag;
@@ -144,7 +142,7 @@ TEST(Engine, RebalancingKeepsTheBits) {
   }
 }
 
-// balance.by = time: a rank whose compute takes 10x as long per unit of work (GRANULAR_TEST_SLOW_RANK scales the
+// balance.by = time: a rank whose compute takes 10x as long per unit of work (the slow_rank test hook scales the
 // measure of the last rank, as a core 10x slower would) ends with fewer layers than the even split gave it, less
 // than half the others' mean, and the same bits. (Not asserted: the predicted max/avg after the move; with ranks
 // oversubscribed on the CI's cores the measures themselves vary by more than the threshold.)
@@ -153,8 +151,10 @@ TEST(Engine, BalanceByTimeGivesASlowRankLess) {
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &size);
   if (size < 2) GTEST_SKIP() << "needs 2 or more ranks";
-  const auto [ref, bal] = by_work_and_slowed("GRANULAR_TEST_SLOW_RANK", std::to_string(size - 1) + ":10",
-                                              {"balance.every=2"}, "tbal");
+  TestHooks slow;
+  slow.slow_rank = size - 1;
+  slow.slow_factor = 10;
+  const auto [ref, bal] = by_work_and_slowed(slow, {"balance.every=2"}, "tbal");
   if (rank == 0) {
     const auto rep = read_report(bal.dir);
     const auto even = read_report(ref.dir)["balance"]["layer_start"].get<std::vector<int>>();
@@ -206,17 +206,17 @@ TEST(Engine, TaskOrderAndBlocksChangeNoBit) {
       s.back() = "output.checkpoint_at_end=true";
       s.insert(s.end(), {"analysis.enabled=true", "analysis.samples=12", "output.checkpoint_steps=250",
                          flight ? "neighbor.free_flight=true" : "neighbor.free_flight=false"});
-      if (signal) setenv("GRANULAR_TEST_SIGNAL_AT_STEP", "777", 1);
-      const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tasks_ref");
+      TestHooks hooks;
+      if (signal) hooks.signal_at_step = 777;
+      const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tasks_ref", "", hooks);
       std::vector<RunOut> runs;
       for (const char* v : {"tasks.block=64,tasks.order_seed=7", "tasks.block=300,tasks.order_seed=12345"}) {
         auto t = s;
         const std::string kv = v;
         t.push_back(kv.substr(0, kv.find(',')));
         t.push_back(kv.substr(kv.find(',') + 1));
-        runs.push_back(run_scene(MPI_COMM_WORLD, t, "tasks_shuffled"));
+        runs.push_back(run_scene(MPI_COMM_WORLD, t, "tasks_shuffled", "", hooks));
       }
-      unsetenv("GRANULAR_TEST_SIGNAL_AT_STEP");
       const std::string what = std::string(flight ? "free flight" : "no free flight") + (signal ? ", signal" : "");
       ASSERT_EQ(ref.rc, 0) << what;
       for (const RunOut& r : runs) {

@@ -58,6 +58,15 @@ Engine::Engine(MPI_Comm comm, Scene sc, const RunOptions& opt)
   if (opt_.hooks.slow_rank == rank_ && opt_.hooks.slow_factor > 0) test_slow_ = opt_.hooks.slow_factor;
 }
 
+Engine::Engine(MPI_Comm comm, Scene sc, const RunOptions& opt, RestartState restart)
+    : Engine(comm, std::move(sc), opt) {
+  p_ = std::move(restart.particles);
+  p_.dim = sc_.dim;
+  step0_ = restart.step;
+  rebuilds_ = restart.rebuilds;
+  restart_note_ = std::move(restart.note);
+}
+
 void Engine::write_checkpoint_now(std::int64_t step, const char* why) {
   catch_up(step);
   Scoped s(tm_, kIO);

@@ -67,9 +67,17 @@ struct StepDecision {
   }
 };
 
+// What a restart gives the engine: the checkpoint's particles (this rank's part) and counters.
+struct RestartState {
+  Particles particles;
+  std::int64_t step = 0, rebuilds = 0;
+  std::string note;  // report.json's restart line
+};
+
 class Engine {
  public:
   Engine(MPI_Comm comm, Scene sc, const RunOptions& opt);
+  Engine(MPI_Comm comm, Scene sc, const RunOptions& opt, RestartState restart);
 
   int run();
 
@@ -165,7 +173,6 @@ class Engine {
   json timers_json();
   json tasks_json();
 
- public:
   MPI_Comm comm_;
   Scene sc_;
   RunOptions opt_;

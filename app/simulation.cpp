@@ -71,6 +71,7 @@ std::vector<std::pair<std::string, std::string>> physics_diff(const Scene& a, co
 
 using detail::collision_frequency;
 using detail::Engine;
+using detail::RestartState;
 using detail::haff_t0;
 using detail::stopped_before_start;
 
@@ -178,12 +179,12 @@ int run_simulation(MPI_Comm comm, const RunOptions& opt) {
   const OutputLock lock = claim_output_folder(comm, claim);
   RunOptions in_folder = opt;
   in_folder.out_dir = out;
-  Engine e(comm, sc, in_folder);
-  e.p_ = std::move(p);
-  e.p_.dim = sc.dim;
-  e.step0_ = meta.step;
-  e.rebuilds_ = meta.rebuilds;
-  e.restart_note_ = note;
+  RestartState rs;
+  rs.particles = std::move(p);
+  rs.step = meta.step;
+  rs.rebuilds = meta.rebuilds;
+  rs.note = note;
+  Engine e(comm, sc, in_folder, std::move(rs));
   return e.run();
 }
 

@@ -6,7 +6,6 @@
 #include <malloc.h>
 #include <algorithm>
 #include <cerrno>
-#include <chrono>
 #include <climits>
 #include <cmath>
 #include <csignal>
@@ -18,40 +17,16 @@
 #include <string>
 #include <vector>
 #include <nlohmann/json.hpp>
-#include <thread>
 
 #include "app/converge.hpp"
+#include "comm/runtime.hpp"
 #include "app/scene.hpp"
 #include "app/simulation.hpp"
 #include "kernels/errors.hpp"
 
 namespace {
 
-// Ends every rank with the same status. If all ranks reach here (the error was raised collectively) they leave
-// through MPI_Finalize and only rank 0 prints; if some rank never arrives (an error only some ranks saw), each
-// rank that did prints its message and MPI_Abort takes all down, so the message is seen once in the common case
-// and never lost.
-int finish_error(int code, const std::string& msg) {
-  int rank = 0;
-  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
-  if (rank == 0) std::fprintf(stderr, "error: %s\n", msg.c_str());
-  std::fflush(stderr);
-  MPI_Request req;
-  MPI_Ibarrier(MPI_COMM_WORLD, &req);
-  int done = 0;
-  const auto t0 = std::chrono::steady_clock::now();
-  while (!done && std::chrono::steady_clock::now() - t0 < std::chrono::seconds(10)) {
-    MPI_Test(&req, &done, MPI_STATUS_IGNORE);
-    if (!done) std::this_thread::sleep_for(std::chrono::milliseconds(5));
-  }
-  if (!done) {
-    if (rank != 0) std::fprintf(stderr, "error: %s\n", msg.c_str());
-    std::fflush(stderr);
-    MPI_Abort(MPI_COMM_WORLD, code);
-  }
-  MPI_Finalize();
-  return code;
-}
+using granular::comm::finish_error;
 
 // CLI11 echoes the offending argument: a long one is cut, word by word, to 60 characters and "...".
 std::string clip_words(const std::string& msg) {
@@ -134,13 +109,9 @@ int main(int argc, char** argv) {
   mallopt(M_MMAP_THRESHOLD, 1 << 30);
   mallopt(M_TRIM_THRESHOLD, 1 << 30);
   granular::install_stop_handlers();  // from the first instant: a stop during startup ends the run with exit 0
-  int provided = 0;
-  MPI_Init_thread(&argc, &argv, MPI_THREAD_SERIALIZED, &provided);
-  MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);
-  int rank = 0, size = 1;
-  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
-  MPI_Comm_size(MPI_COMM_WORLD, &size);
-  if (provided < MPI_THREAD_SERIALIZED && omp_get_max_threads() > 1)
+  const granular::comm::Process proc = granular::comm::start(&argc, &argv);
+  const int rank = proc.rank, size = proc.size;
+  if (!proc.serialized && omp_get_max_threads() > 1)
     return finish_error(granular::kExitInput,
                         "the MPI library provides no MPI_THREAD_SERIALIZED support; run with OMP_NUM_THREADS=1");
 
@@ -189,12 +160,10 @@ int main(int argc, char** argv) {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
     if (rank == 0) app.exit(e);
-    MPI_Finalize();
-    return 0;
+    return granular::comm::finish(0);
   } catch (const CLI::CallForVersion& e) {
     if (rank == 0) app.exit(e);
-    MPI_Finalize();
-    return 0;
+    return granular::comm::finish(0);
   } catch (const CLI::ParseError& e) {
     return finish_error(granular::kExitInput, clip_words(e.what()) + " (see granular --help)");
   }
@@ -219,8 +188,7 @@ int main(int argc, char** argv) {
       }
       for (const auto& h : test_hooks) apply_test_hook(ro.hooks, h, "--test-hook");
       const int rc = granular::run_simulation(MPI_COMM_WORLD, ro);
-      MPI_Finalize();
-      return rc;
+      return granular::comm::finish(rc);
     } else if (*info) {
       const granular::Scene sc = granular::load_scene(info_scene, info_sets);
       const std::string js = granular::scene_info_json(sc, size, omp_get_max_threads(), !info_no_measure);
@@ -234,8 +202,7 @@ int main(int argc, char** argv) {
       }
     } else if (*conv) {
       const int rc = granular::run_converge(MPI_COMM_WORLD, co);
-      MPI_Finalize();
-      return rc;
+      return granular::comm::finish(rc);
     } else {
       if (rank == 0) std::printf("%s", app.help().c_str());
     }
@@ -248,6 +215,5 @@ int main(int argc, char** argv) {
   } catch (const std::exception& e) {
     return finish_error(granular::kExitIO, std::string("internal: ") + e.what());
   }
-  MPI_Finalize();
-  return 0;
+  return granular::comm::finish(0);
 }

@@ -1,6 +1,7 @@
 # Everything that calls MPI: slabs, ghosts, migration, exact global sums, error agreement, placement, the FFT grid.
 add_library(granular_comm STATIC
   collective.cpp
+  runtime.cpp
   placement.cpp
   exchange.cpp
   slab.cpp

@@ -67,6 +67,8 @@ void Engine::drift_block(int b, int k0, int k1, std::int64_t steps) {
   const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   in_block(b, k0, k1, [&](auto at, std::size_t i0, std::size_t i1) { drift_idle<D>(x, v, at, i0, i1, steps, sc_.dt, sc_.L); });
 }
+template void Engine::drift_block<2>(int, int, int, std::int64_t);  // (the step graph drifts woken buckets too)
+template void Engine::drift_block<3>(int, int, int, std::int64_t);
 
 void Engine::catch_up(std::int64_t step) {
   drift_buckets(wake_, kWakeBuckets + 1, step);

@@ -61,7 +61,7 @@ struct StepDecision {
   void reduce(MPI_Comm comm) {
     double v[6] = {step2, max_overlap, non_finite ? 1.0 : 0.0, signal ? 1.0 : 0.0, ckpt_wall ? 1.0 : 0.0,
                    budget ? 1.0 : 0.0};
-    comm::max_over_ranks(comm, v, 6);
+    comm::all_reduce(comm, v, 6, comm::Reduce::Max);
     step2 = v[0], max_overlap = v[1];
     non_finite = v[2] > 0, signal = v[3] > 0, ckpt_wall = v[4] > 0, budget = v[5] > 0;
   }

@@ -66,11 +66,9 @@ json Engine::tasks_json() {
     c[2] += ts.compared;
     busy.push_back(ts.busy);
   }
-  comm::sum_counts(comm_, c);
+  comm::all_reduce(comm_, c.data(), static_cast<int>(c.size()), comm::Reduce::Sum);
   const auto per_rank = comm::all_gather(comm_, busy);
-  const auto graph = comm::all_gather(comm_, {graph_seconds_});
-  double gmax = 0;
-  for (const auto& g : graph) gmax = std::max(gmax, g[0]);
+  const double gmax = comm::all_reduced(comm_, graph_seconds_, comm::Reduce::Max);
   return {{"executed", c[0]},
           {"per_thread_busy_seconds", per_rank},
           {"same_thread_fraction", c[2] > 0 ? json(static_cast<double>(c[1]) / static_cast<double>(c[2])) : json(nullptr)},

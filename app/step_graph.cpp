@@ -38,8 +38,6 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
     b.drift = DriftStats{};
   }
   double* a[3] = {p_.a[0].data(), p_.a[1].data(), p_.a[2].data()};
-  double* x[3] = {p_.x[0].data(), p_.x[1].data(), p_.x[2].data()};
-  double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
   const double M = moved_bound_;
   const FreeFlight ffs = free_flight_at(cur_step_);
   const FreeFlight* ff = sc_.free_flight ? &ffs : nullptr;
@@ -102,9 +100,7 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
       for (int q = 0; q < nb; ++q) {
         const int b = ord[static_cast<std::size_t>(q)];
 #pragma omp task default(shared) firstprivate(b) depend(inout : tok[b])
-        timed(1, [&] { in_block(b, woke_from, wake_, [&](auto at, std::size_t i0, std::size_t i1) {
-          drift_idle<D>(x, v, at, i0, i1, woke_steps, sc_.dt, sc_.L);
-        }); });
+        timed(1, [&] { drift_block<D>(b, woke_from, wake_, woke_steps); });
       }
     }
     if (split) {

@@ -84,32 +84,24 @@ std::vector<std::vector<double>> all_gather(MPI_Comm comm, const std::vector<dou
   return out;
 }
 
-void max_over_ranks(MPI_Comm comm, double* values, int n) {
-  int size = 1;
-  MPI_Comm_size(comm, &size);
-  if (size > 1) check_mpi(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_DOUBLE, MPI_MAX, comm), "max_over_ranks");
-}
-
 namespace {
 MPI_Op mpi_op(Reduce op) { return op == Reduce::Min ? MPI_MIN : op == Reduce::Max ? MPI_MAX : MPI_SUM; }
+// in place; one rank: no call
+void reduce_in_place(MPI_Comm comm, void* values, int n, MPI_Datatype type, Reduce op) {
+  int size = 1;
+  MPI_Comm_size(comm, &size);
+  if (size > 1) check_mpi(MPI_Allreduce(MPI_IN_PLACE, values, n, type, mpi_op(op), comm), "all_reduce");
+}
 }  // namespace
 
-void all_reduce(MPI_Comm comm, double* values, int n, Reduce op) {
-  check_mpi(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_DOUBLE, mpi_op(op), comm), "all_reduce");
-}
+void all_reduce(MPI_Comm comm, double* values, int n, Reduce op) { reduce_in_place(comm, values, n, MPI_DOUBLE, op); }
 void all_reduce(MPI_Comm comm, std::int64_t* values, int n, Reduce op) {
-  check_mpi(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_INT64_T, mpi_op(op), comm), "all_reduce");
+  reduce_in_place(comm, values, n, MPI_INT64_T, op);
 }
 void all_reduce(MPI_Comm comm, std::uint64_t* values, int n, Reduce op) {
-  check_mpi(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_UINT64_T, mpi_op(op), comm), "all_reduce");
+  reduce_in_place(comm, values, n, MPI_UINT64_T, op);
 }
-void all_reduce(MPI_Comm comm, int* values, int n, Reduce op) {
-  check_mpi(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_INT, mpi_op(op), comm), "all_reduce");
-}
+void all_reduce(MPI_Comm comm, int* values, int n, Reduce op) { reduce_in_place(comm, values, n, MPI_INT, op); }
 
-void sum_counts(MPI_Comm comm, std::vector<std::uint64_t>& counts) {
-  check_mpi(MPI_Allreduce(MPI_IN_PLACE, counts.data(), static_cast<int>(counts.size()), MPI_UINT64_T, MPI_SUM, comm),
-            "sum_counts");
-}
 
 }  // namespace granular::comm

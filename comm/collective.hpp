@@ -43,10 +43,8 @@ struct ExactAccumulator {
 
 // Every rank's vector (of any length), in rank order, on every rank.
 std::vector<std::vector<double>> all_gather(MPI_Comm comm, const std::vector<double>& mine);
-// The largest of each value over the ranks, in place (every rank the same length; one rank: no call).
-void max_over_ranks(MPI_Comm comm, double* values, int n);
-// Element-wise min, max or sum over the ranks, in place (every rank the same length). For the few values a run
-// reduces outside the exact sums: counts, extremes, timers.
+// Element-wise min, max or sum over the ranks, in place (every rank the same length; one rank: no call). For the
+// values a run reduces outside the exact sums: the step's decision, counts, extremes, timers.
 enum class Reduce { Min, Max, Sum };
 void all_reduce(MPI_Comm comm, double* values, int n, Reduce op);
 void all_reduce(MPI_Comm comm, std::int64_t* values, int n, Reduce op);
@@ -57,8 +55,6 @@ T all_reduced(MPI_Comm comm, T value, Reduce op) {
   all_reduce(comm, &value, 1, op);
   return value;
 }
-// Sums of 64-bit counts over the ranks, in place (every rank the same length).
-void sum_counts(MPI_Comm comm, std::vector<std::uint64_t>& counts);
 
 // Exclusive prefix sum of a 64-bit count (offset of this rank's block) and the total.
 std::int64_t exscan(MPI_Comm comm, std::int64_t mine, std::int64_t* total);

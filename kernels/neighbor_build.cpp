@@ -235,7 +235,8 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     range[t] = {cs[cb], cs[ce]};
     std::vector<std::uint32_t>& out = bufs[t];
     std::size_t len = 0;
-    // first guess of the size: the previous lists' share and 10% (the buffer grows by doubling if it is too small)
+    // first guess of the size: the previous lists' share with some headroom (the buffer grows by doubling if it is
+    // too small)
     out.resize(static_cast<std::size_t>(1.1 * per_particle * static_cast<double>(hi - lo)) + 64);
     for (int c = cb; c < ce;) {  // row by row: (lx, cy) and the rows of the stencil once per row
       const int row = c / nz, row_end = std::min(ce, (row + 1) * nz);

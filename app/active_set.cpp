@@ -9,6 +9,8 @@
 #include <utility>
 #include <vector>
 
+#include "kernels/task_loop.hpp"
+
 namespace granular::detail {
 
 namespace {
@@ -22,15 +24,17 @@ std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t
   std::vector<std::size_t> cuts(T + 1, n);
   cuts[0] = 0;
   if (T <= 1) return cuts;
-  const std::size_t B = std::max<std::size_t>(64 * static_cast<std::size_t>(omp_get_max_threads()), T);
+  const std::size_t B = std::max<std::size_t>(64 * static_cast<std::size_t>(loop_threads()), T);
   std::vector<std::uint64_t> before(B + 1, 0);  // weight before block c's first position, after the prefix sum
   auto block = [&](std::size_t c) { return n * c / B; };
-#pragma omp parallel for schedule(static)
-  for (std::size_t c = 0; c < B; ++c) {
-    std::uint64_t sum = 0;
-    for (std::size_t q = block(c); q < block(c + 1); ++q) sum += weight(q);
-    before[c + 1] = sum;
-  }
+  const int P = loop_parts(B);
+  task_loop(P, [&](int part) {
+    for (std::size_t c = part_cut(B, part, P); c < part_cut(B, part + 1, P); ++c) {
+      std::uint64_t sum = 0;
+      for (std::size_t q = block(c); q < block(c + 1); ++q) sum += weight(q);
+      before[c + 1] = sum;
+    }
+  });
   for (std::size_t c = 0; c < B; ++c) before[c + 1] += before[c];
   const std::uint64_t total = before[B];
   // q reaches cut t when (weight before q) T >= total t (by count: q T >= n t); the least such q < n
@@ -105,10 +109,11 @@ void Engine::cut_blocks(std::vector<std::uint16_t>& wake_key, bool accel_live) {
           return static_cast<std::uint64_t>(kWakeBuckets - wake_key[i]) * (1u + off[i + 1] - off[i]);
         },
         static_cast<std::size_t>(nseg_));
-#pragma omp parallel for schedule(dynamic, 1)
-    for (int seg = 1; seg < nseg_; ++seg)  // (segment 0 keeps its keys)
+    task_loop(nseg_ - 1, [&](int s1) {  // (segment 0 keeps its keys)
+      const int seg = s1 + 1;
       for (std::size_t i = in_b_ + cuts[seg]; i < in_b_ + cuts[seg + 1]; ++i)
         wake_key[i] = static_cast<std::uint16_t>(wake_key[i] + seg * (kWakeBuckets + 1));
+    });
   }
   partition_by_key(p_, nl_, in_b_, in_e_, wake_key.data(), nseg_ * (kWakeBuckets + 1), in_start_.data(),
                    sort_order_, sort_scratch_, accel_live);
@@ -145,11 +150,9 @@ void Engine::find_block_deps() {
   std::vector<std::vector<std::uint32_t>> deps(static_cast<std::size_t>(nb));
   const std::uint32_t* off = nl_.offset.data();
   const std::uint32_t* idx = nl_.index.data();
-#pragma omp parallel
-  {
-    std::vector<char> seen(static_cast<std::size_t>(nb), 0);
-#pragma omp for schedule(dynamic, 1)
-    for (int b = 0; b < nb; ++b) {
+  for_blocks([&](int b) {
+    {
+      std::vector<char> seen(static_cast<std::size_t>(nb), 0);
       std::vector<std::uint32_t>& d = deps[static_cast<std::size_t>(b)];
       seen[static_cast<std::size_t>(b)] = 1;
       d.push_back(static_cast<std::uint32_t>(b));
@@ -163,10 +166,9 @@ void Engine::find_block_deps() {
           }
         }
       });
-      for (std::uint32_t c : d) seen[c] = 0;
       std::sort(d.begin(), d.end());
     }
-  }
+  });
   dep_start_[0] = 0;
   for (int b = 0; b < nb; ++b)
     dep_start_[static_cast<std::size_t>(b) + 1] = dep_start_[static_cast<std::size_t>(b)] + static_cast<std::uint32_t>(deps[static_cast<std::size_t>(b)].size());

@@ -18,19 +18,14 @@ namespace granular::detail {
 
 template <class One>
 comm::ExactAccumulator Engine::sum_over_awake(One one) {
+  std::vector<comm::ExactAccumulator> mine(static_cast<std::size_t>(blocks()));  // per block, merged exactly
+  for_blocks([&](int b) {
+    in_block(b, 0, wake_, [&](auto at, std::size_t i0, std::size_t i1) {
+      for (std::size_t q = i0; q < i1; ++q) one(at(q), mine[static_cast<std::size_t>(b)]);
+    });
+  });
   comm::ExactAccumulator acc;
-#pragma omp parallel
-  {
-    comm::ExactAccumulator mine;  // per thread, merged exactly
-    const int nb = blocks();
-#pragma omp for schedule(dynamic, 1) nowait
-    for (int b = 0; b < nb; ++b)
-      in_block(b, 0, wake_, [&](auto at, std::size_t i0, std::size_t i1) {
-        for (std::size_t q = i0; q < i1; ++q) one(at(q), mine);
-      });
-#pragma omp critical
-    acc.merge(mine);
-  }
+  for (const auto& m : mine) acc.merge(m);
   return acc;
 }
 

@@ -236,21 +236,11 @@ class Engine {
     if (b < nseg_) f(Identity{}, ist(b, k0), ist(b, k1));
     else f(bnd_at(), bst(b - nseg_, k0), bst(b - nseg_, k1));
   }
-  // f(b) for every block, the blocks spread over the threads: as tasks on the team's master (on_team), else as a
-  // parallel loop.
+  // f(b) for every block, a task each (kernels/task_loop.hpp: on the team's master inside on_team, else in a
+  // region of its own).
   template <class Fn>
   void for_blocks(Fn&& f) {
-    const int nb = blocks();
-    if (omp_in_parallel()) {
-      for (int b = 0; b < nb; ++b) {
-#pragma omp task default(shared) firstprivate(b)
-        f(b);
-      }
-#pragma omp taskwait
-      return;
-    }
-#pragma omp parallel for schedule(dynamic, 1)
-    for (int b = 0; b < nb; ++b) f(b);
+    task_loop(blocks(), f);
   }
   // The force task of block b reads the positions of the blocks dep_[dep_start_[b] .. dep_start_[b + 1]) (itself
   // among them: the blocks of its particles' list neighbours) and, for a boundary group on several ranks, the

@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "kernels/errors.hpp"
+#include "kernels/task_loop.hpp"
 
 namespace granular::detail {
 
@@ -68,9 +69,11 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       const std::size_t n = p_.nlocal;
       std::uint32_t* idx = nl_.index.data();
       const std::size_t m = nl_.index.size();
-#pragma omp parallel for schedule(static)
-      for (std::size_t q = 0; q < m; ++q)
-        if (idx[q] >= n) idx[q] = static_cast<std::uint32_t>(slab_.ghost_source(idx[q], n));
+      const int P = loop_parts(m);
+      task_loop(P, [&](int c) {
+        for (std::size_t q = part_cut(m, c, P); q < part_cut(m, c + 1, P); ++q)
+          if (idx[q] >= n) idx[q] = static_cast<std::uint32_t>(slab_.ghost_source(idx[q], n));
+      });
     }
     std::vector<std::uint32_t>().swap(nl_.cell_start);  // the partition below reorders the particles: not needed
     moved_bound_ = 0;
@@ -121,37 +124,38 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     idle_step2_ = 0;
     idle_finite_ = true;
     sleep_v2_.assign(kWakeBuckets + 1, comm::ExactAccumulator{});
-    // the largest step, the finite flag and the bucket sums reduced over the threads
-#pragma omp parallel
+    // the largest step, the finite flag and the bucket sums per block, then merged (max, and, exact sums)
     {
-      double top = 0;
-      bool finite = true;
-      std::vector<comm::ExactAccumulator> v2sum(kWakeBuckets + 1);
-      auto sleep = [&](std::size_t i, comm::ExactAccumulator& v2acc) {
-        double s2 = 0, v2 = 0;
-        for (int k = 0; k < sc_.dim; ++k) {
-          p_.a[k][i] = 0.0;
-          p_.v[k][i] += 0.0;
-          const double st = p_.v[k][i] * sc_.dt;
-          s2 += st * st;
-          v2 += p_.v[k][i] * p_.v[k][i];  // as kinetic_energy sums it
-        }
-        v2acc.add(v2);
-        if (!(s2 <= 1e300)) finite = false;
-        top = s2 > top ? s2 : top;
-      };
       const int nb = blocks();
-#pragma omp for schedule(dynamic, 1) nowait
-      for (int b = 0; b < nb; ++b)
+      const std::size_t K1 = kWakeBuckets + 1;
+      std::vector<double> top(static_cast<std::size_t>(nb), 0.0);
+      std::vector<char> finite(static_cast<std::size_t>(nb), 1);
+      std::vector<comm::ExactAccumulator> v2sum(static_cast<std::size_t>(nb) * K1);
+      for_blocks([&](int b) {
+        const std::size_t ub = static_cast<std::size_t>(b);
         for (int k = 1; k <= kWakeBuckets; ++k)
           in_block(b, k, k + 1, [&](auto at, std::size_t i0, std::size_t i1) {
-            for (std::size_t q = i0; q < i1; ++q) sleep(at(q), v2sum[k]);
+            for (std::size_t q = i0; q < i1; ++q) {
+              const std::size_t i = at(q);
+              double s2 = 0, v2 = 0;
+              for (int d = 0; d < sc_.dim; ++d) {
+                p_.a[d][i] = 0.0;
+                p_.v[d][i] += 0.0;
+                const double st = p_.v[d][i] * sc_.dt;
+                s2 += st * st;
+                v2 += p_.v[d][i] * p_.v[d][i];  // as kinetic_energy sums it
+              }
+              v2sum[ub * K1 + static_cast<std::size_t>(k)].add(v2);
+              if (!(s2 <= 1e300)) finite[ub] = 0;
+              top[ub] = s2 > top[ub] ? s2 : top[ub];
+            }
           });
-#pragma omp critical
-      {
-        idle_step2_ = top > idle_step2_ ? top : idle_step2_;
-        idle_finite_ = idle_finite_ && finite;
-        for (int k = 1; k <= kWakeBuckets; ++k) sleep_v2_[k].merge(v2sum[k]);
+      });
+      for (int b = 0; b < nb; ++b) {
+        const std::size_t ub = static_cast<std::size_t>(b);
+        idle_step2_ = top[ub] > idle_step2_ ? top[ub] : idle_step2_;
+        idle_finite_ = idle_finite_ && finite[ub] != 0;
+        for (int k = 1; k <= kWakeBuckets; ++k) sleep_v2_[k].merge(v2sum[ub * K1 + static_cast<std::size_t>(k)]);
       }
     }
     idle_step_ = step;
@@ -160,12 +164,14 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       fly_until_.resize(n);
       const std::uint32_t* off = nl_.offset.data();
       const std::uint16_t* fl = nl_.flight.data();
-#pragma omp parallel for schedule(static)
-      for (std::size_t i = 0; i < n; ++i) {
-        std::uint16_t m = 65535;
-        for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) m = fl[q] < m ? fl[q] : m;
-        fly_until_[i] = m;
-      }
+      const int P = loop_parts(n);
+      task_loop(P, [&](int c) {
+        for (std::size_t i = part_cut(n, c, P); i < part_cut(n, c + 1, P); ++i) {
+          std::uint16_t m = 65535;
+          for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) m = fl[q] < m ? fl[q] : m;
+          fly_until_[i] = m;
+        }
+      });
       touched_.assign(p_.total(), 0);
       std::fill(touched_.begin() + static_cast<std::ptrdiff_t>(n), touched_.end(), std::uint8_t{1});
       if (accel_live)  // a restart's a is live: the particles with a != 0 have had their contact already

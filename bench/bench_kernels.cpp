@@ -43,7 +43,7 @@
 #include "kernels/force.hpp"
 #include "kernels/integrate.hpp"
 #include "kernels/rng.hpp"
-#include "kernels/team.hpp"
+#include "kernels/task_loop.hpp"
 
 namespace granular::bench {
 namespace {

@@ -2,7 +2,7 @@
 // (entry_bounds, AVX-512 or scalar), and the stable partition of the owned particles by key (partition_by_key).
 #include "kernels/activity.hpp"
 #include "kernels/cells_detail.hpp"
-#include "kernels/team.hpp"
+#include "kernels/task_loop.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -32,10 +32,9 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     return g < eb.wake_h ? std::uint16_t{0}
                          : static_cast<std::uint16_t>(std::min<double>(eb.buckets - 1, std::floor(g / eb.wake_h)));
   };
-#pragma omp parallel
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const std::size_t lo = team_cut(n, t, nt), hi = team_cut(n, t + 1, nt);
+  const int P = loop_parts(n);
+  task_loop(P, [&](int t) {
+    const std::size_t lo = part_cut(n, t, P), hi = part_cut(n, t + 1, P);
     std::size_t i0 = lo;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
     // Eight entries at a time: blocks of particles, each entry's owner in own[], the owner's and the neighbour's x
@@ -152,33 +151,35 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
       }
       wake_key[i] = key_of(g);
     }
-  }
+  });
 }
 
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
                       std::vector<double>& scratch, bool accel_live) {
   const std::size_t n = p.nlocal, m = e - b;
-  // A stable counting sort on the threads: [b, e) in C chunks (fixed, so the two passes below agree whichever thread
-  // runs which chunk), counted per chunk; chunk c's particles of key k land after those of the earlier chunks.
-  const std::size_t C = static_cast<std::size_t>(std::max(1, omp_get_max_threads()));
+  // A stable counting sort in parts: [b, e) in C chunks (fixed, so the two passes below agree whichever thread runs
+  // which chunk), counted per chunk; chunk c's particles of key k land after those of the earlier chunks. A count
+  // per (chunk, key): as many chunks as threads, not more.
+  const std::size_t C = static_cast<std::size_t>(std::min(loop_parts(m), loop_threads()));
   const std::size_t K = static_cast<std::size_t>(nkeys);
   std::vector<std::size_t> pos(C * K, 0);  // counts per (chunk, key), then where each chunk's group begins
   const int Ci = static_cast<int>(C);
   auto chunk = [&](std::size_t c) {
     const int ci = static_cast<int>(c);
-    return std::pair{b + team_cut(m, ci, Ci), b + team_cut(m, ci + 1, Ci)};
+    return std::pair{b + part_cut(m, ci, Ci), b + part_cut(m, ci + 1, Ci)};
   };
-  bool sorted = true;
-#pragma omp parallel for schedule(static) reduction(&& : sorted)
-  for (std::size_t c = 0; c < C; ++c) {
+  std::vector<char> unsorted(C, 0);  // per chunk: a key below its predecessor's
+  task_loop(Ci, [&](int ci) {
+    const std::size_t c = static_cast<std::size_t>(ci);
     const auto [lo, hi] = chunk(c);
     std::size_t* cnt = pos.data() + c * K;
     for (std::size_t i = lo; i < hi; ++i) {
       ++cnt[key[i]];
-      if (i > b && key[i - 1] > key[i]) sorted = false;
+      if (i > b && key[i - 1] > key[i]) unsorted[c] = 1;
     }
-  }
+  });
+  const bool sorted = std::find(unsorted.begin(), unsorted.end(), 1) == unsorted.end();
   starts[0] = b;
   for (std::size_t k = 0; k < K; ++k) {
     std::size_t at = starts[k];
@@ -199,55 +200,53 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   std::vector<std::uint32_t>& o2 = nl.offset_scratch;
   o2.resize(n + 1);
   o2[0] = 0;
-  std::vector<std::uint32_t> part(C + 1, 0);  // entries in each chunk of [0, n), then the chunk's first offset
+  // [0, n) in its own parts (no count per key here: as many as loop_parts gives)
+  const int Cn = loop_parts(n);
+  std::vector<std::uint32_t> part(static_cast<std::size_t>(Cn) + 1, 0);  // entries per part, then its first offset
   auto nchunk = [&](std::size_t c) {
     const int ci = static_cast<int>(c);
-    return std::pair{team_cut(n, ci, Ci), team_cut(n, ci + 1, Ci)};
+    return std::pair{part_cut(n, ci, Cn), part_cut(n, ci + 1, Cn)};
   };
-#pragma omp parallel
+  task_loop(Ci, [&](int ci) {
+    const auto [lo, hi] = chunk(static_cast<std::size_t>(ci));
+    std::size_t* fill = pos.data() + static_cast<std::size_t>(ci) * K;
+    for (std::size_t i = lo; i < hi; ++i) ord[fill[key[i]]++] = static_cast<std::uint32_t>(i);
+  });
   {
-#pragma omp for schedule(static)
-    for (std::size_t c = 0; c < C; ++c) {
-      const auto [lo, hi] = chunk(c);
-      std::size_t* fill = pos.data() + c * K;
-      for (std::size_t i = lo; i < hi; ++i) ord[fill[key[i]]++] = static_cast<std::uint32_t>(i);
-    }
-#pragma omp for schedule(static)
-    for (std::size_t q = 0; q < m; ++q) where[ord[q] - b] = static_cast<std::uint32_t>(b + q);
-    if (C > 1) {  // (one chunk needs no chunk sums: part[0] = 0 is its start)
-#pragma omp for schedule(static)
-    for (std::size_t c = 0; c < C; ++c) {
-      const auto [lo, hi] = nchunk(c);
+    const int Q = loop_parts(m);
+    task_loop(Q, [&](int c) {
+      for (std::size_t q = part_cut(m, c, Q); q < part_cut(m, c + 1, Q); ++q) where[ord[q] - b] = static_cast<std::uint32_t>(b + q);
+    });
+  }
+  if (Cn > 1) {  // (one part needs no part sums: part[0] = 0 is its start)
+    task_loop(Cn, [&](int ci) {
+      const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
       std::uint32_t sum = 0;
       for (std::size_t i = lo; i < hi; ++i) {
         const std::size_t old = old_of(i);
         sum += off[old + 1] - off[old];
       }
-      part[c + 1] = sum;
-    }
-#pragma omp single
-    for (std::size_t c = 0; c < C; ++c) part[c + 1] += part[c];
-    }
-#pragma omp for schedule(static)
-    for (std::size_t c = 0; c < C; ++c) {
-      const auto [lo, hi] = nchunk(c);
-      std::uint32_t at = part[c];
-      for (std::size_t i = lo; i < hi; ++i) {
-        const std::size_t old = old_of(i);
-        at += off[old + 1] - off[old];
-        o2[i + 1] = at;
-      }
-    }
+      part[static_cast<std::size_t>(ci) + 1] = sum;
+    });
+    for (std::size_t c = 0; c < static_cast<std::size_t>(Cn); ++c) part[c + 1] += part[c];
   }
+  task_loop(Cn, [&](int ci) {
+    const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
+    std::uint32_t at = part[static_cast<std::size_t>(ci)];
+    for (std::size_t i = lo; i < hi; ++i) {
+      const std::size_t old = old_of(i);
+      at += off[old + 1] - off[old];
+      o2[i + 1] = at;
+    }
+  });
   // The entries first, then the gaps (which follow their entries), each old array freed as soon as it is copied:
   // at most one array of the lists exists twice (peak memory), for one more pass over the offsets.
   {
     const std::uint32_t* idx = nl.index.data();
     std::vector<std::uint32_t>& i2 = nl.index_scratch;
     i2.resize(nl.index.size());
-#pragma omp parallel for schedule(static, 1)
-    for (std::size_t c = 0; c < C; ++c) {
-      const auto [lo, hi] = nchunk(c);
+    task_loop(Cn, [&](int ci) {
+      const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
       for (std::size_t i = lo; i < hi; ++i) {
         const std::size_t old = old_of(i);
         std::uint32_t at = o2[i];
@@ -256,7 +255,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
           i2[at] = j >= b && j < e ? where[j - b] : j;
         }
       }
-    }
+    });
     nl.index.swap(i2);
     std::vector<std::uint32_t>().swap(i2);
   }
@@ -265,14 +264,13 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     if (arr.empty()) return;
     const auto* src = arr.data();
     scratch.resize(arr.size());
-#pragma omp parallel for schedule(static, 1)
-    for (std::size_t c = 0; c < C; ++c) {
-      const auto [lo, hi] = nchunk(c);
+    task_loop(Cn, [&](int ci) {
+      const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
       for (std::size_t i = lo; i < hi; ++i) {
         const std::size_t old = old_of(i);
         std::copy(src + off[old], src + off[old + 1], scratch.data() + o2[i]);
       }
-    }
+    });
     arr.swap(scratch);
     std::remove_reference_t<decltype(scratch)>().swap(scratch);
   };

@@ -2,7 +2,7 @@
 // (index_cells), and the permutation of the owned particles that this sort and the wake partition share.
 #include "kernels/cell_sort.hpp"
 #include "kernels/cells_detail.hpp"
-#include "kernels/team.hpp"
+#include "kernels/task_loop.hpp"
 
 #include <algorithm>
 #include <cstring>
@@ -12,12 +12,6 @@
 namespace granular {
 
 namespace {
-// Inside a parallel region: this thread's share [lo, hi) of [0, n) (kernels/team.hpp).
-inline std::pair<std::size_t, std::size_t> my_share(std::size_t n) {
-  const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-  return {team_cut(n, t, nt), team_cut(n, t + 1, nt)};
-}
-
 // cell of an owned particle, in storage order (owned layer 1 is slot 0)
 inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
   const int slot = g.global_layer(p.x[0][i]) - g.cx0;
@@ -30,18 +24,21 @@ namespace detail {
 void permute_owned(Particles& p, const std::uint32_t* order, std::size_t b, std::size_t m,
                    std::vector<double>& scratch, bool accel_live) {
   const std::size_t total = p.total();
+  const int P = loop_parts(m);
+  // q over [0, m) in parts: gather then scatter, each a task loop (the scatter may overwrite what another part
+  // gathers from)
+  auto each = [&](auto&& f) {
+    task_loop(P, [&](int c) {
+      for (std::size_t q = part_cut(m, c, P); q < part_cut(m, c + 1, P); ++q) f(q);
+    });
+  };
   double* sc;
   if (accel_live) {
     scratch.resize(std::max(scratch.size(), m));
     sc = scratch.data();
     auto permute = [&](double* arr) {
-#pragma omp parallel
-      {
-        const auto [lo, hi] = my_share(m);
-        for (std::size_t q = lo; q < hi; ++q) sc[q] = arr[order[q]];
-#pragma omp barrier
-        for (std::size_t q = lo; q < hi; ++q) arr[b + q] = sc[q];
-      }
+      each([&](std::size_t q) { sc[q] = arr[order[q]]; });
+      each([&](std::size_t q) { arr[b + q] = sc[q]; });
     };
     for (int k = 0; k < p.dim; ++k) {
       permute(p.x[k].data());
@@ -54,28 +51,16 @@ void permute_owned(Particles& p, const std::uint32_t* order, std::size_t b, std:
       for (std::vector<double>* arr : {&p.x[k], &p.v[k]}) {
         const double* src = arr->data();
         double* dst = spare.data();
-#pragma omp parallel
-        {
-          const auto [lo, hi] = my_share(m);
-          for (std::size_t q = lo; q < hi; ++q) dst[b + q] = src[order[q]];
-#pragma omp single nowait
-          {
-            std::copy(src, src + b, dst);
-            std::copy(src + b + m, src + total, dst + b + m);
-          }
-        }
+        std::copy(src, src + b, dst);
+        std::copy(src + b + m, src + total, dst + b + m);
+        each([&](std::size_t q) { dst[b + q] = src[order[q]]; });
         arr->swap(spare);
       }
     sc = p.a[0].data();
   }
   std::uint64_t* ids = p.id.data();
-#pragma omp parallel
-  {
-    const auto [lo, hi] = my_share(m);
-    for (std::size_t q = lo; q < hi; ++q) std::memcpy(&sc[q], &ids[order[q]], sizeof(double));
-#pragma omp barrier
-    for (std::size_t q = lo; q < hi; ++q) std::memcpy(&ids[b + q], &sc[q], sizeof(double));
-  }
+  each([&](std::size_t q) { std::memcpy(&sc[q], &ids[order[q]], sizeof(double)); });
+  each([&](std::size_t q) { std::memcpy(&ids[b + q], &sc[q], sizeof(double)); });
 }
 }  // namespace detail
 
@@ -96,28 +81,30 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   std::uint32_t* end = cell_start ? cell_start->data() : own_end.data();
   order.resize(std::max(order.size(), 2 * n));
   std::uint32_t* cell = order.data() + n;
-  // The counting sort on the threads without a count array per thread: thread t owns the cells [c0, c1) (an equal
-  // share), reads every particle's cell and counts, then places, only those in its share. Each thread reads the n
-  // cells twice, but the random increments and writes, the slow part, are shared out; and the order is the same as
-  // one thread's (each cell's particles by index).
-  std::vector<std::size_t> share_total;
-#pragma omp parallel
+  // The counting sort in parts without a count array per part: part t owns the cells [c0, c1) (an equal share),
+  // reads every particle's cell and counts, then places, only those in its share. Each part reads the n cells twice,
+  // so there are as many parts as threads (not more), but the random increments and writes, the slow part, are
+  // shared out; and the order is the same as one pass's (each cell's particles by index).
   {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-#pragma omp single
-    share_total.assign(static_cast<std::size_t>(nt) + 1, 0);
-    {
-      const auto [lo, hi] = my_share(n);
-      for (std::size_t i = lo; i < hi; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
-    }
-#pragma omp barrier
-    if (nt == 1) {  // (no share tests)
-      for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];
-      for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
-      for (std::size_t i = n; i-- > 0;) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
-    } else {  // (every thread takes this branch: the barrier inside is met by all)
-      const std::uint32_t c0 = static_cast<std::uint32_t>(team_cut(static_cast<std::size_t>(nc), t, nt)),
-                          c1 = static_cast<std::uint32_t>(team_cut(static_cast<std::size_t>(nc), t + 1, nt));
+    const int P = loop_parts(n);
+    task_loop(P, [&](int c) {
+      for (std::size_t i = part_cut(n, c, P); i < part_cut(n, c + 1, P); ++i)
+        cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
+    });
+  }
+  const int T = std::min(loop_parts(n), loop_threads());
+  if (T == 1) {
+    for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];
+    for (int c = 1; c < nc; ++c) end[c] += end[c - 1];
+    for (std::size_t i = n; i-- > 0;) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
+  } else {
+    std::vector<std::size_t> share_total(static_cast<std::size_t>(T) + 1, 0);
+    auto share = [&](int t) {
+      return std::pair{static_cast<std::uint32_t>(part_cut(static_cast<std::size_t>(nc), t, T)),
+                       static_cast<std::uint32_t>(part_cut(static_cast<std::size_t>(nc), t + 1, T))};
+    };
+    task_loop(T, [&](int t) {
+      const auto [c0, c1] = share(t);
       for (std::size_t i = 0; i < n; ++i)
         if (cell[i] - c0 < c1 - c0) ++end[cell[i]];  // (unsigned: one compare for c0 <= cell < c1)
       std::size_t sum = 0;
@@ -126,13 +113,15 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
         end[c] = static_cast<std::uint32_t>(sum);
       }
       share_total[static_cast<std::size_t>(t) + 1] = sum;
-#pragma omp barrier
-      std::size_t base = 0;
-      for (int u = 0; u < t; ++u) base += share_total[static_cast<std::size_t>(u) + 1];
-      for (std::uint32_t c = c0; c < c1; ++c) end[c] += static_cast<std::uint32_t>(base);  // where cell c ends
+    });
+    for (int t = 0; t < T; ++t) share_total[static_cast<std::size_t>(t) + 1] += share_total[static_cast<std::size_t>(t)];
+    task_loop(T, [&](int t) {
+      const auto [c0, c1] = share(t);
+      const std::uint32_t base = static_cast<std::uint32_t>(share_total[static_cast<std::size_t>(t)]);
+      for (std::uint32_t c = c0; c < c1; ++c) end[c] += base;  // where cell c ends
       for (std::size_t i = n; i-- > 0;)
         if (cell[i] - c0 < c1 - c0) order[--end[cell[i]]] = static_cast<std::uint32_t>(i);
-    }
+    });
   }
   // now end[c] is where cell c begins (the owned part of index_cells' cell_start, when asked for)
   if (cell_start) end[nc] = static_cast<std::uint32_t>(n);

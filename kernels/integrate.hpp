@@ -3,10 +3,14 @@
 // Positions are wrapped into [0, L) at every drift, per particle, so the wrapped coordinate is the same whatever
 // the decomposition.
 #pragma once
+#include <algorithm>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <vector>
+
+#include "kernels/task_loop.hpp"
 
 namespace granular {
 
@@ -52,17 +56,23 @@ struct DriftStats {
 // search only when something was found.
 inline std::size_t first_non_finite(const double* const* x, int d, std::size_t n) {
   constexpr std::uint64_t kExp = 0x7ff0000000000000ULL;  // all ones: inf or NaN
-  std::uint64_t any = 0;
-  for (int k = 0; k < d; ++k) {
-    const double* xk = x[k];
-#pragma omp parallel for simd schedule(static) reduction(| : any)
-    for (std::size_t i = 0; i < n; ++i) {
-      std::uint64_t b;
-      std::memcpy(&b, &xk[i], sizeof b);
-      any |= static_cast<std::uint64_t>((~b & kExp) == 0);
+  const int P = loop_parts(n);
+  std::vector<std::uint64_t> any(static_cast<std::size_t>(P), 0);  // per part
+  task_loop(P, [&](int c) {
+    std::uint64_t found = 0;
+    const std::size_t i0 = part_cut(n, c, P), i1 = part_cut(n, c + 1, P);
+    for (int k = 0; k < d; ++k) {
+      const double* xk = x[k];
+#pragma omp simd reduction(| : found)
+      for (std::size_t i = i0; i < i1; ++i) {
+        std::uint64_t b;
+        std::memcpy(&b, &xk[i], sizeof b);
+        found |= static_cast<std::uint64_t>((~b & kExp) == 0);
+      }
     }
-  }
-  if (any == 0) return n;
+    any[static_cast<std::size_t>(c)] = found;
+  });
+  if (std::find(any.begin(), any.end(), 1u) == any.end()) return n;
   for (std::size_t i = 0; i < n; ++i)
     for (int k = 0; k < d; ++k)
       if (!std::isfinite(x[k][i])) return i;

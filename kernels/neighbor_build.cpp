@@ -1,7 +1,7 @@
 // The neighbour-list build: build_neighbor_lists, a half-stencil scan of the cells (AVX-512 or scalar) whose hits
 // are written into both particles' lists, each list then sorted by id.
 #include "kernels/neighbor_lists.hpp"
-#include "kernels/team.hpp"
+#include "kernels/task_loop.hpp"
 
 #include <algorithm>
 #include <atomic>
@@ -205,35 +205,30 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     }
     len_io = len;
   };
-  // One pass: each thread scans a contiguous run of owned cells (split by particle count), so its particles are
-  // a contiguous index range and their forward hits, appended to a thread-local buffer, lie in particle order.
-  // Owned cells are local cells [0, nl cpl) (slots 0..nl-1). (A particle never meets itself: only range 0 holds
-  // its own cell, and it starts after the particle.)
+  // One pass in parts: each part scans a contiguous run of owned cells (split by particle count), so its particles
+  // are a contiguous index range and their forward hits, appended to a buffer of the part's own, lie in particle
+  // order. Owned cells are local cells [0, nl cpl) (slots 0..nl-1). (A particle never meets itself: only range 0
+  // holds its own cell, and it starts after the particle.)
   const int c_begin = 0, c_end = owned_cells;
   std::vector<std::vector<std::uint32_t>>& bufs = nl.thread_buffers;
-  std::vector<std::pair<std::size_t, std::size_t>> range;  // the particles whose lists are in bufs[t]
-#pragma omp parallel
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-#pragma omp single
-    {
-      bufs.resize(nt);
-      range.resize(nt);
+  const int nbuf = loop_parts(n);
+  bufs.resize(static_cast<std::size_t>(nbuf));
+  std::vector<std::pair<std::size_t, std::size_t>> range(static_cast<std::size_t>(nbuf));  // the particles of bufs[t]
+  auto first_cell_at = [&](std::size_t idx) {
+    int l = c_begin, h = c_end;  // first cell c with cell_start[c] >= idx (owned starts are monotone)
+    while (l < h) {
+      const int mid = (l + h) / 2;
+      if (nl.cell_start[mid] < idx) l = mid + 1;
+      else h = mid;
     }
-    // this thread's cells: those whose first particle index falls in its share of [0, n)
-    const std::size_t lo = team_cut(n, t, nt), hi = team_cut(n, t + 1, nt);
-    auto first_cell_at = [&](std::size_t idx) {
-      int l = c_begin, h = c_end;  // first cell c with cell_start[c] >= idx (owned starts are monotone)
-      while (l < h) {
-        const int mid = (l + h) / 2;
-        if (nl.cell_start[mid] < idx) l = mid + 1;
-        else h = mid;
-      }
-      return l;
-    };
-    const int cb = t == 0 ? c_begin : first_cell_at(lo), ce = t == nt - 1 ? c_end : first_cell_at(hi);
-    range[t] = {cs[cb], cs[ce]};
-    std::vector<std::uint32_t>& out = bufs[t];
+    return l;
+  };
+  task_loop(nbuf, [&](int t) {
+    // this part's cells: those whose first particle index falls in its share of [0, n)
+    const std::size_t lo = part_cut(n, t, nbuf), hi = part_cut(n, t + 1, nbuf);
+    const int cb = t == 0 ? c_begin : first_cell_at(lo), ce = t == nbuf - 1 ? c_end : first_cell_at(hi);
+    range[static_cast<std::size_t>(t)] = {cs[cb], cs[ce]};
+    std::vector<std::uint32_t>& out = bufs[static_cast<std::size_t>(t)];
     std::size_t len = 0;
     // first guess of the size: the previous lists' share with some headroom (the buffer grows by doubling if it is
     // too small)
@@ -244,71 +239,65 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       for (; c < row_end; ++c) scan_cell(c, c - row * nz, R, out, len);
     }
     out.resize(len);
-  }
+  });
   // bufs[t] holds the forward hits of thread t's particles, counts[i] of them for particle i. An owned
   // hit j of i is also an entry of j's list: count those (back[j]), lay the lists out, copy each particle's forward
   // hits to the front of its list and fill the backward ones from its end (atomically: another thread's particle
   // may name it), then sort every list by id. The lists come out the same as the full stencil's.
   std::vector<std::uint32_t> back(n, 0), fwd(counts, counts + n);
-  const int nbuf = static_cast<int>(bufs.size());
-#pragma omp parallel for schedule(static, 1)
-  for (int t = 0; t < nbuf; ++t)
+  task_loop(nbuf, [&](int t) {
     for (const std::uint32_t j : bufs[static_cast<std::size_t>(t)])
       if (j < n) {
         if (nbuf > 1) std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed);
         else ++back[j];
       }
-  // offsets (a prefix sum per thread range, then across them), then back[j] := where j's backward entries begin
-  // (after its forward ones)
+  });
+  // offsets (a prefix sum per part, then across them), then back[j] := where j's backward entries begin (after its
+  // forward ones)
   std::vector<std::size_t> part(static_cast<std::size_t>(nbuf) + 1, 0);
-#pragma omp parallel for schedule(static, 1)
-  for (int t = 0; t < nbuf; ++t) {
+  task_loop(nbuf, [&](int t) {
     std::size_t sum = 0;
     for (std::size_t i = range[static_cast<std::size_t>(t)].first; i < range[static_cast<std::size_t>(t)].second; ++i)
       sum += fwd[i] + back[i];
     part[static_cast<std::size_t>(t) + 1] = sum;
-  }
+  });
   for (int t = 0; t < nbuf; ++t) part[static_cast<std::size_t>(t) + 1] += part[static_cast<std::size_t>(t)];
-#pragma omp parallel for schedule(static, 1)
-  for (int t = 0; t < nbuf; ++t) {
+  task_loop(nbuf, [&](int t) {
     std::uint32_t run = static_cast<std::uint32_t>(part[static_cast<std::size_t>(t)]);
     for (std::size_t i = range[static_cast<std::size_t>(t)].first; i < range[static_cast<std::size_t>(t)].second; ++i) {
       nl.offset[i] = run;
       run += fwd[i] + back[i];
       back[i] = nl.offset[i] + fwd[i];
     }
-  }
+  });
   nl.offset[n] = static_cast<std::uint32_t>(part.back());
   nl.index.resize(nl.offset[n]);
   std::uint32_t* idx = nl.index.data();
   const std::uint32_t* off = nl.offset.data();
-#pragma omp parallel
-  {
-#pragma omp for schedule(static, 1)
-    for (int t = 0; t < nbuf; ++t) {  // forward hits to the front of each list
-      const std::uint32_t* h = bufs[static_cast<std::size_t>(t)].data();
-      for (std::size_t i = range[static_cast<std::size_t>(t)].first; i < range[static_cast<std::size_t>(t)].second; ++i)
-        for (std::uint32_t q = 0; q < fwd[i]; ++q) idx[off[i] + q] = *h++;
-    }
-#pragma omp for schedule(static, 1)
-    for (int t = 0; t < nbuf; ++t) {  // each owned forward hit j of i: i into j's list
-      const std::uint32_t* h = bufs[static_cast<std::size_t>(t)].data();
-      for (std::size_t i = range[static_cast<std::size_t>(t)].first; i < range[static_cast<std::size_t>(t)].second; ++i)
-        for (std::uint32_t q = 0; q < fwd[i]; ++q) {
-          const std::uint32_t j = *h++;
-          if (j >= n) continue;
-          const std::uint32_t at = nbuf > 1 ? std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed)
-                                            : back[j]++;
-          idx[at] = static_cast<std::uint32_t>(i);
-        }
-    }
-#pragma omp for schedule(static, 1)
-    for (int t = 0; t < nbuf; ++t) std::vector<std::uint32_t>().swap(bufs[static_cast<std::size_t>(t)]);
-#pragma omp for schedule(dynamic, 1024)
-    for (std::size_t i = 0; i < n; ++i)  // every list by id
+  // each part's forward hits to the front of its particles' lists, and each owned forward hit j of i: i into j's
+  // list (from its end, atomically: another part's particle may name j); then the part's buffer is spent
+  task_loop(nbuf, [&](int t) {
+    std::vector<std::uint32_t>& buf = bufs[static_cast<std::size_t>(t)];
+    const auto [r0, r1] = range[static_cast<std::size_t>(t)];
+    const std::uint32_t* h = buf.data();
+    for (std::size_t i = r0; i < r1; ++i)
+      for (std::uint32_t q = 0; q < fwd[i]; ++q) idx[off[i] + q] = *h++;
+    h = buf.data();
+    for (std::size_t i = r0; i < r1; ++i)
+      for (std::uint32_t q = 0; q < fwd[i]; ++q) {
+        const std::uint32_t j = *h++;
+        if (j >= n) continue;
+        const std::uint32_t at = nbuf > 1 ? std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed)
+                                          : back[j]++;
+        idx[at] = static_cast<std::uint32_t>(i);
+      }
+    std::vector<std::uint32_t>().swap(buf);
+  });
+  task_loop(nbuf, [&](int t) {  // every list by id
+    for (std::size_t i = part_cut(n, t, nbuf); i < part_cut(n, t + 1, nbuf); ++i)
       if (off[i + 1] - off[i] > 1)
         std::sort(idx + off[i], idx + off[i + 1], [&](std::uint32_t x, std::uint32_t y) { return p.id[x] < p.id[y]; });
-  }
+  });
 }
 
 }  // namespace granular

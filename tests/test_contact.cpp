@@ -16,7 +16,7 @@
 #include "kernels/rng.hpp"
 #include "kernels/integrate.hpp"
 #include "kernels/restitution.hpp"
-#include "kernels/team.hpp"
+#include "kernels/task_loop.hpp"
 
 #include <omp.h>
 
@@ -354,9 +354,10 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
   }
 }
 
-// The rebuild's kernels split their loops by thread (kernels/team.hpp); the split changes no output. Two and three
-// threads against one (whose cell sort is a single pass; the threads' sort goes by layer, then by cell): the cell
-// sort, the lists, the gap pass and the wake partition give the same ids, positions, offsets, entries and gaps.
+// The rebuild's kernels cut their loops into parts run as tasks (kernels/task_loop.hpp); neither the cut nor the
+// order changes an output. Two and three threads (several parts, in any order; the cell sort by shares of the
+// cells) against one (one part; the cell sort a single pass): the cell sort, the lists, the gap pass and the wake
+// partition give the same ids, positions, offsets, entries and gaps.
 TEST(Neighbors, TeamSplitChangesNoOutput) {
   const int saved = omp_get_max_threads();
   omp_set_num_threads(3);

@@ -11,6 +11,7 @@
 #include <string>
 
 #include "comm/collective.hpp"
+#include "comm/runtime.hpp"
 #include "kernels/errors.hpp"
 
 namespace granular {
@@ -64,8 +65,8 @@ MemoryEstimate memory_estimate(const Scene& sc, int ranks) {
   const int layers = static_cast<int>(std::floor(sc.L / cutoff));
   const double n = static_cast<double>(sc.particles) / std::pow(sc.L, sc.dim);
   const double shell = sc.dim == 3 ? 4.0 / 3.0 * kPi * std::pow(cutoff, 3) : kPi * cutoff * cutoff;
-  // id 8 + x, v, a and the rebuild's x0 (4 d doubles) + list offsets 4 + sort scratch 16 + list entries 4
-  // each
+  // id 8 + x, v, a and one more array of d doubles (the spare that a permutation swaps through) + list offsets 4
+  // + sort scratch 16 + list entries 4 each
   const double per = 8.0 + 4.0 * 8.0 * sc.dim + 4.0 + 16.0 + 4.0 * n * shell;
   const double ghost_frac = std::min(1.0, 2.0 * ranks / std::max(1, layers));
   MemoryEstimate e;
@@ -75,12 +76,9 @@ MemoryEstimate memory_estimate(const Scene& sc, int ranks) {
 }
 
 void admit_memory(MPI_Comm comm, const Scene& sc) {
-  int size = 1, node_ranks = 1;
+  int size = 1;
   MPI_Comm_size(comm, &size);
-  MPI_Comm node;
-  comm::check_mpi(MPI_Comm_split_type(comm, MPI_COMM_TYPE_SHARED, 0, MPI_INFO_NULL, &node), "admission");
-  MPI_Comm_size(node, &node_ranks);
-  MPI_Comm_free(&node);
+  const int node_ranks = comm::ranks_on_node(comm);
   const double avail = mem_available_bytes(), cg = cgroup_left_bytes();
   const double limit = std::min(avail, cg) / node_ranks;
   const MemoryEstimate e = memory_estimate(sc, size);

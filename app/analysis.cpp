@@ -13,7 +13,7 @@
 
 namespace granular {
 
-Analyzer::Analyzer(MPI_Comm comm, const AnalysisConfig& cfg) : cfg_(cfg) {
+Analyzer::Analyzer(MPI_Comm comm, const AnalysisConfig& cfg) : own_(comm), cfg_(cfg) {
   if (cfg.dim != 2 && cfg.dim != 3) throw InputError(fmt::format("analysis: dimension must be 2 or 3, not {}", cfg.dim));
   if (cfg.grid < 2) throw InputError(fmt::format("analysis.grid must be at least 2, not {}", cfg.grid));
   if (!(cfg.L > 0)) throw InputError(fmt::format("analysis: the box side must be positive, not {}", cfg.L));
@@ -21,7 +21,6 @@ Analyzer::Analyzer(MPI_Comm comm, const AnalysisConfig& cfg) : cfg_(cfg) {
   if (cfg.pdf && cfg.pdf_max < 0) throw InputError(fmt::format("analysis.pdf_max must be >= 0, not {}", cfg.pdf_max));
   if (cfg.fractal_grid != 0 && cfg.fractal_grid < 2)
     throw InputError(fmt::format("analysis.fractal_grid must be at least 2 (or 0), not {}", cfg.fractal_grid));
-  comm::check_mpi(MPI_Comm_dup(comm, &comm_), "Analyzer");
   grid_ = density::Grid{cfg.dim, cfg.grid, cfg.L};
   fgrid_ = density::Grid{cfg.dim, cfg.fractal_grid > 0 ? cfg.fractal_grid : cfg.grid, cfg.L};
   fft_ = std::make_unique<comm::FftGrid>(comm_, cfg.dim, cfg.grid, cfg.spectrum);
@@ -35,7 +34,6 @@ Analyzer::~Analyzer() {
   writer_.reset();
   ffft_.reset();
   fft_.reset();
-  if (comm_ != MPI_COMM_NULL) MPI_Comm_free(&comm_);
 }
 
 std::ptrdiff_t Analyzer::x0() const { return fft_->x0(); }

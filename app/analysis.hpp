@@ -21,6 +21,7 @@
 #include <string>
 #include <vector>
 
+#include "comm/runtime.hpp"
 #include "kernels/density.hpp"  // PowerFit, fit_power_law
 
 namespace granular {
@@ -109,7 +110,8 @@ class Analyzer {
   int fractal_grid() const { return fgrid_.g; }
 
  private:
-  MPI_Comm comm_ = MPI_COMM_NULL;
+  comm::OwnComm own_;  // a message space of the analysis's own
+  MPI_Comm comm_ = own_.get();
   AnalysisConfig cfg_;
   density::Grid grid_, fgrid_;
   std::unique_ptr<comm::FftGrid> fft_;

@@ -1,4 +1,5 @@
 #include "comm/runtime.hpp"
+#include "comm/collective.hpp"
 
 #include <chrono>
 #include <cstdio>
@@ -15,6 +16,21 @@ Process start(int* argc, char*** argv) {
   MPI_Comm_size(MPI_COMM_WORLD, &p.size);
   p.serialized = provided >= MPI_THREAD_SERIALIZED;
   return p;
+}
+
+int ranks_on_node(MPI_Comm comm) {
+  MPI_Comm node;
+  check_mpi(MPI_Comm_split_type(comm, MPI_COMM_TYPE_SHARED, 0, MPI_INFO_NULL, &node), "ranks_on_node");
+  int n = 1;
+  MPI_Comm_size(node, &n);
+  MPI_Comm_free(&node);
+  return n;
+}
+
+OwnComm::OwnComm(MPI_Comm parent) { check_mpi(MPI_Comm_dup(parent, &comm_), "OwnComm"); }
+
+OwnComm::~OwnComm() {
+  if (comm_ != MPI_COMM_NULL) MPI_Comm_free(&comm_);
 }
 
 int finish(int code) {

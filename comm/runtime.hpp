@@ -25,4 +25,21 @@ int finish(int code);
 // in the common case and never lost.
 int finish_error(int code, const std::string& msg);
 
+// The number of ranks of comm on this rank's node (those that share its memory). Collective.
+int ranks_on_node(MPI_Comm comm);
+
+// A duplicate of a communicator, freed with the object: a message space of its own for one part of the program
+// (the analysis), so that its collectives never match another part's. Collective to make; not copyable.
+class OwnComm {
+ public:
+  explicit OwnComm(MPI_Comm parent);
+  ~OwnComm();
+  OwnComm(const OwnComm&) = delete;
+  OwnComm& operator=(const OwnComm&) = delete;
+  MPI_Comm get() const { return comm_; }
+
+ private:
+  MPI_Comm comm_ = MPI_COMM_NULL;
+};
+
 }  // namespace granular::comm

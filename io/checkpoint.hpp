@@ -1,6 +1,6 @@
 // Checkpoint and restart in parallel HDF5, plus particle snapshots for viewing.
 //
-// File layout (format version 1; see CONTRACT.md). Particles are stored in id order, so the file does not
+// File layout (format version 1; docs/REFERENCE.md describes it for users). Particles are stored in id order, so the file does not
 // depend on the rank count that wrote it (bit for bit: object modification times are not recorded):
 //   /particles/id            uint64   (N)
 //   /particles/position      float64  (N x d)

@@ -72,7 +72,10 @@ else()
 endif()
 # No -ffast-math: bitwise reproducibility across decompositions needs strict IEEE evaluation order,
 # and contraction into FMA must be the same everywhere, so it is switched off explicitly.
-target_compile_options(granular_flags INTERFACE -ffp-contract=off)
+# -fno-trapping-math (Clang's default): no code reads the floating-point exception flags, and with GCC's default a
+# loop whose comparisons select between values (the wraps, the clamps) is not turned into vector selects. It
+# changes no value: every operation is still the IEEE one, in the written order.
+target_compile_options(granular_flags INTERFACE -ffp-contract=off -fno-trapping-math)
 if(GRANULAR_SANITIZE)
   target_compile_options(granular_flags INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer)
   target_link_options(granular_flags INTERFACE -fsanitize=address,undefined)

@@ -213,6 +213,57 @@ void BM_BlockSize(benchmark::State& st) {
   st.counters["tasks_per_step"] = static_cast<double>(s.nb);
 }
 
+// What a block's changing cores costs (arg N, block; variant kept or moved). One region for all steps; each step,
+// thread t runs the blocks c with (c + shift) mod T = t, then a barrier. kept: shift 0, every block on the same
+// thread each step. moved: shift = the step, so with two or more threads every block runs on another thread than
+// the step before (its lines come from another core's cache). The same work and the same synchronization: the
+// difference is the cost of the move. moved reports ns_per_particle_moved = (its time per step - kept's) / N
+// (every particle's block moved once per step) and us_per_block_moved.
+std::map<std::pair<std::int64_t, std::int64_t>, double> g_kept_step_seconds;
+
+void BM_BlockMoves(benchmark::State& st, bool move) {
+  BlockedParticles s(static_cast<std::size_t>(st.range(0)), static_cast<std::size_t>(st.range(1)));
+  const std::size_t T = static_cast<std::size_t>(omp_get_max_threads());
+  std::int64_t k0 = 0;
+  auto steps = [&](int count) {
+#pragma omp parallel
+    {
+      const std::size_t t = static_cast<std::size_t>(omp_get_thread_num());
+      for (int k = 0; k < count; ++k) {
+        const std::size_t shift = move ? static_cast<std::size_t>(k0 + k) : 0;
+        for (std::size_t c = 0; c < s.nb; ++c)
+          if ((c + shift) % T == t) s.run_block(c);
+#pragma omp barrier
+#pragma omp single
+        s.reduce();
+      }
+    }
+    k0 += count;
+  };
+  steps(2);  // warm
+  s.reset_counts();
+  double total = 0;
+  for (auto _ : st) {
+    const auto t0 = Clock::now();
+    steps(g_steps_per_iteration);
+    total += seconds_since(t0);
+    benchmark::DoNotOptimize(s.step);
+  }
+  const double per_step = total / (static_cast<double>(st.iterations()) * g_steps_per_iteration);
+  const auto key = std::make_pair(st.range(0), st.range(1));
+  st.counters["us_per_step"] = per_step * 1e6;
+  st.counters["same_thread_fraction"] = s.same_thread_fraction();
+  st.counters["threads"] = static_cast<double>(T);
+  st.counters["block_KiB"] = static_cast<double>(s.block) * 9.0 * 8.0 / 1024.0;  // x, v, a
+  if (!move) {
+    g_kept_step_seconds[key] = per_step;
+  } else if (auto it = g_kept_step_seconds.find(key); it != g_kept_step_seconds.end()) {
+    st.counters["ns_per_particle_moved"] = (per_step - it->second) * 1e9 / static_cast<double>(s.n);
+    st.counters["us_per_block_moved"] = (per_step - it->second) * 1e6 / static_cast<double>(s.nb);
+  }
+  if (!s.step.finite) st.SkipWithError("kick_drift went non-finite");
+}
+
 }  // namespace
 
 void register_task_benchmarks(bool small) {
@@ -232,6 +283,16 @@ void register_task_benchmarks(bool small) {
   const std::vector<std::int64_t> sizes =
       small ? std::vector<std::int64_t>{256, 1024} : std::vector<std::int64_t>{256, 1024, 4096, 16384, 65536};
   for (const std::int64_t b : sizes) bs->Args({n, b});
+  // kept before moved at each (N, block): moved's counters need kept's time
+  // (N, block): a working set that fits the cores' private caches (8192 particles, 576 KiB of x, v, a), and one
+  // that does not (131072, 9 MiB)
+  using NB = std::pair<std::int64_t, std::int64_t>;
+  const std::vector<NB> move_cases =
+      small ? std::vector<NB>{{4096, 256}}
+            : std::vector<NB>{{8192, 1024}, {8192, 4096}, {131072, 1024}, {131072, 8192}, {131072, 65536}};
+  for (const auto& [mn, b] : move_cases)
+    for (const auto& [name, move] : {std::pair{"BM_BlockMoves/kept", false}, std::pair{"BM_BlockMoves/moved", true}})
+      rt(benchmark::RegisterBenchmark(name, BM_BlockMoves, move))->Args({mn, b})->ArgNames({"N", "block"});
 }
 
 }  // namespace granular::bench

@@ -23,11 +23,15 @@ inline double wrap(double x, double L) {
   return x;
 }
 
-// wrap() without branches, so loops that call it vectorize: the same result for every input.
+// wrap() without branches, so loops that call it vectorize: the same result for every input. Both candidates are
+// computed whatever y is, and only selected between: a subtraction under a condition is control flow the compiler
+// may not turn into a select (it would evaluate an operation that may trap), and the loop stays scalar.
 inline double wrap_select(double y, double L) {
+  const double up = y - L;
   double dn = y + L;
   dn = dn >= L ? 0.0 : dn;
-  return y >= L ? y - L : (y < 0.0 ? dn : y);
+  const double low = y < 0.0 ? dn : y;
+  return y >= L ? up : low;
 }
 
 // Maps a position in a run of particles to a particle index: the identity (a dense run).

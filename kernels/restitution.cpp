@@ -141,9 +141,9 @@ MeasuredRestitution measure_impl(const ContactLaw& law, double dt, int phases, i
       double vs[2][3] = {{0.5 * vn0, 0.5 * vt0, 0}, {-0.5 * vn0, -0.5 * vt0, 0}};
       double as[2][3] = {{0, 0, 0}, {0, 0, 0}};
       double* xp[3] = {nullptr, nullptr, nullptr};
-      double dvb[D], nb[D];
+      double dvb[D] = {}, nb[D] = {};  // set at the touch (separated implies touched)
       bool touched = false, separated = false;
-      double dva[D], na[D];
+      double dva[D] = {}, na[D] = {};  // set at the separation
       for (long step = 0; step < max_steps && !separated; ++step) {
         for (int p = 0; p < 2; ++p) {
           for (int k = 0; k < D; ++k) xp[k] = &xs[p][k];

@@ -31,6 +31,8 @@ set(GRANULAR_SHELL_SCRIPTS
     tests/signal_restart.sh
     tests/vs_lammps_state.sh
     tests/balance_thinned.sh
+    tests/placement_warning.sh
+    bench/ab_engine.sh
     scripts/mpirun
     scripts/quickstart.sh
     scripts/test.sh
@@ -114,6 +116,14 @@ if(TARGET granular AND GRANULAR_PYTHON)
   set_tests_properties(balance.thinned_state PROPERTIES
                        ENVIRONMENT "GRANULAR_PYTHON=${GRANULAR_PYTHON};GRANULAR_BIN=$<TARGET_FILE:granular>;${GRANULAR_MPI_ENV}"
                        LABELS "scripts" TIMEOUT 120)
+endif()
+
+# --- the placement warning: given on a rank bound to one core, not on one given its cores --------------------
+if(TARGET granular)
+  add_test(NAME placement.warning COMMAND ${_gr_src}/tests/placement_warning.sh)
+  set_tests_properties(placement.warning PROPERTIES
+                       ENVIRONMENT "GRANULAR_BIN=$<TARGET_FILE:granular>;${GRANULAR_MPI_ENV}"
+                       LABELS "scripts" TIMEOUT 60 SKIP_RETURN_CODE 77)
 endif()
 
 # --- the job scripts end to end, here without a scheduler (needs the granular target) --------------------------

@@ -98,7 +98,7 @@ void Engine::cut_blocks(std::vector<std::uint16_t>& wake_key, bool accel_live) {
   auto count = [&](std::size_t k, std::size_t lo, std::size_t hi) {
     return static_cast<int>(std::clamp((k + blk - 1) / blk, lo, hi));
   };
-  const int gl = count(nl, 1, 1024), gr = count(nr, 1, 1024);
+  const int gl = count(nl, nl > 0 ? 1 : 0, 1024), gr = count(nr, nr > 0 ? 1 : 0, 1024);  // none for an empty range
   set_blocks(count(m, static_cast<std::size_t>(threads_), 2048), gl + gr);
   {
     const std::uint32_t* off = nl_.offset.data();

@@ -20,9 +20,11 @@ template <class One>
 comm::ExactAccumulator Engine::sum_over_awake(One one) {
   std::vector<comm::ExactAccumulator> mine(static_cast<std::size_t>(blocks()));  // per block, merged exactly
   for_blocks([&](int b) {
+    comm::ExactAccumulator acc;  // the task's own until its end (the blocks' slots share cache lines)
     in_block(b, 0, wake_, [&](auto at, std::size_t i0, std::size_t i1) {
-      for (std::size_t q = i0; q < i1; ++q) one(at(q), mine[static_cast<std::size_t>(b)]);
+      for (std::size_t q = i0; q < i1; ++q) one(at(q), acc);
     });
+    mine[static_cast<std::size_t>(b)] = acc;
   });
   comm::ExactAccumulator acc;
   for (const auto& m : mine) acc.merge(m);

@@ -199,7 +199,7 @@ class Engine {
   // the displacement bound) feel no force: they leave the per-step work (force, kicks, drift) and move on their
   // straight line, caught up by catch_up() when positions are needed or when they wake (see kWakeBuckets). At each
   // rebuild the owned particles are cut into blocks of consecutive cells, the unit of every task:
-  //  - interior segments (blocks 0 .. nseg_ - 1): the particles in no send range, [in_b_, in_e_), cut by the work
+  //  - interior segments (blocks 0 .. nseg_ - 1): the particles in no send range (on one rank, all), [in_b_, in_e_), cut by the work
   //    each is expected to need until the next rebuild, each segment stored sorted by wake bucket, so its awake ones
   //    are the dense run [ist(s, 0), ist(s, wake_));
   //  - boundary groups (blocks nseg_ ..): the particles of the send ranges, which stay in place (they are the send

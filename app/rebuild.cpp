@@ -98,8 +98,9 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       eb.buckets = kWakeBuckets;
       entry_bounds(p_, sc_.L, nl_, eb, wake_key.data());
     }
-    in_b_ = std::min(slab_.send_left_end(), n);
-    in_e_ = std::max(in_b_, slab_.send_right_begin());
+    // One rank sends nothing (its lists name no ghost): all its particles are interior, in dense segments.
+    in_b_ = size_ == 1 ? 0 : std::min(slab_.send_left_end(), n);
+    in_e_ = size_ == 1 ? n : std::max(in_b_, slab_.send_right_begin());
     cut_blocks(wake_key, accel_live);
     if (size_ > 1) {  // (one rank refreshes no ghost: its lists name none, above)
       // each send range's particles by bucket, as positions in the range, for the ghost refresh of the awake
@@ -133,7 +134,10 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       std::vector<comm::ExactAccumulator> v2sum(static_cast<std::size_t>(nb) * K1);
       for_blocks([&](int b) {
         const std::size_t ub = static_cast<std::size_t>(b);
-        for (int k = 1; k <= kWakeBuckets; ++k)
+        double t = 0;  // the task's own until its end (the blocks' slots share cache lines)
+        bool fin = true;
+        for (int k = 1; k <= kWakeBuckets; ++k) {
+          comm::ExactAccumulator acc;
           in_block(b, k, k + 1, [&](auto at, std::size_t i0, std::size_t i1) {
             for (std::size_t q = i0; q < i1; ++q) {
               const std::size_t i = at(q);
@@ -145,11 +149,15 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
                 s2 += st * st;
                 v2 += p_.v[d][i] * p_.v[d][i];  // as kinetic_energy sums it
               }
-              v2sum[ub * K1 + static_cast<std::size_t>(k)].add(v2);
-              if (!(s2 <= 1e300)) finite[ub] = 0;
-              top[ub] = s2 > top[ub] ? s2 : top[ub];
+              acc.add(v2);
+              if (!(s2 <= 1e300)) fin = false;
+              t = s2 > t ? s2 : t;
             }
           });
+          v2sum[ub * K1 + static_cast<std::size_t>(k)] = acc;
+        }
+        top[ub] = t;
+        finite[ub] = fin ? 1 : 0;
       });
       for (int b = 0; b < nb; ++b) {
         const std::size_t ub = static_cast<std::size_t>(b);

@@ -32,8 +32,6 @@ void agree(MPI_Comm comm, const Error* local) {
   throw Error(code, msg);
 }
 
-void ExactAccumulator::add(double x) { acc += fixed::from_double(x, overflow); }
-
 double ExactAccumulator::global(MPI_Comm comm) const {
   int size = 1;
   MPI_Comm_size(comm, &size);

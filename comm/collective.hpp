@@ -32,7 +32,7 @@ void exact_sums(MPI_Comm comm, const std::vector<const double*>& terms, std::siz
 struct ExactAccumulator {
   int128 acc = 0;
   bool overflow = false;
-  void add(double x);
+  void add(double x) { acc += fixed::from_double(x, overflow); }  // (inline: it runs once per particle)
   // another partial sum (a thread's): integer addition, so the total does not depend on how terms were split
   void merge(const ExactAccumulator& o) {
     acc += o.acc;

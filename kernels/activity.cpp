@@ -174,10 +174,12 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     const std::size_t c = static_cast<std::size_t>(ci);
     const auto [lo, hi] = chunk(c);
     std::size_t* cnt = pos.data() + c * K;
+    bool down = false;  // (a local: the chunks' flags share a cache line)
     for (std::size_t i = lo; i < hi; ++i) {
       ++cnt[key[i]];
-      if (i > b && key[i - 1] > key[i]) unsorted[c] = 1;
+      down = down || (i > b && key[i - 1] > key[i]);
     }
+    unsorted[c] = down ? 1 : 0;
   });
   const bool sorted = std::find(unsorted.begin(), unsorted.end(), 1) == unsorted.end();
   starts[0] = b;

@@ -20,31 +20,47 @@ inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
 }  // namespace
 
 namespace detail {
+namespace {
+// dst[q] = src[order[q]] for q in [0, m), 8-byte words, in P parts (dst and src distinct). The pointers are the
+// part's own locals: through the enclosing lambdas' references they would be reloaded at every store.
+template <class T, class U>
+void gather_parts(T* dst, const U* src, const std::uint32_t* order, std::size_t m, int P) {
+  static_assert(sizeof(T) == sizeof(U));
+  task_loop(P, [dst, src, order, m, P](int c) {
+    T* __restrict d = dst;
+    const U* __restrict s = src;
+    const std::uint32_t* __restrict o = order;
+    const std::size_t q1 = part_cut(m, c + 1, P);
+    for (std::size_t q = part_cut(m, c, P); q < q1; ++q) std::memcpy(&d[q], &s[o[q]], sizeof(T));
+  });
+}
+// dst[q] = src[q] for q in [0, m), in P parts
+template <class T, class U>
+void copy_parts(T* dst, const U* src, std::size_t m, int P) {
+  static_assert(sizeof(T) == sizeof(U));
+  task_loop(P, [dst, src, m, P](int c) {
+    const std::size_t q0 = part_cut(m, c, P), q1 = part_cut(m, c + 1, P);
+    std::memcpy(dst + q0, src + q0, (q1 - q0) * sizeof(T));
+  });
+}
+}  // namespace
+
 // (kernels/cells_detail.hpp says what it does)
 void permute_owned(Particles& p, const std::uint32_t* order, std::size_t b, std::size_t m,
                    std::vector<double>& scratch, bool accel_live) {
   const std::size_t total = p.total();
   const int P = loop_parts(m);
-  // q over [0, m) in parts: gather then scatter, each a task loop (the scatter may overwrite what another part
-  // gathers from)
-  auto each = [&](auto&& f) {
-    task_loop(P, [&](int c) {
-      for (std::size_t q = part_cut(m, c, P); q < part_cut(m, c + 1, P); ++q) f(q);
-    });
-  };
+  // each array: gather into a spare, then (the spare is not the array's own) copy back or swap; each a task loop
+  // (a copy back may overwrite what another part gathers from)
   double* sc;
   if (accel_live) {
     scratch.resize(std::max(scratch.size(), m));
     sc = scratch.data();
-    auto permute = [&](double* arr) {
-      each([&](std::size_t q) { sc[q] = arr[order[q]]; });
-      each([&](std::size_t q) { arr[b + q] = sc[q]; });
-    };
-    for (int k = 0; k < p.dim; ++k) {
-      permute(p.x[k].data());
-      permute(p.v[k].data());
-      permute(p.a[k].data());
-    }
+    for (int k = 0; k < p.dim; ++k)
+      for (double* arr : {p.x[k].data(), p.v[k].data(), p.a[k].data()}) {
+        gather_parts(sc, arr, order, m, P);
+        copy_parts(arr + b, sc, m, P);
+      }
   } else {
     std::vector<double>& spare = p.a[0];
     for (int k = 0; k < p.dim; ++k)
@@ -53,14 +69,14 @@ void permute_owned(Particles& p, const std::uint32_t* order, std::size_t b, std:
         double* dst = spare.data();
         std::copy(src, src + b, dst);
         std::copy(src + b + m, src + total, dst + b + m);
-        each([&](std::size_t q) { dst[b + q] = src[order[q]]; });
+        gather_parts(dst + b, src, order, m, P);
         arr->swap(spare);
       }
     sc = p.a[0].data();
   }
   std::uint64_t* ids = p.id.data();
-  each([&](std::size_t q) { std::memcpy(&sc[q], &ids[order[q]], sizeof(double)); });
-  each([&](std::size_t q) { std::memcpy(&ids[b + q], &sc[q], sizeof(double)); });
+  gather_parts(sc, ids, order, m, P);
+  copy_parts(ids + b, sc, m, P);
 }
 }  // namespace detail
 

@@ -1,4 +1,4 @@
-# Engine tests: analytic kernel checks, scenes, MPI invariants on 1-4 ranks x 1-2 threads, Haff's law, the
+# Engine tests: analytic kernel checks, scenes, MPI invariants on 1-4 ranks x 1-3 threads, Haff's law, the
 # error ladder, and the shell-driven suites that run the granular binary (bad inputs, extreme scenes, signals and
 # restarts, a long elastic run).
 if(GRANULAR_BUILD_TESTS)
@@ -8,7 +8,7 @@ if(GRANULAR_BUILD_TESTS)
   endforeach()
 
   granular_gtest(test_engine tests/test_engine.cpp)
-  foreach(cfg "1;1" "2;1" "3;2" "4;1" "1;2")
+  foreach(cfg "1;1" "1;2" "1;3" "2;1" "2;2" "3;2" "4;1")
     list(GET cfg 0 np)
     list(GET cfg 1 nt)
     granular_mpi_test(test_engine ${np} ${nt})

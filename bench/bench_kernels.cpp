@@ -303,11 +303,13 @@ inline double contact_accel_general(const ContactLaw& c, int dim, unsigned flags
   double vn = 0.0;
   if ((flags & (kNormalDamping | kTangentialDamping)) != 0)
     for (int k = 0; k < dim; ++k) vn += dv[k] * n[k];
-  if ((flags & kNormalDamping) != 0) fn -= c.g_n * vn;
+  const bool trap = (flags & kTrapezoidal) != 0;
+  if ((flags & kNormalDamping) != 0) fn -= trap ? c.g_n * ((vn + c.dt_k * xi) * c.inv_an) : c.g_n * vn;
   if ((flags & kClamp) != 0) fn = fn > 0.0 ? fn : 0.0;
   for (int k = 0; k < dim; ++k) {
     double ak = fn * n[k];
-    if ((flags & kTangentialDamping) != 0) ak -= c.g_t * (dv[k] - vn * n[k]);
+    if ((flags & kTangentialDamping) != 0)
+      ak -= trap ? c.g_t * ((dv[k] - vn * n[k]) * c.inv_at) : c.g_t * (dv[k] - vn * n[k]);
     acc[k] += ak;
   }
   return xi;
@@ -630,7 +632,7 @@ void BM_CheckpointWrite(benchmark::State& st) {
 // each phase's ratio says which phase is off the floor.
 void BM_Step(benchmark::State& st) {
   auto s = make_state(variants()[0], st.range(0));
-  constexpr unsigned F = kNormalDamping | kTangentialDamping;
+  constexpr unsigned F = kNormalDamping | kTangentialDamping | kTrapezoidal;  // the default scene's law
   if (s->law.flags() != F) {
     st.SkipWithError("the default scene is not fully damped");
     return;
@@ -749,12 +751,13 @@ void register_all() {
     const char* label;
     void (*fn)(benchmark::State&, int);
   };
+  // the flags the variants' scenes give (the default contact.damping is trapezoidal: kTrapezoidal with any damping)
   const Spec specs[] = {
-      {0, "BM_ContactForce<3,full>", BM_ContactForce<3, kNormalDamping | kTangentialDamping>},
-      {1, "BM_ContactForce<3,normal>", BM_ContactForce<3, kNormalDamping>},
+      {0, "BM_ContactForce<3,full>", BM_ContactForce<3, kNormalDamping | kTangentialDamping | kTrapezoidal>},
+      {1, "BM_ContactForce<3,normal>", BM_ContactForce<3, kNormalDamping | kTrapezoidal>},
       {2, "BM_ContactForce<3,elastic>", BM_ContactForce<3, 0u>},
-      {3, "BM_ContactForce<2,full>", BM_ContactForce<2, kNormalDamping | kTangentialDamping>},
-      {4, "BM_ContactForce<3,clamp>", BM_ContactForce<3, kNormalDamping | kTangentialDamping | kClamp>},
+      {3, "BM_ContactForce<2,full>", BM_ContactForce<2, kNormalDamping | kTangentialDamping | kTrapezoidal>},
+      {4, "BM_ContactForce<3,clamp>", BM_ContactForce<3, kNormalDamping | kTangentialDamping | kClamp | kTrapezoidal>},
   };
   for (const Spec& sp : specs) {
     const std::string vname = variants()[static_cast<std::size_t>(sp.variant)].name;

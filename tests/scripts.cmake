@@ -33,6 +33,7 @@ set(GRANULAR_SHELL_SCRIPTS
     tests/balance_thinned.sh
     tests/placement_warning.sh
     bench/ab_engine.sh
+    bench/ci_regression.sh
     scripts/mpirun
     scripts/quickstart.sh
     scripts/test.sh

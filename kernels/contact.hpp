@@ -1,7 +1,7 @@
 // The contact law, written once (HOOMD's evaluator idea): the force kernel, the restitution calibration and the
 // tests all call contact_accel, so the physics is never written twice.
 //
-// Model (PHYSICS.md): for overlap xi = 2R - |r_ij| > 0, with n = (x_i - x_j)/|x_i - x_j| and dv = v_i - v_j,
+// Model (docs/PHYSICS.md): for overlap xi = 2R - |r_ij| > 0, with n = (x_i - x_j)/|x_i - x_j| and dv = v_i - v_j,
 //   a_i = s * [ Y xi n - gamma (dv.n) n - gamma_s (dv - (dv.n) n) ]          (acceleration = force / m)
 // with s = 1/2 in the `paper` convention (relative motion xi'' + gamma xi' + Y xi = 0) and s = 1 in the `literal`
 // one (each particle feels Y m xi and gamma m v_n). The mass cancels from the accelerations.

@@ -3,7 +3,7 @@
 
     plot_figures.py OUTDIR [--dest DIR] [--iso 3.5]
 
-Reads OUTDIR/report.json, series.csv, fields.h5 and snapshot*.h5 (as CONTRACT.md describes them) and writes
+Reads OUTDIR/report.json, series.csv, fields.h5 and snapshot*.h5 (as docs/REFERENCE.md describes them) and writes
 into DIR (default OUTDIR):
   fig1_particles.png  3D scatter of the particles of the snapshot (datasets /position or /particles/position)
   fig2_isosurface.png iso-surface rho = 3.5 rho_m of the last box-counting grid (fractal_density, g_f^3, as the

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""A small synthetic run folder, shaped like granular's outputs (CONTRACT.md), to test the plotting scripts.
+"""A small synthetic run folder, shaped like granular's outputs (docs/REFERENCE.md), to test the plotting scripts.
 
     make_fake_outdir.py DIR [--grid 16] [--no-h5]
     make_fake_outdir.py --scaling DIR      # report.json files of a fake 1/2/4-core sweep under DIR/r<R>_t<T>/

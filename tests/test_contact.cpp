@@ -71,7 +71,7 @@ TEST(Contact, NewtonThirdLawBitwiseAcrossPeriodicBoundary) {
   EXPECT_EQ(a0[0], 0.0);
 }
 
-// PHYSICS.md's table.
+// The exact restitution of both conventions at the paper's parameters (docs/PHYSICS.md has the formulas).
 TEST(Restitution, ExactValuesOfBothConventions) {
   const auto p = exact_restitution(1e5, 102, 51, 0.5);
   EXPECT_NEAR(p.normal, 0.5985, 5e-4);
@@ -100,14 +100,14 @@ TEST(Restitution, InverseRecoversGamma) {
 }
 
 // Binary collisions with the run's kernel and integrator: the phase-averaged r_n approaches the exact value, with
-// an error of first order in dt (PHYSICS.md: 0.4725 for an exact 0.4791 at dt = 4e-4 in the literal convention).
+// an error of first order in dt (0.4725 measured for an exact 0.4791 at dt = 4e-4 in the literal convention).
 TEST(Restitution, MeasuredHeadOnFirstOrderInDt) {
   const ContactLaw c = make_contact_law(1.0, 1e5, 102, 51, 1.0, false);
   const auto ex = exact_restitution(1e5, 102, 51, 1.0);
   double err[3];
   const double dts[3] = {4e-4, 2e-4, 1e-4};
   for (int q = 0; q < 3; ++q) err[q] = measure_restitution(c, 3, dts[q], 32, 1).normal - ex.normal;
-  EXPECT_NEAR(err[0], 0.4725 - 0.4791, 0.002);  // the value PHYSICS.md quotes
+  EXPECT_NEAR(err[0], 0.4725 - 0.4791, 0.002);  // the measured value above
   const double order = std::log(err[0] / err[2]) / std::log(4.0);
   EXPECT_NEAR(order, 1.0, 0.3);
   EXPECT_LT(std::fabs(err[2]), 0.003);
@@ -764,7 +764,7 @@ TEST(Restitution, UnreachableRestitutionIsRefused) {
 }
 
 // Trapezoidal damping removes the first-order restitution bias: at dt = 4e-4 the phase-averaged error is a few
-// 1e-4 (PHYSICS.md: +5e-4) against -0.0066 for the half-step dashpot, and it falls at second order.
+// 1e-4 (about +5e-4) against -0.0066 for the half-step dashpot, and it falls at second order.
 TEST(Restitution, TrapezoidalDampingIsSecondOrder) {
   const auto ex = exact_restitution(1e5, 102, 51, 1.0);
   double err[3];

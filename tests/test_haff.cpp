@@ -6,7 +6,7 @@
 // paper's restitution 0.5985: the hard-sphere limit Haff's law describes holds just as well, at a third of the cost.
 // Tolerances: two seeds; over three seeds the free-beta fit from t = 10 to 200 spread by 0.05 in beta (single-run
 // fit errors are ~0.01, too small: the residuals are correlated), so |mean beta - 2| < 0.1; t_c of the beta = 2 fit
-// within 5% of t0 (PHYSICS.md: LAMMPS gives 43.4 against 43.1).
+// within 5% of t0 (LAMMPS on the same scene gives 43.4 against 43.1).
 #include <gtest/gtest.h>
 #include <mpi.h>
 

@@ -6,9 +6,9 @@
 #     r_n = -(v_rel . n)_after / (v_rel . n)_before,     r_s = (v_rel . t)_after / (v_rel . t)_before
 # are averaged over PHASES contact-onset phases (the initial gap is shifted by fractions of v_rel*dt), because
 # velocity Verlet's restitution error is first order in dt and depends on where in a step the contact starts
-# (PHYSICS.md: +-0.02 spread, a bias of about -0.007 at dt = 4e-4).
+# (a spread of about +-0.02 and a bias of about -0.007 at dt = 4e-4).
 #
-# Exact values (PHYSICS.md): paper convention xi'' + gamma xi' + Y xi = 0 -> r_n = r_s = 0.5985;
+# Exact values (docs/PHYSICS.md): paper convention xi'' + gamma xi' + Y xi = 0 -> r_n = r_s = 0.5985;
 # literal convention xi'' + 2 gamma xi' + 2 Y xi = 0 -> 0.4791 (phase-averaged Verlet value 0.4725).
 # Exit 0 when |<r_n> - exact| and |<r_s> - exact| are both below TOL (default 0.02).
 #

@@ -27,9 +27,8 @@ std::vector<std::size_t> weighted_cuts(std::size_t n, Weight weight, std::size_t
   const std::size_t B = std::max<std::size_t>(64 * static_cast<std::size_t>(loop_threads()), T);
   std::vector<std::uint64_t> before(B + 1, 0);  // weight before block c's first position, after the prefix sum
   auto block = [&](std::size_t c) { return n * c / B; };
-  const int P = loop_parts(B);
-  task_loop(P, [&](int part) {
-    for (std::size_t c = part_cut(B, part, P); c < part_cut(B, part + 1, P); ++c) {
+  task_ranges(B, [&](std::size_t c0, std::size_t c1) {
+    for (std::size_t c = c0; c < c1; ++c) {
       std::uint64_t sum = 0;
       for (std::size_t q = block(c); q < block(c + 1); ++q) sum += weight(q);
       before[c + 1] = sum;

@@ -69,9 +69,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       const std::size_t n = p_.nlocal;
       std::uint32_t* idx = nl_.index.data();
       const std::size_t m = nl_.index.size();
-      const int P = loop_parts(m);
-      task_loop(P, [&](int c) {
-        for (std::size_t q = part_cut(m, c, P); q < part_cut(m, c + 1, P); ++q)
+      task_ranges(m, [&](std::size_t q0, std::size_t q1) {
+        for (std::size_t q = q0; q < q1; ++q)
           if (idx[q] >= n) idx[q] = static_cast<std::uint32_t>(slab_.ghost_source(idx[q], n));
       });
     }
@@ -172,9 +171,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
       fly_until_.resize(n);
       const std::uint32_t* off = nl_.offset.data();
       const std::uint16_t* fl = nl_.flight.data();
-      const int P = loop_parts(n);
-      task_loop(P, [&](int c) {
-        for (std::size_t i = part_cut(n, c, P); i < part_cut(n, c + 1, P); ++i) {
+      task_ranges(n, [&](std::size_t i0, std::size_t i1) {
+        for (std::size_t i = i0; i < i1; ++i) {
           std::uint16_t m = 65535;
           for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) m = fl[q] < m ? fl[q] : m;
           fly_until_[i] = m;

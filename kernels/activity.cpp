@@ -32,9 +32,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     return g < eb.wake_h ? std::uint16_t{0}
                          : static_cast<std::uint16_t>(std::min<double>(eb.buckets - 1, std::floor(g / eb.wake_h)));
   };
-  const int P = loop_parts(n);
-  task_loop(P, [&](int t) {
-    const std::size_t lo = part_cut(n, t, P), hi = part_cut(n, t + 1, P);
+  task_ranges(n, [&](std::size_t lo, std::size_t hi) {
     std::size_t i0 = lo;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
     // Eight entries at a time: blocks of particles, each entry's owner in own[], the owner's and the neighbour's x
@@ -214,12 +212,9 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     std::size_t* fill = pos.data() + static_cast<std::size_t>(ci) * K;
     for (std::size_t i = lo; i < hi; ++i) ord[fill[key[i]]++] = static_cast<std::uint32_t>(i);
   });
-  {
-    const int Q = loop_parts(m);
-    task_loop(Q, [&](int c) {
-      for (std::size_t q = part_cut(m, c, Q); q < part_cut(m, c + 1, Q); ++q) where[ord[q] - b] = static_cast<std::uint32_t>(b + q);
-    });
-  }
+  task_ranges(m, [&](std::size_t q0, std::size_t q1) {
+    for (std::size_t q = q0; q < q1; ++q) where[ord[q] - b] = static_cast<std::uint32_t>(b + q);
+  });
   if (Cn > 1) {  // (one part needs no part sums: part[0] = 0 is its start)
     task_loop(Cn, [&](int ci) {
       const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));

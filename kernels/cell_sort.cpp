@@ -21,27 +21,23 @@ inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
 
 namespace detail {
 namespace {
-// dst[q] = src[order[q]] for q in [0, m), 8-byte words, in P parts (dst and src distinct). The pointers are the
+// dst[q] = src[order[q]] for q in [0, m), 8-byte words, in parts (dst and src distinct). The pointers are the
 // part's own locals: through the enclosing lambdas' references they would be reloaded at every store.
 template <class T, class U>
-void gather_parts(T* dst, const U* src, const std::uint32_t* order, std::size_t m, int P) {
+void gather_parts(T* dst, const U* src, const std::uint32_t* order, std::size_t m) {
   static_assert(sizeof(T) == sizeof(U));
-  task_loop(P, [dst, src, order, m, P](int c) {
+  task_ranges(m, [dst, src, order](std::size_t q0, std::size_t q1) {
     T* __restrict d = dst;
     const U* __restrict s = src;
     const std::uint32_t* __restrict o = order;
-    const std::size_t q1 = part_cut(m, c + 1, P);
-    for (std::size_t q = part_cut(m, c, P); q < q1; ++q) std::memcpy(&d[q], &s[o[q]], sizeof(T));
+    for (std::size_t q = q0; q < q1; ++q) std::memcpy(&d[q], &s[o[q]], sizeof(T));
   });
 }
-// dst[q] = src[q] for q in [0, m), in P parts
+// dst[q] = src[q] for q in [0, m), in parts
 template <class T, class U>
-void copy_parts(T* dst, const U* src, std::size_t m, int P) {
+void copy_parts(T* dst, const U* src, std::size_t m) {
   static_assert(sizeof(T) == sizeof(U));
-  task_loop(P, [dst, src, m, P](int c) {
-    const std::size_t q0 = part_cut(m, c, P), q1 = part_cut(m, c + 1, P);
-    std::memcpy(dst + q0, src + q0, (q1 - q0) * sizeof(T));
-  });
+  task_ranges(m, [dst, src](std::size_t q0, std::size_t q1) { std::memcpy(dst + q0, src + q0, (q1 - q0) * sizeof(T)); });
 }
 }  // namespace
 
@@ -49,7 +45,6 @@ void copy_parts(T* dst, const U* src, std::size_t m, int P) {
 void permute_owned(Particles& p, const std::uint32_t* order, std::size_t b, std::size_t m,
                    std::vector<double>& scratch, bool accel_live) {
   const std::size_t total = p.total();
-  const int P = loop_parts(m);
   // each array: gather into a spare, then (the spare is not the array's own) copy back or swap; each a task loop
   // (a copy back may overwrite what another part gathers from)
   double* sc;
@@ -58,8 +53,8 @@ void permute_owned(Particles& p, const std::uint32_t* order, std::size_t b, std:
     sc = scratch.data();
     for (int k = 0; k < p.dim; ++k)
       for (double* arr : {p.x[k].data(), p.v[k].data(), p.a[k].data()}) {
-        gather_parts(sc, arr, order, m, P);
-        copy_parts(arr + b, sc, m, P);
+        gather_parts(sc, arr, order, m);
+        copy_parts(arr + b, sc, m);
       }
   } else {
     std::vector<double>& spare = p.a[0];
@@ -69,14 +64,14 @@ void permute_owned(Particles& p, const std::uint32_t* order, std::size_t b, std:
         double* dst = spare.data();
         std::copy(src, src + b, dst);
         std::copy(src + b + m, src + total, dst + b + m);
-        gather_parts(dst + b, src, order, m, P);
+        gather_parts(dst + b, src, order, m);
         arr->swap(spare);
       }
     sc = p.a[0].data();
   }
   std::uint64_t* ids = p.id.data();
-  gather_parts(sc, ids, order, m, P);
-  copy_parts(ids + b, sc, m, P);
+  gather_parts(sc, ids, order, m);
+  copy_parts(ids + b, sc, m);
 }
 }  // namespace detail
 
@@ -101,13 +96,9 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   // reads every particle's cell and counts, then places, only those in its share. Each part reads the n cells twice,
   // so there are as many parts as threads (not more), but the random increments and writes, the slow part, are
   // shared out; and the order is the same as one pass's (each cell's particles by index).
-  {
-    const int P = loop_parts(n);
-    task_loop(P, [&](int c) {
-      for (std::size_t i = part_cut(n, c, P); i < part_cut(n, c + 1, P); ++i)
-        cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
-    });
-  }
+  task_ranges(n, [&](std::size_t i0, std::size_t i1) {
+    for (std::size_t i = i0; i < i1; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
+  });
   const int T = std::min(loop_parts(n), loop_threads());
   if (T == 1) {
     for (std::size_t i = 0; i < n; ++i) ++end[cell[i]];

@@ -293,8 +293,8 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
       }
     std::vector<std::uint32_t>().swap(buf);
   });
-  task_loop(nbuf, [&](int t) {  // every list by id
-    for (std::size_t i = part_cut(n, t, nbuf); i < part_cut(n, t + 1, nbuf); ++i)
+  task_ranges(n, [&](std::size_t i0, std::size_t i1) {  // every list by id
+    for (std::size_t i = i0; i < i1; ++i)
       if (off[i + 1] - off[i] > 1)
         std::sort(idx + off[i], idx + off[i + 1], [&](std::uint32_t x, std::uint32_t y) { return p.id[x] < p.id[y]; });
   });

@@ -55,4 +55,11 @@ void task_loop(int parts, Fn&& body) {
   loop();
 }
 
+// body(lo, hi) for each of the loop_parts(n) parts [lo, hi) of [0, n), a task each (task_loop).
+template <class Fn>
+void task_ranges(std::size_t n, Fn&& body) {
+  const int parts = loop_parts(n);
+  task_loop(parts, [&](int c) { body(part_cut(n, c, parts), part_cut(n, c + 1, parts)); });
+}
+
 }  // namespace granular

@@ -335,9 +335,18 @@ int Engine::run() {
       for (auto& r : rows)
         if (r.back() <= static_cast<double>(step0_)) keep_rows.push_back(r);
   }
+  // the analysis columns' places in a series row, so that the report's growth fits see the earlier links too
+  std::vector<std::size_t> acol;
+  for (const auto& name : analysis_columns_)
+    acol.push_back(static_cast<std::size_t>(std::find(columns_.begin(), columns_.end(), name) - columns_.begin()));
   for (const auto& r : keep_rows) {
     series_t_.push_back(r[0]);
     series_E_.push_back(r[1]);
+    if (analyzer_) {
+      std::vector<double> arow;
+      for (const std::size_t c : acol) arow.push_back(r[c]);
+      analysis_rows_.push_back(std::move(arow));
+    }
     if (std::isnan(E_initial_)) E_initial_ = r[1];
     const auto el = std::find(columns_.begin(), columns_.end(), "E_el") - columns_.begin();
     if (std::isnan(Eel_initial_)) Eel_initial_ = r[static_cast<std::size_t>(el)];

@@ -30,7 +30,7 @@ case $mode in
 esac
 # a small scene that still migrates particles between the two slabs; analysis on at a few times so that the
 # series and the analysis state cross the restart too
-kv="system.particles=4096 run.steps=$steps analysis.samples=6 output.checkpoint_at_end=true"
+kv="system.particles=4096 run.steps=$steps analysis.samples=12 analysis.growth_start=0.05 output.checkpoint_at_end=true"
 hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json" 2>/dev/null; }
 fail=0
 check() {
@@ -59,7 +59,7 @@ while :; do
   loop=$(sed -n 's/.*"wall_seconds": \([0-9.e+-]*\).*/\1/p' "$work/full/report.json")
   [[ $mode == signal && $(awk -v l="$loop" 'BEGIN { print (l < 4) }') == 1 && $steps -lt 200000 ]] || break
   steps=$((steps * 3))
-  kv="system.particles=4096 run.steps=$steps analysis.samples=6 output.checkpoint_at_end=true"
+  kv="system.particles=4096 run.steps=$steps analysis.samples=12 analysis.growth_start=0.05 output.checkpoint_at_end=true"
 done
 full=$(hash_of "$work/full")
 limit=$(awk -v e="$elapsed" -v l="$loop" 'BEGIN { t = (e - l) + l / 2; t = int(t + 0.999); print (t < 2 ? 2 : t) }')
@@ -89,6 +89,15 @@ fi
 check "the last link ended at t_end" "grep -q '\"stop_reason\": \"t_end\"' '$work/chain/report.json'"
 check "the chain ends bitwise where the unbroken run ends ($(hash_of "$work/chain") vs $full)" \
   "[[ -n '$full' && '$(hash_of "$work/chain")' == '$full' ]]"
+check "the chain's series.csv is the unbroken run's, row for row" "cmp -s '$work/full/series.csv' '$work/chain/series.csv'"
+# the fits read the whole series, the earlier links' rows included: the same numbers as the unbroken run's
+same_fits=0
+"${PYTHON:-python3}" - "$work/full/report.json" "$work/chain/report.json" << 'PY' && same_fits=1
+import json, sys
+a, b = (json.load(open(p)) for p in sys.argv[1:3])
+sys.exit(0 if all(a.get(k) == b.get(k) and a.get(k) for k in ("fit", "growth")) else 1)
+PY
+check "the chain's energy and growth fits are the unbroken run's" "[[ $same_fits -eq 1 ]]"
 if [[ $fail -eq 0 ]]; then
   echo "chain_local $mode: passed ($links links)"
   [[ -z ${4:-} ]] && rm -rf "$work"

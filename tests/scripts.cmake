@@ -32,6 +32,7 @@ set(GRANULAR_SHELL_SCRIPTS
     tests/vs_lammps_state.sh
     tests/balance_thinned.sh
     tests/placement_warning.sh
+    tests/sweep_resume.sh
     bench/ab_engine.sh
     bench/ci_regression.sh
     scripts/mpirun
@@ -59,7 +60,7 @@ endif()
 if(GRANULAR_PYTHON)
   add_test(NAME scripts.py_compile
            COMMAND ${GRANULAR_PYTHON} -m py_compile scripts/plot_figures.py scripts/scaling_report.py scripts/thin_state.py
-                   scripts/scaling_model.py tests/make_fake_outdir.py
+                   scripts/scaling_model.py scripts/plot_beta.py tests/make_fake_outdir.py
            WORKING_DIRECTORY ${_gr_src})
 
   add_test(NAME scripts.fake_outdir
@@ -129,6 +130,10 @@ endif()
 
 # --- the job scripts end to end, here without a scheduler (needs the granular target) --------------------------
 if(TARGET granular)
+  # The beta sweep with seeds: stopped part-way, continued by the same command, bitwise the straight sweep's runs.
+  add_test(NAME scripts.sweep_resume COMMAND ${_gr_src}/tests/sweep_resume.sh $<TARGET_FILE:granular>
+                                             ${_gr_out}/sweep_resume)
+  set_tests_properties(scripts.sweep_resume PROPERTIES LABELS scripts ENVIRONMENT "PYTHON=${GRANULAR_PYTHON}")
   # Two-link chain: link 1 stopped at step 1234 (the engine's test hook stands in for the signal), link 2 restarts
   # from that checkpoint; the chain ends bitwise (state_hash) where an unbroken 2-rank run ends.
   add_test(NAME jobscripts.chain_two_links

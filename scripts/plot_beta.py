@@ -1,0 +1,85 @@
+#!/usr/bin/env python3
+"""The paper's Fig. 3 from a beta sweep: beta against alpha (Fig. 3a) or against r (Fig. 3b).
+
+    plot_beta.py SWEEP_DIR alpha|r [--dest FILE] [--title TEXT]
+
+Reads SWEEP_DIR/beta_<alpha|r>.csv, the per-run table that scripts/sweep_beta.sh writes, and draws every run's
+beta (window fit, small markers) and, per value, the mean over the seeds with the seeds' standard deviation as the
+error bar (the fit's own stderr where a value has one run). The late-time slope of the last decade is drawn beside
+it. Horizontal lines mark the paper's two regimes: beta = 2 (homogeneous cooling) and beta = D/2 = 1.5 (clustering).
+Writes FILE (default SWEEP_DIR/fig3_beta_<alpha|r>.png). Needs numpy and matplotlib.
+"""
+import argparse
+import csv
+import os
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def number(s):
+    try:
+        return float(s)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("sweep_dir")
+    ap.add_argument("kind", choices=["alpha", "r"])
+    ap.add_argument("--dest")
+    ap.add_argument("--title")
+    a = ap.parse_args()
+    path = os.path.join(a.sweep_dir, f"beta_{a.kind}.csv")
+    try:
+        with open(path) as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as e:
+        sys.exit(f"error: {path}: {e.strerror} (run scripts/sweep_beta.sh first)")
+    if not rows:
+        sys.exit(f"error: {path} has no runs")
+    x = np.array([number(r[a.kind]) for r in rows])
+    fig, ax = plt.subplots(figsize=(5.2, 3.8))
+    for key, colour, label, shift in (("beta", "C0", "window fit", 0.0),
+                                      ("beta_last_decade", "C1", "last-decade slope", 0.01)):
+        y = np.array([number(r[key]) for r in rows])
+        se = np.array([number(r.get("beta_stderr")) for r in rows]) if key == "beta" else None
+        dx = shift * (np.nanmax(x) - np.nanmin(x) if len(x) > 1 else 1.0)
+        ax.plot(x + dx, y, ".", color=colour, alpha=0.45, ms=5)
+        vals = sorted(set(v for v in x if np.isfinite(v)))
+        m, err = [], []
+        for v in vals:
+            ys = y[(x == v) & np.isfinite(y)]
+            if ys.size == 0:
+                m.append(np.nan)
+                err.append(np.nan)
+            elif ys.size > 1:
+                m.append(ys.mean())
+                err.append(ys.std(ddof=1))
+            else:
+                m.append(ys[0])
+                err.append(se[(x == v) & np.isfinite(y)][0] if se is not None else np.nan)
+        ax.errorbar(np.array(vals) + dx, m, yerr=err, fmt="o-", color=colour, ms=5, capsize=3, label=label)
+    ax.axhline(2.0, color="0.4", ls="--", lw=0.8)
+    ax.axhline(1.5, color="0.4", ls=":", lw=0.8)
+    ax.text(0.02, 2.0, " homogeneous (Haff): 2", transform=ax.get_yaxis_transform(), va="bottom", fontsize=8)
+    ax.text(0.02, 1.5, " clustering, D/2: 1.5", transform=ax.get_yaxis_transform(), va="bottom", fontsize=8)
+    ax.set_xlabel(r"volume fraction $\alpha$" if a.kind == "alpha" else "restitution $r$")
+    ax.set_ylabel(r"energy decay exponent $\beta$")
+    n = sorted(set(r["N"] for r in rows))
+    seeds = max(sum(1 for r in rows if r[a.kind] == v) for v in set(r[a.kind] for r in rows))
+    ax.set_title(a.title or f"N = {', '.join(n)}, up to {seeds} seed(s) a value; bars: seeds' s.d.", fontsize=9)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    dest = a.dest or os.path.join(a.sweep_dir, f"fig3_beta_{a.kind}.png")
+    fig.savefig(dest, dpi=120)
+    print(f"wrote {dest}")
+
+
+if __name__ == "__main__":
+    main()

@@ -60,9 +60,11 @@ endif()
 if(GRANULAR_PYTHON)
   add_test(NAME scripts.py_compile
            COMMAND ${GRANULAR_PYTHON} -m py_compile scripts/plot_figures.py scripts/scaling_report.py scripts/thin_state.py
-                   scripts/scaling_model.py scripts/plot_beta.py tests/make_fake_outdir.py
+                   scripts/scaling_model.py scripts/plot_beta.py scripts/compare_series.py
+                   tests/make_fake_outdir.py
            WORKING_DIRECTORY ${_gr_src})
 
+  add_test(NAME scripts.compare_series COMMAND ${GRANULAR_PYTHON} ${_gr_src}/tests/test_compare_series.py)
   add_test(NAME scripts.fake_outdir
            COMMAND ${GRANULAR_PYTHON} ${_gr_src}/tests/make_fake_outdir.py ${_gr_out}/fake_run)
   add_test(NAME scripts.plot_figures
@@ -91,7 +93,7 @@ if(GRANULAR_PYTHON)
                        PASS_REGULAR_EXPRESSION "    4   1     4 .* 3\\.240  0\\.81")
 
   set_tests_properties(scripts.py_compile scripts.fake_outdir scripts.plot_figures scripts.fake_outdir_partial
-                       scripts.plot_figures_partial scripts.fake_scaling scripts.scaling_report
+                       scripts.plot_figures_partial scripts.fake_scaling scripts.scaling_report scripts.compare_series
                        PROPERTIES LABELS scripts)
 else()
   message(STATUS "no GRANULAR_PYTHON: the Python script tests are skipped")

@@ -174,6 +174,8 @@ void Engine::find_block_deps() {
   dep_.resize(dep_start_[static_cast<std::size_t>(nb)]);
   for (int b = 0; b < nb; ++b)
     std::copy(deps[static_cast<std::size_t>(b)].begin(), deps[static_cast<std::size_t>(b)].end(), dep_.begin() + dep_start_[static_cast<std::size_t>(b)]);
+  std::fill(readers_.begin(), readers_.end(), 0);
+  for (const std::uint32_t c : dep_) ++readers_[c];
 }
 
 }  // namespace granular::detail

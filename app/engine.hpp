@@ -7,6 +7,7 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -216,6 +217,8 @@ class Engine {
     block_slots_.assign(static_cast<std::size_t>(blocks()), BlockSlot{});
     dep_start_.assign(static_cast<std::size_t>(blocks()) + 1, 0);
     dep_.clear();
+    readers_.assign(static_cast<std::size_t>(blocks()), 0);
+    left_.reset(new std::atomic<int>[static_cast<std::size_t>(blocks())]);
     tokens_.reset(new char[static_cast<std::size_t>(blocks()) + 4]);
   }
   std::size_t in_b_ = 0, in_e_ = 0;
@@ -247,6 +250,11 @@ class Engine {
   // ghosts. A task that writes a block's positions (its kick-drift, its sleepers' drift) names the block's token
   // inout; a force task names each block it reads in: so the graph orders them as the data needs, nothing more.
   std::vector<std::uint32_t> dep_start_, dep_;
+  // readers_[c]: the force tasks that read block c. The step graph counts them down (left_), and the one that brings an
+  // interior segment's count to zero runs its kick-drift in the same task: every read of its positions is done, and
+  // its lines are still in cache from those forces, where a task of its own would run after the whole force phase.
+  std::vector<int> readers_;
+  std::unique_ptr<std::atomic<int>[]> left_;
   std::unique_ptr<char[]> tokens_;  // [blocks()]: one per block; then the ghosts, and the halo's three stages
   std::vector<BlockSlot> block_slots_;
   std::vector<ThreadSlot> thread_slots_;

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <cstdint>
 #include <type_traits>
 #include <utility>
@@ -13,10 +14,11 @@
 
 namespace granular::detail {
 
-// The step's task graph. One task per block for each of: the drift of its sleepers that woke at this step, its
-// force, and (then_drift) the next step's kick-drift; on several ranks the ghost refresh as three tasks (pack the
-// left send range, pack the right, post) and one that completes it. Dependencies (tokens, see dep_):
-//   wake drift(b), kick-drift(b)  inout  block b         writes b's x, v
+// The step's task graph. One task per block for each of: the drift of its sleepers that woke at this step, and its
+// force; (then_drift) one per boundary group for the next step's kick-drift, while an interior segment's kick-drift
+// runs at the end of the last force task that reads it (readers_); on several ranks the ghost refresh as three tasks
+// (pack the left send range, pack the right, post) and one that completes it. Dependencies (tokens, see dep_):
+//   wake drift(b), kick-drift(g)  inout  block b, group g  writes its x, v
 //   force(b)                       in    each block b reads, and the ghosts if b is a boundary group
 //   pack(side)                     in    every boundary group (the send ranges are theirs)
 //   complete(halo)                 out   the ghosts
@@ -68,6 +70,24 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
     ts.kind[kind] += dt;
     ++ts.executed;
   };
+  // after force(b): the interior segments it read count it off, and the last reader of one moves it on (the next
+  // step's kick-drift, in this task; see readers_)
+  auto moved_after = [&, this](int b) {
+    const std::uint32_t d0 = dep_start_[static_cast<std::size_t>(b)], d1 = dep_start_[static_cast<std::size_t>(b) + 1];
+    for (std::uint32_t k = d0; k < d1; ++k) {
+      const int c = static_cast<int>(dp[k]);
+      if (c >= ns || left_[static_cast<std::size_t>(c)].fetch_sub(1, std::memory_order_acq_rel) != 1) continue;
+      ThreadSlot& ts = thread_slots_[static_cast<std::size_t>(omp_get_thread_num())];
+      const double t0 = omp_get_wtime();
+      block_slots_[static_cast<std::size_t>(c)].drift = kick_drift_block<D, true>(c);
+      const double dt = omp_get_wtime() - t0;
+      ts.busy += dt;
+      ts.kind[1] += dt;
+    }
+  };
+  if (then_drift)
+    for (int c = 0; c < ns; ++c)
+      left_[static_cast<std::size_t>(c)].store(readers_[static_cast<std::size_t>(c)], std::memory_order_relaxed);
   auto force = [&, this](int b) {
     BlockSlot& bs = block_slots_[static_cast<std::size_t>(b)];
     ThreadSlot& ts = thread_slots_[static_cast<std::size_t>(omp_get_thread_num())];
@@ -125,7 +145,10 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
       const int b = ord[static_cast<std::size_t>(q)];
       const std::uint32_t d0 = dep_start_[static_cast<std::size_t>(b)], d1 = dep_start_[static_cast<std::size_t>(b) + 1];
 #pragma omp task default(shared) firstprivate(b) depend(iterator(std::uint32_t k = d0 : d1), in : tok[dp[k]])
-      timed(0, [&] { force(b); });
+      {
+        timed(0, [&] { force(b); });
+        if (then_drift) moved_after(b);
+      }
     }
     if (halo) {
 #pragma omp task default(shared) depend(in : hs[2]) depend(out : ghosts[0])
@@ -139,11 +162,14 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
       const int b = ord[static_cast<std::size_t>(q)];
       const std::uint32_t d0 = dep_start_[static_cast<std::size_t>(b)], d1 = dep_start_[static_cast<std::size_t>(b) + 1];
 #pragma omp task default(shared) firstprivate(b) depend(iterator(std::uint32_t k = d0 : d1), in : tok[dp[k]]) depend(in : ghosts[0])
-      timed(0, [&] { force(b); });
+      {
+        timed(0, [&] { force(b); });
+        if (then_drift) moved_after(b);
+      }
     }
-    if (then_drift) {  // the next step's first half: a block moves once every force that reads it is done
-      order(0, nb, 4);
-      for (int q = 0; q < nb; ++q) {
+    if (then_drift) {  // the boundary groups' next half step: a group moves once every force and pack reading it is done
+      order(ns, nb, 4);
+      for (int q = ns; q < nb; ++q) {
         const int b = ord[static_cast<std::size_t>(q)];
 #pragma omp task default(shared) firstprivate(b) depend(inout : tok[b])
         timed(1, [&] { block_slots_[static_cast<std::size_t>(b)].drift = kick_drift_block<D, true>(b); });

@@ -31,14 +31,8 @@ esac
 # a small scene that still migrates particles between the two slabs; analysis on at a few times so that the
 # series and the analysis state cross the restart too
 kv="system.particles=4096 run.steps=$steps analysis.samples=12 analysis.growth_start=0.05 output.checkpoint_at_end=true"
-hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json" 2>/dev/null; }
-fail=0
-check() {
-  if eval "$2"; then echo "ok: $1"; else
-    echo "FAIL: $1"
-    fail=1
-  fi
-}
+# shellcheck source=SCRIPTDIR/check_lib.sh
+source "$here/check_lib.sh"
 
 # the unbroken run, same ranks and threads (each sizing round replaces the last one's: --overwrite). In signal
 # mode it also sizes the timer: its step loop must last at least 4 s (more steps on a fast machine), and the timer

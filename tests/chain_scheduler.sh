@@ -49,14 +49,8 @@ exec "$root/scripts/mpirun" "\${args[@]}"
 EOF
 chmod +x "$work"/stubs/*
 
-fail=0
-check() {
-  if eval "$2"; then echo "ok: $1"; else
-    echo "FAIL: $1"
-    fail=1
-  fi
-}
-hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json" 2>/dev/null; }
+# shellcheck source=SCRIPTDIR/check_lib.sh
+source "$root/tests/check_lib.sh"
 
 sets=()
 for s in $kv; do sets+=(--set "$s"); done

@@ -33,6 +33,8 @@ set(GRANULAR_SHELL_SCRIPTS
     tests/balance_thinned.sh
     tests/placement_warning.sh
     tests/sweep_resume.sh
+    tests/check_lib.sh
+    tests/paper_first_rows.sh
     bench/ab_engine.sh
     bench/ci_regression.sh
     scripts/mpirun

@@ -9,13 +9,10 @@ mpirun=("$here/../scripts/mpirun")
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 scene=(--set system.particles=4000 --set system.volume_fraction=0.1 --set run.steps=30000 --set analysis.samples=12)
-hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json"; }
 # shellcheck disable=SC2317  # called through eval in check
 field() { sed -n "s/.*\"$2\": \"\{0,1\}\([^\",]*\)\"\{0,1\},\{0,1\}$/\1/p" "$1/report.json" | head -n 1; }
-fail=0
-check() {
-  if eval "$2"; then echo "ok: $1"; else echo "FAIL: $1"; fail=1; fi
-}
+# shellcheck source=SCRIPTDIR/check_lib.sh
+source "$here/check_lib.sh"
 
 OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --quiet --out "$tmp/full" || fail=1
 full=$(hash_of "$tmp/full")

@@ -13,14 +13,8 @@ here=$(cd "$(dirname "$0")" && pwd)
 sweep=$here/../scripts/sweep_beta.sh
 rm -rf "$work"
 mkdir -p "$work"
-fail=0
-check() {
-  if eval "$2"; then echo "ok: $1"; else
-    echo "FAIL: $1"
-    fail=1
-  fi
-}
-hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json" 2>/dev/null; }
+# shellcheck source=SCRIPTDIR/check_lib.sh
+source "$here/check_lib.sh"
 args=(-b "$bin" -p 1000 -t 2 -x analysis.fit_start=0.2 -S "1 2" alpha 0.05 0.09)
 export OMP_NUM_THREADS=1
 

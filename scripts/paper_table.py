@@ -1,0 +1,98 @@
+#!/usr/bin/env python3
+"""The reproduction table: each of the paper's numbers beside ours, as Markdown rows.
+
+    paper_table.py FIG145_DIR [--fig3a SWEEP_DIR] [--fig3b SWEEP_DIR]
+
+FIG145_DIR is a run of the Figs. 1, 2, 4, 5 scene (report.json, series.csv); the sweep folders are those of
+scripts/sweep_beta.sh (beta_alpha_summary.csv, beta_r_summary.csv). Every number is read from those files, with its
+error (the fit's stderr, or the standard deviation over seeds where a sweep has several) and its window.
+"""
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+
+
+def g(d, *keys):
+    for k in keys:
+        d = d.get(k) if isinstance(d, dict) else None
+    return d
+
+
+def num(x, spec=".3f"):
+    return format(x, spec) if isinstance(x, (int, float)) and math.isfinite(x) else "-"
+
+
+def span(w):
+    if not w or w[0] is None or w[1] is None:
+        return "-"
+    dec = math.log10(w[1] / w[0]) if w[0] > 0 else float("nan")
+    return f"{num(w[0], '.3g')}-{num(w[1], '.4g')} ({num(dec, '.1f')} decades)"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("fig145")
+    ap.add_argument("--fig3a")
+    ap.add_argument("--fig3b")
+    a = ap.parse_args()
+    try:
+        with open(os.path.join(a.fig145, "report.json")) as fh:
+            r = json.load(fh)
+        with open(os.path.join(a.fig145, "series.csv"), newline="") as fh:
+            series = list(csv.DictReader(fh))
+    except (OSError, ValueError) as e:
+        sys.exit(f"error: {a.fig145}: {e}")
+    n, L, t = r["particles"], g(r, "scene", "system", "box"), r["time"]
+    size = f"{n}, {num(L, '.1f')}"
+    fit, gr = r["fit"], r.get("growth") or {}
+    rows = []
+
+    def fitrow(name, paper, block, key="beta", err="beta_stderr"):
+        rows.append([name, paper, num(g(block, key)), f"stderr {num(g(block, err))}", size, span(g(block, "window"))])
+
+    fitrow("beta, Fig. 1 scene: E_s / (1 + (t - t_s)/t_c)^beta over the window", "~1.5", fit)
+    fitrow("beta, Fig. 1 scene: log-log slope of E over the last decade", "~1.5", fit.get("last_decade"))
+    fitrow("beta, Fig. 1 scene: Eq. (1) from t = 0, E(0) fixed", "~1.5", fit.get("eq1_from_zero"))
+    fitrow("D of Eq. (2), E_k ~ t^(-D/2)", "3 (D/2 = 1.5)", gr.get("E_k"), "D", "D_stderr")
+    fitrow("delta rho^2 ~ t^x (raw)", "x = 0.55, three decades", gr.get("drho2"), "exponent", "exponent_stderr")
+    fitrow("delta rho^2 - 1/n_bar ~ t^x (shot noise removed)", "x = 0.55", gr.get("drho2_excess"), "exponent",
+           "exponent_stderr")
+    fitrow("lambda ~ t^z (units of L)", "z = 0.13, two decades (t > 5)", gr.get("lambda"), "exponent",
+           "exponent_stderr")
+    frac = r.get("fractal") or {}
+    for p in frac.get("per_threshold", []):
+        paper = {1.0: "2.2", 3.5: "1.3"}.get(p["threshold"], "-")
+        fr = p.get("fit_range") or [None, None]
+        boxes = len(p.get("box_sizes") or [])
+        rows.append([f"d_f of rho >= {p['threshold']:g} rho_m (box counting, {frac.get('grid')}^3 grid)", paper,
+                     num(p.get("d_f")), f"+- {num(p.get('d_f_err'))}", size,
+                     f"t = {num(frac.get('t'), '.4g')}; boxes {num(fr[0], '.3g')}-{num(fr[1], '.3g')} of {boxes}"])
+    last = series[-1] if series else {}
+    if "pdf_slope" in last:
+        rows.append(["density PDF, high side: ln PDF slope in rho/rho_m", "exponential tail",
+                     num(float(last["pdf_slope"]), ".2f"), "-", size, f"t = {num(float(last['t']), '.4g')}"])
+    for label, path, kind in (("Fig. 3a: beta against alpha (r = 0.43)", a.fig3a, "alpha"),
+                              ("Fig. 3b: beta against r (alpha = 0.09)", a.fig3b, "r")):
+        if not path:
+            continue
+        try:
+            with open(os.path.join(path, f"beta_{kind}_summary.csv"), newline="") as fh:
+                summ = list(csv.DictReader(fh))
+        except OSError as e:
+            sys.exit(f"error: {path}: {e}")
+        paper = "2 falling to 1.4-1.5" if kind == "alpha" else "1.4-1.5 rising to 2"
+        vals = ", ".join(f"{s['beta'] and num(float(s['beta']))} ({s[kind]})" for s in summ)
+        errs = ", ".join(num(float(s['beta_seed_sd'])) if s['beta_seed_sd'] else "-" for s in summ)
+        rows.append([label, paper, vals, f"seed s.d. {errs}", "see the sweep's table", "-"])
+    print("| quantity | paper | ours | error | N, L | window |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+    print(f"\n(run to t = {num(t, '.4g')}, {r['steps']} steps)")
+
+
+if __name__ == "__main__":
+    main()

@@ -252,7 +252,8 @@ class Engine {
   std::vector<std::uint32_t> dep_start_, dep_;
   // readers_[c]: the force tasks that read block c. The step graph counts them down (left_), and the one that brings an
   // interior segment's count to zero runs its kick-drift in the same task: every read of its positions is done, and
-  // its lines are still in cache from those forces, where a task of its own would run after the whole force phase.
+  // its lines are still in cache from those forces, where a task of its own would run after the whole force phase
+  // (with at least 4 segments a thread; with fewer, the segments keep their kick-drift tasks).
   std::vector<int> readers_;
   std::unique_ptr<std::atomic<int>[]> left_;
   std::unique_ptr<char[]> tokens_;  // [blocks()]: one per block; then the ghosts, and the halo's three stages

@@ -16,7 +16,8 @@ namespace granular::detail {
 
 // The step's task graph. One task per block for each of: the drift of its sleepers that woke at this step, and its
 // force; (then_drift) one per boundary group for the next step's kick-drift, while an interior segment's kick-drift
-// runs at the end of the last force task that reads it (readers_); on several ranks the ghost refresh as three tasks
+// runs at the end of the last force task that reads it (readers_; with at least 4 segments a thread, else a task
+// too); on several ranks the ghost refresh as three tasks
 // (pack the left send range, pack the right, post) and one that completes it. Dependencies (tokens, see dep_):
 //   wake drift(b), kick-drift(g)  inout  block b, group g  writes its x, v
 //   force(b)                       in    each block b reads, and the ghosts if b is a boundary group
@@ -85,7 +86,10 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
       ts.kind[1] += dt;
     }
   };
-  if (then_drift)
+  // with few segments a thread, the last reader of each is often the same task at the end of the phase, which would
+  // then move them one after the other while the other threads wait: they keep their own tasks then
+  const bool fuse = then_drift && ns >= 4 * threads_;
+  if (fuse)
     for (int c = 0; c < ns; ++c)
       left_[static_cast<std::size_t>(c)].store(readers_[static_cast<std::size_t>(c)], std::memory_order_relaxed);
   auto force = [&, this](int b) {
@@ -147,7 +151,7 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
 #pragma omp task default(shared) firstprivate(b) depend(iterator(std::uint32_t k = d0 : d1), in : tok[dp[k]])
       {
         timed(0, [&] { force(b); });
-        if (then_drift) moved_after(b);
+        if (fuse) moved_after(b);
       }
     }
     if (halo) {
@@ -164,12 +168,13 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
 #pragma omp task default(shared) firstprivate(b) depend(iterator(std::uint32_t k = d0 : d1), in : tok[dp[k]]) depend(in : ghosts[0])
       {
         timed(0, [&] { force(b); });
-        if (then_drift) moved_after(b);
+        if (fuse) moved_after(b);
       }
     }
-    if (then_drift) {  // the boundary groups' next half step: a group moves once every force and pack reading it is done
-      order(ns, nb, 4);
-      for (int q = ns; q < nb; ++q) {
+    if (then_drift) {  // the next half step of the groups (and unfused segments): once every force and pack reading it is done
+      const int first = fuse ? ns : 0;
+      order(first, nb, 4);
+      for (int q = first; q < nb; ++q) {
         const int b = ord[static_cast<std::size_t>(q)];
 #pragma omp task default(shared) firstprivate(b) depend(inout : tok[b])
         timed(1, [&] { block_slots_[static_cast<std::size_t>(b)].drift = kick_drift_block<D, true>(b); });

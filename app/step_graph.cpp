@@ -17,9 +17,9 @@ namespace granular::detail {
 // The step's task graph. One task per block for each of: the drift of its sleepers that woke at this step, and its
 // force; (then_drift) one per boundary group for the next step's kick-drift, while an interior segment's kick-drift
 // runs at the end of the last force task that reads it (readers_; with at least 4 segments a thread, else a task
-// too); on several ranks the ghost refresh as three tasks
-// (pack the left send range, pack the right, post) and one that completes it. Dependencies (tokens, see dep_):
-//   wake drift(b), kick-drift(g)  inout  block b, group g  writes its x, v
+// too); on several ranks the ghost refresh as three tasks (pack the left send range, pack the right, post) and one
+// that completes it. Dependencies (tokens, see dep_):
+//   wake drift(b), kick-drift(b)  inout  block b         writes b's x, v
 //   force(b)                       in    each block b reads, and the ghosts if b is a boundary group
 //   pack(side)                     in    every boundary group (the send ranges are theirs)
 //   complete(halo)                 out   the ghosts

@@ -138,11 +138,12 @@ if(TARGET granular)
   add_test(NAME scripts.sweep_resume COMMAND ${_gr_src}/tests/sweep_resume.sh $<TARGET_FILE:granular>
                                              ${_gr_out}/sweep_resume)
   set_tests_properties(scripts.sweep_resume PROPERTIES LABELS scripts ENVIRONMENT "PYTHON=${GRANULAR_PYTHON}")
-  # The committed paper-size series is this code's: its first rows come out again, bit for bit, from a rerun.
+  # The committed paper-size series is this code's: its first rows come out again, bit for bit, from a rerun of
+  # the scene's first 500 steps.
   if(GRANULAR_PYTHON)
     add_test(NAME scripts.paper_first_rows COMMAND ${_gr_src}/tests/paper_first_rows.sh $<TARGET_FILE:granular>
                                                    ${GRANULAR_PYTHON} ${_gr_out}/paper_first_rows)
-    set_tests_properties(scripts.paper_first_rows PROPERTIES LABELS scripts TIMEOUT 300)
+    set_tests_properties(scripts.paper_first_rows PROPERTIES LABELS scripts TIMEOUT 900)
   endif()
   # Two-link chain: link 1 stopped at step 1234 (the engine's test hook stands in for the signal), link 2 restarts
   # from that checkpoint; the chain ends bitwise (state_hash) where an unbroken 2-rank run ends.

@@ -339,6 +339,7 @@ int Engine::run() {
   std::vector<std::size_t> acol;
   for (const auto& name : analysis_columns_)
     acol.push_back(static_cast<std::size_t>(std::find(columns_.begin(), columns_.end(), name) - columns_.begin()));
+  const auto el = static_cast<std::size_t>(std::find(columns_.begin(), columns_.end(), "E_el") - columns_.begin());
   for (const auto& r : keep_rows) {
     series_t_.push_back(r[0]);
     series_E_.push_back(r[1]);
@@ -348,8 +349,7 @@ int Engine::run() {
       analysis_rows_.push_back(std::move(arow));
     }
     if (std::isnan(E_initial_)) E_initial_ = r[1];
-    const auto el = std::find(columns_.begin(), columns_.end(), "E_el") - columns_.begin();
-    if (std::isnan(Eel_initial_)) Eel_initial_ = r[static_cast<std::size_t>(el)];
+    if (std::isnan(Eel_initial_)) Eel_initial_ = r[el];
   }
   if (rank_ == 0) series_.open(out_ + "/series.csv", columns_, keep_rows);
   rebuild(step0_, restarted_);

@@ -55,7 +55,16 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
   // (tasks.order_seed with threads: each task first pauses 0-15 us, pseudo-randomly, so that the tasks run in many
   // orders; a check of the dependencies, not a mode to run in)
   const bool jitter = sc_.task_order_seed != 0 && threads_ > 1;
-  auto timed = [this, jitter](int kind, auto&& body) {
+  // body's seconds charged to kind on the running thread (also for work done inside another task)
+  auto charged = [this](int kind, auto&& body) {
+    ThreadSlot& ts = thread_slots_[static_cast<std::size_t>(omp_get_thread_num())];
+    const double t0 = omp_get_wtime();
+    body();
+    const double dt = omp_get_wtime() - t0;
+    ts.busy += dt;
+    ts.kind[kind] += dt;
+  };
+  auto timed = [this, jitter, &charged](int kind, auto&& body) {
     ThreadSlot& ts = thread_slots_[static_cast<std::size_t>(omp_get_thread_num())];
     if (jitter) {
       std::uint64_t r = (static_cast<std::uint64_t>(sc_.task_order_seed) + ts.executed) * 0x9e3779b97f4a7c15ull;
@@ -64,11 +73,7 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
       while (omp_get_wtime() < until) {
       }
     }
-    const double t0 = omp_get_wtime();
-    body();
-    const double dt = omp_get_wtime() - t0;
-    ts.busy += dt;
-    ts.kind[kind] += dt;
+    charged(kind, body);
     ++ts.executed;
   };
   // after force(b): the interior segments it read count it off, and the last reader of one moves it on (the next
@@ -78,12 +83,7 @@ ForceStats Engine::step_graph(bool refresh, int woke_from, bool then_drift) {
     for (std::uint32_t k = d0; k < d1; ++k) {
       const int c = static_cast<int>(dp[k]);
       if (c >= ns || left_[static_cast<std::size_t>(c)].fetch_sub(1, std::memory_order_acq_rel) != 1) continue;
-      ThreadSlot& ts = thread_slots_[static_cast<std::size_t>(omp_get_thread_num())];
-      const double t0 = omp_get_wtime();
-      block_slots_[static_cast<std::size_t>(c)].drift = kick_drift_block<D, true>(c);
-      const double dt = omp_get_wtime() - t0;
-      ts.busy += dt;
-      ts.kind[1] += dt;
+      charged(1, [&] { block_slots_[static_cast<std::size_t>(c)].drift = kick_drift_block<D, true>(c); });
     }
   };
   // with few segments a thread, the last reader of each is often the same task at the end of the phase, which would

@@ -136,8 +136,8 @@ if ((!report_only)); then
     start=$SECONDS
     "$here/mpirun" -np "$ranks" "$binary" "${args[@]}" >> "$dir.log" 2>&1 ||
       { echo "error: run $kind = $v${seed:+, seed $seed} failed (exit $?), see $dir.log" >&2; exit 1; }
-    if ! gr_is_done "$dir" "$t_end" > /dev/null; then
-      echo "   stopped at $(gr_is_done "$dir" "$t_end") after $((SECONDS - start)) s: the same command continues it" >&2
+    if ! seen=$(gr_is_done "$dir" "$t_end"); then
+      echo "   stopped at $seen after $((SECONDS - start)) s: the same command continues it" >&2
       exit 10
     fi
     echo "   done in $((SECONDS - start)) s" >&2
@@ -145,9 +145,11 @@ if ((!report_only)); then
 fi
 
 # the tables, one row per run and one per value, from the report.json files
-python3 - "$kind" "$outdir" "${runs[@]}" << 'EOF'
+table_args=()
+for run in "${runs[@]}"; do table_args+=("$run:$(run_dir "${run%%:*}" "${run#*:}")"); done
+python3 - "$kind" "$outdir" "${table_args[@]}" << 'EOF'
 import csv, json, math, os, sys
-kind, outdir, runs = sys.argv[1], sys.argv[2], [r.split(":") for r in sys.argv[3:]]
+kind, outdir, runs = sys.argv[1], sys.argv[2], [r.split(":", 2) for r in sys.argv[3:]]
 def f(x, spec):
     return format(x, spec) if isinstance(x, (int, float)) else "-"
 def get(d, *keys):
@@ -159,8 +161,8 @@ cols = [kind, "seed", "r_eff", "N", "L", "t_end", "beta", "beta_stderr", "fit_t0
 rows = []
 print(f"{kind:>6} {'seed':>6} {'r_eff':>6} {'N':>8} {'L':>7} {'t_end':>7} {'beta':>6} {'+-':>6} {'window':>15} "
       f"{'t_c':>7} {'last_dec':>8} {'eq1(0)':>6} {'drho2~t^':>9} {'wall_s':>7}")
-for v, seed in runs:
-    path = os.path.join(outdir, f"{kind}_{v}" + (f"_s{seed}" if seed else ""), "report.json")
+for v, seed, run_dir in runs:
+    path = os.path.join(run_dir, "report.json")
     try:
         with open(path) as fh:
             r = json.load(fh)
@@ -186,7 +188,7 @@ with open(os.path.join(outdir, f"beta_{kind}.csv"), "w", newline="") as fh:
     wr.writerows(rows)
 # per value: the mean over the seeds, their sample standard deviation, and the mean of the fits' own stderr
 summary = []
-for v in dict.fromkeys(v for v, _ in runs):
+for v in dict.fromkeys(v for v, _, _ in runs):
     got = [r for r in rows if r[kind] == v]
     def stats(key):
         xs = [r[key] for r in got if isinstance(r[key], (int, float))]

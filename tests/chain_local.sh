@@ -92,10 +92,4 @@ a, b = (json.load(open(p)) for p in sys.argv[1:3])
 sys.exit(0 if all(a.get(k) == b.get(k) and a.get(k) for k in ("fit", "growth")) else 1)
 PY
 check "the chain's energy and growth fits are the unbroken run's" "[[ $same_fits -eq 1 ]]"
-if [[ $fail -eq 0 ]]; then
-  echo "chain_local $mode: passed ($links links)"
-  [[ -z ${4:-} ]] && rm -rf "$work"
-else
-  echo "chain_local $mode: failed (outputs in $work)"
-fi
-exit $fail
+checks_done "chain_local $mode ($links links)" "$work" "${4:-}"

@@ -93,10 +93,4 @@ check "link 2 exits 0 (got $rc)" "[[ $rc -eq 0 ]]"
 check "link 2 finished the run (CHAIN_DONE) and submitted nothing" \
   "[[ -f '$work/chain/CHAIN_DONE' && \$(wc -l < '$work/submitted') -eq 1 ]]"
 check "the chain ends bitwise where the unbroken run ends" "[[ -n '$full' && '$(hash_of "$work/chain")' == '$full' ]]"
-if [[ $fail -eq 0 ]]; then
-  echo "chain_scheduler $sched: passed"
-  [[ -z ${3:-} ]] && rm -rf "$work"
-else
-  echo "chain_scheduler $sched: failed (outputs in $work)"
-fi
-exit $fail
+checks_done "chain_scheduler $sched" "$work" "${3:-}"

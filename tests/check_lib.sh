@@ -10,3 +10,14 @@ check() {
   fi
 }
 hash_of() { sed -n 's/.*"state_hash": "\([0-9a-f]*\)".*/\1/p' "$1/report.json" 2>/dev/null; }
+# checks_done NAME WORK KEEP: prints NAME's verdict, removes WORK after a pass unless KEEP (a work folder the caller
+# was given) is non-empty, and exits with the verdict
+checks_done() {
+  if [[ $fail -eq 0 ]]; then
+    echo "$1: passed"
+    [[ -z $3 ]] && rm -rf "$2"
+  else
+    echo "$1: failed (outputs in $2)"
+  fi
+  exit "$fail"
+}

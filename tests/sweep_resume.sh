@@ -53,10 +53,4 @@ check "a spent budget stops the sweep before any run, exit 10 (got $rc)" "[[ $rc
 rc=0
 "$sweep" -o "$work/bad" -b "$bin" -S "1 x" alpha 0.05 > "$work/bad.log" 2>&1 || rc=$?
 check "a bad seed is refused with exit 2 (got $rc)" "[[ $rc -eq 2 ]]"
-if [[ $fail -eq 0 ]]; then
-  echo "sweep_resume: passed"
-  [[ -z ${2:-} ]] && rm -rf "$work"
-else
-  echo "sweep_resume: failed (outputs in $work)"
-fi
-exit $fail
+checks_done "sweep_resume" "$work" "${2:-}"

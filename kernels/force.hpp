@@ -115,7 +115,10 @@ inline void compute_accel_at(const Particles& p, const NeighborLists& nl, const 
     for (int k = 0; k < D; ++k) acc[k] = 0.0;
     const std::uint8_t ti = Gated && touched ? Flag(touched[i]).load(std::memory_order_relaxed) : std::uint8_t{1};
     if (ti == 0 && since < until[i]) {  // every entry flying (FreeFlight)
-      for (int k = 0; k < D; ++k) a[k][i] = 0.0;
+      // a = 0, stored at the rebuild's evaluation only: flying at this one, i was flying (or asleep, a = 0) at the
+      // one before, since claims only run out and flags are only set, so a is +0.0 already
+      if (since == 0)
+        for (int k = 0; k < D; ++k) a[k][i] = 0.0;
       continue;
     }
     const bool free_i = (ti & 1) == 0;

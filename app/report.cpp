@@ -226,7 +226,7 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
       const PowerFit pf = fit_power_law(ts, ys, lo, t_hi);
       return json{{"exponent", opt(sign * pf.exponent)},
                   {"exponent_stderr", opt(pf.exponent_stderr)},
-                  {"window", {opt(std::isfinite(pf.t_lo) ? pf.t_lo : lo), t_hi}},
+                  {"window", {opt(std::isfinite(pf.t_lo) ? pf.t_lo : lo), opt(std::isfinite(pf.t_hi) ? pf.t_hi : t_hi)}},
                   {"window_rule", sc_.growth_start >= 0 ? "analysis.growth_start" : rule},
                   {"points", pf.points}};
     };

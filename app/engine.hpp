@@ -275,8 +275,12 @@ class Engine {
   // The rounding margin of the displacement bound M: it covers the rounding of M's sum and of the distances it is
   // compared with, in the gap bounds and in the Verlet criterion alike.
   double bound_margin() const { return 1e-9 * sc_.R; }
-  // The lists stay complete while no particle can have moved half the skin since they were built (less the margin).
-  bool lists_expire(double M) const { return M > 0.5 * sc_.skin - bound_margin(); }
+  // The lists stay complete while no particle can have moved half their skin since they were built (less the margin).
+  bool lists_expire(double M) const { return M > 0.5 * skin_ - bound_margin(); }
+  // The skin of the lists the last rebuild built (choose_skin): at most neighbor.skin, for which the cells and the
+  // ghost layers are cut, so any value covers the pairs the lists need; the same value on every rank.
+  double skin_ = 0;
+  double choose_skin();
   // the gate's view for the force evaluation at `step`
   FreeFlight free_flight_at(std::int64_t step) {
     FreeFlight f;

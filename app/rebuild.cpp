@@ -16,6 +16,18 @@
 
 namespace granular::detail {
 
+// With neighbor.adapt_steps = n: 2 n u, u the longest step of any particle now (a global max), within [0.02 R,
+// neighbor.skin]. M grows by about u a step, so the lists expire after about n steps: as the gas cools the lists
+// get shorter (fewer entries, fewer sleepers woken, fresher free-flight claims) at the same rebuild rate. The
+// skin only decides which pairs are listed and when the lists are renewed, both of which change no result.
+double Engine::choose_skin() {
+  if (sc_.adapt_steps <= 0) return sc_.skin;
+  const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+  const double u = std::sqrt(comm::all_reduced(comm_, max_step2(v, sc_.dim, p_.nlocal, sc_.dt), comm::Reduce::Max));
+  const double s = 2.0 * static_cast<double>(sc_.adapt_steps) * u;
+  return std::clamp(s, std::min(0.02 * sc_.R, sc_.skin), sc_.skin);
+}
+
 void Engine::rebuild(std::int64_t step, bool accel_live) {
   catch_up(step);
   {
@@ -32,6 +44,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
           sc_.dim == 3 ? p_.x[2][bad] : 0.0, sc_.dt));
     comm::agree(comm_, e.get());
   }
+  skin_ = choose_skin();
   {
     Scoped s(tm_, kComm);
     rebalance_slabs();
@@ -58,7 +71,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
   {
     Scoped s(tm_, kNeighbor);
     index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_, true);
-    build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + sc_.skin, nl_);
+    build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + skin_, nl_);
     if (size_ == 1) {
       // One rank is its own neighbour: every ghost is a copy of one of its own particles, with the same id and
       // coordinates (unshifted: min_image wraps every pair). The lists name the particle itself instead, so no
@@ -82,7 +95,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     // owned, from the positions now and s = v dt (a particle with no contact keeps its v bit for bit: a = 0); 0 for a
     // ghost j (its copy is refreshed from elsewhere: no claim).
     const std::size_t n = p_.nlocal;
-    wake_h_ = 0.5 * sc_.skin / kWakeBuckets;
+    wake_h_ = 0.5 * skin_ / kWakeBuckets;
     // per particle during this rebuild: (segment, bucket) of the interior ones, bucket of the boundary ones
     std::vector<std::uint16_t> wake_key(n);
     {

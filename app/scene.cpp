@@ -71,6 +71,11 @@ const std::vector<Key>& schema() {
       {"run.t_end", T::Float, "6.0", 0, kInf, true, true, "", "end time", false},
       {"run.steps", T::Int, "0", 0, 9.2e18, false, false, "", "number of steps (overrides t_end when > 0)", false},
       {"neighbor.skin", T::Float, "0.6", 0, kInf, true, true, "", "Verlet skin (length)", false},
+      {"neighbor.adapt_steps", T::Int, "200", 0, 1e6, false, false, "",
+       "the list skin follows the gas: each rebuild sets it to 2 n times the longest step now, within [0.02 R, "
+       "neighbor.skin], so that the lists last about n steps (0: always neighbor.skin; the cells and the halo are cut "
+       "for neighbor.skin either way; the same results with any n)",
+       false},
       {"neighbor.free_flight", T::Bool, "true", 0, 0, false, false, "",
        "skip the list entries whose two particles, flying straight since the rebuild (no contact yet), cannot touch "
        "before a step found at the rebuild (false: only the displacement bound skips entries; same results, slower)",
@@ -447,6 +452,7 @@ Scene resolve(const std::string& src, Values& vals, std::set<std::string> given,
     if (sc.steps < 1) fail(src, "run.t_end", "= " + fmt_num(sc.t_end) + " is shorter than one time step run.dt");
   }
   sc.skin = F("neighbor.skin");
+  sc.adapt_steps = I("neighbor.adapt_steps");
   sc.free_flight = B("neighbor.free_flight");
   sc.task_block = I("tasks.block");
   sc.task_order_seed = I("tasks.order_seed");

@@ -29,7 +29,8 @@ struct Scene {
   // run
   double dt = 0, t_end = 0;
   std::int64_t steps = 0;  // number of steps to run (derived from t_end unless run.steps is given)
-  double skin = 0;
+  double skin = 0;               // the most the list skin can be: the cells and the halo are cut for it
+  std::int64_t adapt_steps = 0;  // the steps a list aims to last (the skin that adapts); 0: the skin is `skin`
   bool free_flight = true;  // the force loop's free-flight gate (kernels/force.hpp FreeFlight)
   std::int64_t task_block = 65536;  // particles per block of the step's tasks (about)
   std::int64_t task_order_seed = 0; // 0: tasks created in block order; else shuffled per step from this seed

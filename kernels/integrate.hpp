@@ -83,6 +83,26 @@ inline std::size_t first_non_finite(const double* const* x, int d, std::size_t n
   return n;
 }
 
+// The largest squared step length sum_k (v_k dt)^2 over the n particles, as the drift computes a step (0 for n = 0).
+inline double max_step2(const double* const* v, int d, std::size_t n, double dt) {
+  const int P = loop_parts(n);
+  std::vector<double> top(static_cast<std::size_t>(P), 0.0);  // per part
+  task_loop(P, [&](int c) {
+    double t = 0;
+    const std::size_t i0 = part_cut(n, c, P), i1 = part_cut(n, c + 1, P);
+    for (std::size_t i = i0; i < i1; ++i) {
+      double s2 = 0;
+      for (int k = 0; k < d; ++k) {
+        const double st = v[k][i] * dt;
+        s2 += st * st;
+      }
+      t = s2 > t ? s2 : t;
+    }
+    top[static_cast<std::size_t>(c)] = t;
+  });
+  return *std::max_element(top.begin(), top.end());
+}
+
 // First half of the step for particles idx(b) .. idx(e - 1): half kick and drift, and the largest step length (the
 // skin check sums its global maximum over the steps since the last rebuild). With Pending, the previous step's second
 // half kick is applied first in the same pass: v = (v + h a) + h a is exactly what kick() followed by kick_drift()

@@ -191,6 +191,34 @@ TEST(Engine, FreeFlightGateKeepsTheBits) {
   }
 }
 
+// The skin that adapts (neighbor.adapt_steps) changes which pairs are listed and when the lists are renewed, never
+// a bit: the same state hash with it off (the fixed neighbor.skin) and with lists aimed at 3 and 50 steps, in 3D and
+// 2D, with the free-flight gate on and off; and the skin did shrink (n = 3 rebuilds several times as often).
+TEST(Engine, AdaptiveSkinKeepsTheBits) {
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  for (const bool two_d : {false, true})
+    for (const bool flight : {true, false}) {
+      auto s = busy_scene();
+      if (two_d) s.insert(s.end(), {"system.dimension=2", "system.volume_fraction=0.3"});
+      s.push_back(flight ? "neighbor.free_flight=true" : "neighbor.free_flight=false");
+      std::vector<RunOut> runs;
+      for (const char* n : {"neighbor.adapt_steps=0", "neighbor.adapt_steps=3", "neighbor.adapt_steps=50"}) {
+        auto t = s;
+        t.push_back(n);
+        runs.push_back(run_scene(MPI_COMM_WORLD, t, "adapt"));
+      }
+      const std::string what = std::string(two_d ? "2D" : "3D") + (flight ? ", free flight" : ", no free flight");
+      for (const RunOut& r : runs) ASSERT_EQ(r.rc, 0) << what;
+      EXPECT_EQ(runs[1].hash, runs[0].hash) << what;
+      EXPECT_EQ(runs[2].hash, runs[0].hash) << what;
+      if (rank != 0) continue;
+      const long fixed = read_report(runs[0].dir)["rebuilds"].get<long>();
+      const long adapted = read_report(runs[1].dir)["rebuilds"].get<long>();
+      EXPECT_GT(adapted, 3 * fixed) << what << ": the skin did not adapt";
+    }
+}
+
 // The step's task graph gives the same bits, series, counters and stop whatever the blocks and the order its tasks
 // are created and run in: the reference (the default tasks.block: one segment per thread) against small blocks (64 and
 // 300 particles: dozens of blocks, each with several neighbours) created in an order shuffled per step, each task
@@ -344,7 +372,9 @@ TEST(Engine, FreeFlightGateKeepsTheBitsPastItsCap) {
   meta.particles = static_cast<std::int64_t>(2 * targets.size());
   meta.scene_toml = fmt::format("[system]\nparticles = {}\nbox = {}\n[run]\ndt = {}\n", meta.particles, L, dt);
   const std::string ckpt = write_checkpoint(MPI_COMM_WORLD, dir + "/start", p, meta, 0);
-  const std::vector<std::string> s = {"run.steps=66000", "analysis.enabled=false", "output.checkpoint_at_end=false"};
+  // (the fixed skin: one that adapts would renew the lists long before the claims run out)
+  const std::vector<std::string> s = {"run.steps=66000", "analysis.enabled=false", "output.checkpoint_at_end=false",
+                                      "neighbor.adapt_steps=0"};
   auto with = [&](const char* flight) {
     auto v = s;
     v.push_back(flight);

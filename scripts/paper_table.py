@@ -74,19 +74,40 @@ def main():
     if "pdf_slope" in last:
         rows.append(["density PDF, high side: ln PDF slope in rho/rho_m", "exponential tail",
                      num(float(last["pdf_slope"]), ".2f"), "-", size, f"t = {num(float(last['t']), '.4g')}"])
-    for label, path, kind in (("Fig. 3a: beta against alpha (r = 0.43)", a.fig3a, "alpha"),
-                              ("Fig. 3b: beta against r (alpha = 0.09)", a.fig3b, "r")):
+    # Fig. 3: one row per value, the mean over the seeds with their standard deviation (the error to quote: the fits'
+    # own stderr understates it), and the last decade's slope beside it
+    for fig, path, kind, fixed in (("3a", a.fig3a, "alpha", "r = 0.43"), ("3b", a.fig3b, "r", "alpha = 0.09")):
         if not path:
             continue
         try:
-            with open(os.path.join(path, f"beta_{kind}_summary.csv"), newline="") as fh:
-                summ = list(csv.DictReader(fh))
+            with open(os.path.join(path, f"beta_{kind}.csv"), newline="") as fh:
+                runs = list(csv.DictReader(fh))
         except OSError as e:
             sys.exit(f"error: {path}: {e}")
-        paper = "2 falling to 1.4-1.5" if kind == "alpha" else "1.4-1.5 rising to 2"
-        vals = ", ".join(f"{s['beta'] and num(float(s['beta']))} ({s[kind]})" for s in summ)
-        errs = ", ".join(num(float(s['beta_seed_sd'])) if s['beta_seed_sd'] else "-" for s in summ)
-        rows.append([label, paper, vals, f"seed s.d. {errs}", "see the sweep's table", "-"])
+        values = sorted({float(x[kind]) for x in runs})
+        lo, hi = values[0], values[-1]
+        for v in values:
+            got = [x for x in runs if float(x[kind]) == v]
+            def stat(key):
+                xs = [float(x[key]) for x in got if x.get(key) not in (None, "")]
+                if not xs:
+                    return None, None
+                m = sum(xs) / len(xs)
+                sd = (sum((y - m) ** 2 for y in xs) / (len(xs) - 1)) ** 0.5 if len(xs) > 1 else None
+                return m, sd
+            b, bsd = stat("beta")
+            d, dsd = stat("beta_last_decade")
+            t0, _ = stat("fit_t0")
+            t1, _ = stat("fit_t1")
+            L, _ = stat("L")
+            # the paper's text: 2 for low density or large restitution, 1.4-1.5 for high density and small restitution
+            homogeneous = v == lo if kind == "alpha" else v == hi
+            clustered = v == hi if kind == "alpha" else v <= 0.43
+            paper = "2" if homogeneous else "1.4-1.5" if clustered else "between"
+            err = f"seeds' s.d. {num(bsd)} ({len(got)} seeds)" if bsd is not None else f"one seed: stderr {num(stat('beta_stderr')[0])}"
+            last = f"; last decade {num(d)}" + (f" +- {num(dsd)}" if dsd is not None else "")
+            rows.append([f"beta, Fig. {fig}: {kind} = {v:g} ({fixed})", paper, f"{num(b)}{last}", err,
+                         f"{got[0]['N']}, {num(L, '.1f')}", f"{num(t0, '.3g')}-{num(t1, '.4g')}"])
     print("| quantity | paper | ours | error | N, L | window |")
     print("| --- | --- | --- | --- | --- | --- |")
     for row in rows:

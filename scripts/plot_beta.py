@@ -64,7 +64,9 @@ def main():
             else:
                 m.append(ys[0])
                 err.append(se[(x == v) & np.isfinite(y)][0] if se is not None else np.nan)
-        ax.errorbar(np.array(vals) + dx, m, yerr=err, fmt="o-", color=colour, ms=5, capsize=3, label=label)
+        err = np.array(err, dtype=float)
+        yerr = None if np.all(np.isnan(err)) else np.nan_to_num(err)  # (no bar where a value has no spread to show)
+        ax.errorbar(np.array(vals) + dx, m, yerr=yerr, fmt="o-", color=colour, ms=5, capsize=3, label=label)
     ax.axhline(2.0, color="0.4", ls="--", lw=0.8)
     ax.axhline(1.5, color="0.4", ls=":", lw=0.8)
     ax.text(0.02, 2.0, " homogeneous (Haff): 2", transform=ax.get_yaxis_transform(), va="bottom", fontsize=8)

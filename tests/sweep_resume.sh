@@ -43,6 +43,9 @@ check "a finished sweep runs nothing again" "[[ $rc -eq 0 ]] && [[ \$(grep -c 'd
 check "the per-run table has a row per run" "[[ \$(wc -l < '$work/broken/beta_alpha.csv') -eq 5 ]]"
 check "the per-value table has a row per value with the seeds' spread" \
   "[[ \$(wc -l < '$work/broken/beta_alpha_summary.csv') -eq 3 ]] && grep -Eq '^0.09,2,[0-9.]+,[0-9.]+,' '$work/broken/beta_alpha_summary.csv'"
+python3 "$here/../scripts/paper_table.py" "$here/../docs/results/fig145_paper" --fig3a "$work/broken" > "$work/table.md" 2>&1
+check "paper_table.py gives a Fig. 3a row per value, with the seeds' spread" \
+  "[[ \$(grep -c '^| beta, Fig. 3a: alpha = ' '$work/table.md') -eq 2 ]] && grep -q '^| beta, Fig. 3a: alpha = 0.09 (r = 0.43) | 1.4-1.5 | [0-9.]*; last decade [0-9.]* +- [0-9.]* | seeds. s.d. [0-9.]* (2 seeds) |' '$work/table.md'"
 if [[ -n ${PYTHON:-} ]] && "$PYTHON" -c 'import matplotlib, numpy' 2> /dev/null; then
   "$PYTHON" "$here/../scripts/plot_beta.py" "$work/broken" alpha > "$work/plot.log" 2>&1
   check "plot_beta.py draws Fig. 3 from the table" "[[ -s '$work/broken/fig3_beta_alpha.png' ]]"

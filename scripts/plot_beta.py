@@ -7,7 +7,9 @@ Reads SWEEP_DIR/beta_<alpha|r>.csv, the per-run table that scripts/sweep_beta.sh
 beta (window fit, small markers) and, per value, the mean over the seeds with the seeds' standard deviation as the
 error bar (the fit's own stderr where a value has one run). The late-time slope of the last decade is drawn beside
 it. Horizontal lines mark the paper's two regimes: beta = 2 (homogeneous cooling) and beta = D/2 = 1.5 (clustering).
-Writes FILE (default SWEEP_DIR/fig3_beta_<alpha|r>.png). Needs numpy and matplotlib.
+Where the runs' folders are there too (SWEEP_DIR/<alpha|r>_<VALUE>[_s<SEED>]/series.csv), a second panel draws
+E(t)/E(0) of each value's first seed on log-log axes, as the paper's insets do. Writes FILE (default
+SWEEP_DIR/fig3_beta_<alpha|r>.png). Needs numpy and matplotlib.
 """
 import argparse
 import csv
@@ -28,6 +30,37 @@ def number(s):
         return float("nan")
 
 
+def energy_curves(sweep_dir, kind, rows):
+    """(value, t, E / E(0)) of each value's first seed whose folder holds a series.csv, in the table's order."""
+    out = []
+    for v in dict.fromkeys(r[kind] for r in rows):
+        seeds = sorted(r["seed"] for r in rows if r[kind] == v and r["seed"])
+        names = [f"{kind}_{v}_s{seeds[0]}"] if seeds else [f"{kind}_{v}"]
+        for name in names:
+            path = os.path.join(sweep_dir, name, "series.csv")
+            try:
+                with open(path) as fh:
+                    s = list(csv.DictReader(fh))
+            except OSError:
+                continue
+            t = np.array([number(r["t"]) for r in s])
+            e = np.array([number(r["E"]) for r in s])
+            keep = (t > 0) & np.isfinite(e) & (e > 0)
+            if keep.any() and e[0] > 0:
+                out.append((number(v), t[keep], e[keep] / e[0]))
+    return sorted(out, key=lambda c: c[0])
+
+
+def draw_energies(ax, curves, kind):
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, len(curves)))
+    for (v, t, e), c in zip(curves, colours):
+        ax.loglog(t, e, color=c, lw=1.2, label=(r"$\alpha$" if kind == "alpha" else "$r$") + f" = {v:g}")
+    ax.set_xlabel("t")
+    ax.set_ylabel("E(t) / E(0)")
+    ax.set_title("energy decay, first seed of each value", fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("sweep_dir")
@@ -44,7 +77,12 @@ def main():
     if not rows:
         sys.exit(f"error: {path} has no runs")
     x = np.array([number(r[a.kind]) for r in rows])
-    fig, ax = plt.subplots(figsize=(5.2, 3.8))
+    curves = energy_curves(a.sweep_dir, a.kind, rows)
+    if curves:
+        fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10.4, 3.8))
+        draw_energies(ax2, curves, a.kind)
+    else:
+        fig, ax = plt.subplots(figsize=(5.2, 3.8))
     for key, colour, label, shift in (("beta", "C0", "window fit", 0.0),
                                       ("beta_last_decade", "C1", "last-decade slope", 0.01)):
         y = np.array([number(r[key]) for r in rows])

@@ -276,6 +276,7 @@ void Engine::finish(std::int64_t step, const std::string& stop_reason) {
                {"restitution_model", exact_.clamped ? "clamped" : "unclamped"}};
   r["timers"] = timers;
   r["rebuilds"] = rebuilds_;
+  r["list_skin"] = skin_;  // the skin of the lists in use at the end (neighbor.adapt_steps)
   // awake particles (those that may touch something, see kWakeBuckets) over owned ones, averaged over the steps:
   // the share of the particles that get per-step work
   const double active_fraction = act_all[1] > 0 ? act_all[0] / act_all[1] : 0.0;

@@ -71,7 +71,7 @@ const std::vector<Key>& schema() {
       {"run.t_end", T::Float, "6.0", 0, kInf, true, true, "", "end time", false},
       {"run.steps", T::Int, "0", 0, 9.2e18, false, false, "", "number of steps (overrides t_end when > 0)", false},
       {"neighbor.skin", T::Float, "0.6", 0, kInf, true, true, "", "Verlet skin (length)", false},
-      {"neighbor.adapt_steps", T::Int, "200", 0, 1e6, false, false, "",
+      {"neighbor.adapt_steps", T::Int, "400", 0, 1e6, false, false, "",
        "the list skin follows the gas: each rebuild sets it to 2 n times the longest step now, within [0.02 R, "
        "neighbor.skin], so that the lists last about n steps (0: always neighbor.skin; the cells and the halo are cut "
        "for neighbor.skin either way; the same results with any n)",

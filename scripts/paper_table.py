@@ -80,34 +80,30 @@ def main():
         if not path:
             continue
         try:
+            with open(os.path.join(path, f"beta_{kind}_summary.csv"), newline="") as fh:
+                summary = list(csv.DictReader(fh))
             with open(os.path.join(path, f"beta_{kind}.csv"), newline="") as fh:
                 runs = list(csv.DictReader(fh))
         except OSError as e:
             sys.exit(f"error: {path}: {e}")
-        values = sorted({float(x[kind]) for x in runs})
-        lo, hi = values[0], values[-1]
-        for v in values:
-            got = [x for x in runs if float(x[kind]) == v]
-            def stat(key):
-                xs = [float(x[key]) for x in got if x.get(key) not in (None, "")]
-                if not xs:
-                    return None, None
-                m = sum(xs) / len(xs)
-                sd = (sum((y - m) ** 2 for y in xs) / (len(xs) - 1)) ** 0.5 if len(xs) > 1 else None
-                return m, sd
-            b, bsd = stat("beta")
-            d, dsd = stat("beta_last_decade")
-            t0, _ = stat("fit_t0")
-            t1, _ = stat("fit_t1")
-            L, _ = stat("L")
+        def val(row, key):
+            return float(row[key]) if row.get(key) not in (None, "") else None
+        summary.sort(key=lambda row: float(row[kind]))
+        lo, hi = float(summary[0][kind]), float(summary[-1][kind])
+        for sm in summary:
+            v = float(sm[kind])
+            first = next(x for x in runs if float(x[kind]) == v)  # N, L and the window are the same for every seed
+            b, bsd, d, dsd = (val(sm, k) for k in ("beta", "beta_seed_sd", "beta_last_decade", "beta_last_decade_seed_sd"))
             # the paper's text: 2 for low density or large restitution, 1.4-1.5 for high density and small restitution
             homogeneous = v == lo if kind == "alpha" else v == hi
             clustered = v == hi if kind == "alpha" else v <= 0.43
             paper = "2" if homogeneous else "1.4-1.5" if clustered else "between"
-            err = f"seeds' s.d. {num(bsd)} ({len(got)} seeds)" if bsd is not None else f"one seed: stderr {num(stat('beta_stderr')[0])}"
+            err = (f"seeds' s.d. {num(bsd)} ({sm['runs']} seeds)" if bsd is not None
+                   else f"one seed: stderr {num(val(sm, 'beta_fit_stderr'))}")
             last = f"; last decade {num(d)}" + (f" +- {num(dsd)}" if dsd is not None else "")
             rows.append([f"beta, Fig. {fig}: {kind} = {v:g} ({fixed})", paper, f"{num(b)}{last}", err,
-                         f"{got[0]['N']}, {num(L, '.1f')}", f"{num(t0, '.3g')}-{num(t1, '.4g')}"])
+                         f"{first['N']}, {num(val(first, 'L'), '.1f')}",
+                         f"{num(val(first, 'fit_t0'), '.3g')}-{num(val(first, 'fit_t1'), '.4g')}"])
     print("| quantity | paper | ours | error | N, L | window |")
     print("| --- | --- | --- | --- | --- | --- |")
     for row in rows:

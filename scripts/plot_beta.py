@@ -35,19 +35,17 @@ def energy_curves(sweep_dir, kind, rows):
     out = []
     for v in dict.fromkeys(r[kind] for r in rows):
         seeds = sorted(r["seed"] for r in rows if r[kind] == v and r["seed"])
-        names = [f"{kind}_{v}_s{seeds[0]}"] if seeds else [f"{kind}_{v}"]
-        for name in names:
-            path = os.path.join(sweep_dir, name, "series.csv")
-            try:
-                with open(path) as fh:
-                    s = list(csv.DictReader(fh))
-            except OSError:
-                continue
-            t = np.array([number(r["t"]) for r in s])
-            e = np.array([number(r["E"]) for r in s])
-            keep = (t > 0) & np.isfinite(e) & (e > 0)
-            if keep.any() and e[0] > 0:
-                out.append((number(v), t[keep], e[keep] / e[0]))
+        name = f"{kind}_{v}_s{seeds[0]}" if seeds else f"{kind}_{v}"
+        try:
+            with open(os.path.join(sweep_dir, name, "series.csv")) as fh:
+                s = list(csv.DictReader(fh))
+        except OSError:
+            continue
+        t = np.array([number(r["t"]) for r in s])
+        e = np.array([number(r["E"]) for r in s])
+        keep = (t > 0) & np.isfinite(e) & (e > 0)
+        if keep.any() and e[0] > 0:
+            out.append((number(v), t[keep], e[keep] / e[0]))
     return sorted(out, key=lambda c: c[0])
 
 

@@ -155,10 +155,12 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
                       xi2 = _mm512_set1_pd(D3 ? X2[i] : 0.0);
         const std::size_t start = len;
         for (int q = 0; q < m; ++q) {
+          // One masked pass even over an empty range (a zero mask loads nothing): about half the ranges of a dilute
+          // gas are empty, and a branch on that is mispredicted often.
           std::size_t j0 = q == 0 ? i + 1 : rb[q];
-          if (j0 >= re[q]) continue;
+          const std::size_t e = re[q];  // j0 <= e: i lies in range 0, and rb <= re
           do {
-            const std::size_t left = re[q] - j0;
+            const std::size_t left = e - j0;
             const std::size_t cnt = left < 8 ? left : 8;
             const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
             const __m512d d0 = dif(xi0, _mm512_maskz_loadu_pd(lanes, X0 + j0));
@@ -173,7 +175,7 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
             _mm256_storeu_si256(reinterpret_cast<__m256i*>(o + len), _mm256_maskz_compress_epi32(hit, jv));
             len += static_cast<std::size_t>(__builtin_popcount(hit));
             j0 += 8;
-          } while (j0 < re[q]);
+          } while (j0 < e);
         }
         counts[i] = static_cast<std::uint32_t>(len - start);
       }

@@ -346,10 +346,6 @@ __extension__ typedef __int128 i128;  // N * r must not overflow for any N < 2^6
 inline std::int64_t block_begin(std::int64_t n, int r, int size) {
   return static_cast<std::int64_t>(static_cast<i128>(n) * r / size);
 }
-// The rank whose block [N r / P, N (r+1) / P) holds id: the largest r with floor(N r / P) <= id.
-inline int block_owner(std::int64_t n, std::uint64_t id, int size) {
-  return static_cast<int>((static_cast<i128>(id + 1) * size - 1) / n);
-}
 
 // ---- the write's redistribution in rounds -----------------------------------------------------------------
 // When the ranks do not hold their id blocks, rows travel in rounds instead of as one full copy: in round t
@@ -390,10 +386,21 @@ void plan_rounds(MPI_Comm comm, const Particles& p, std::int64_t n_total, std::i
   collectively(comm, [&] {
     if (p.nlocal > UINT32_MAX || c > static_cast<std::size_t>(INT_MAX))
       throw IOError("write_checkpoint: too many particles on one rank (" + std::to_string(p.nlocal) + ")");
+    // (block, round) of an id: the block whose [N r / P, N (r + 1) / P) holds it and the round within, both from
+    // floating-point guesses corrected exactly against the block starts and C (two passes over the particles:
+    // a 128-bit division and a division by C per id would be most of the plan's time)
+    std::vector<u64> first(static_cast<std::size_t>(size) + 1);
+    for (int r = 0; r <= size; ++r) first[static_cast<std::size_t>(r)] = static_cast<u64>(block_begin(n_total, r, size));
+    const double per_id = static_cast<double>(size) / static_cast<double>(n_total), per_row = 1.0 / static_cast<double>(c);
     auto bucket = [&](u64 id) {
-      const int r = block_owner(n_total, id, size);
-      return static_cast<std::size_t>(r) * R +
-             static_cast<std::size_t>(id - block_begin(n_total, r, size)) / c;
+      int r = std::min(size - 1, static_cast<int>(static_cast<double>(id) * per_id));
+      while (r > 0 && first[static_cast<std::size_t>(r)] > id) --r;
+      while (r + 1 < size && first[static_cast<std::size_t>(r) + 1] <= id) ++r;
+      const u64 off = id - first[static_cast<std::size_t>(r)];
+      u64 t = static_cast<u64>(static_cast<double>(off) * per_row);
+      while (t > 0 && t * c > off) --t;
+      while ((t + 1) * c <= off) ++t;
+      return static_cast<std::size_t>(r) * R + static_cast<std::size_t>(t);
     };
     plan.start.assign(nb + 1, 0);
     for (std::size_t i = 0; i < p.nlocal; ++i) ++plan.start[bucket(p.id[i]) + 1];

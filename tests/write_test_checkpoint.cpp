@@ -145,10 +145,16 @@ int main(int argc, char** argv) {
       // is the steady state of periodic checkpoints, whose buffers are reused.
       double first_w = 0, first_r = 0, best_w = 1e300, best_r = 1e300;
       Particles q;
+      // Each cycle writes a new file, as a run's checkpoints are, next to none of its predecessors (the previous
+      // one is removed outside the timing, as dd's target is a new file): the write, not the retention's unlink.
+      std::string prev;
       for (int r = 0; r < bench; ++r) {
+        if (rank == 0 && !prev.empty()) std::filesystem::remove(prev);
+        meta.step = step + r;
         MPI_Barrier(MPI_COMM_WORLD);
         double t0 = MPI_Wtime();
-        std::string path = write_checkpoint(MPI_COMM_WORLD, out, p, meta, 1, opt);
+        std::string path = write_checkpoint(MPI_COMM_WORLD, out, p, meta, 0, opt);
+        prev = path;
         double t1 = MPI_Wtime();
         read_checkpoint(MPI_COMM_WORLD, path, q);
         double t2 = MPI_Wtime();

@@ -183,6 +183,13 @@ Frame Analyzer::measure(const double* const* x, const double* const* v, std::siz
       for (std::size_t c = 0; c < frho_.size(); ++c) frho_f_[c] = static_cast<float>(frho_[c]);
     }
   }
+  // the sums' scratch is not held between samples (peak memory: a rebuild comes in between); the densities stay,
+  // for density_slab and write_frame
+  std::vector<fixed::int128>().swap(partial_);
+  std::vector<fixed::int128>().swap(slab_fixed_);
+  std::vector<double>().swap(slab_);
+  std::vector<double>().swap(fluct_);
+  std::vector<std::uint8_t>().swap(occupied_);
   last_ = f;
   has_last_ = true;
   return f;

@@ -45,6 +45,10 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     comm::agree(comm_, e.get());
   }
   skin_ = choose_skin();
+  // The free-flight claims and contact marks are made again at the end: not held through the sort and the lists
+  // (peak memory).
+  std::vector<std::uint16_t>().swap(fly_until_);
+  std::vector<std::uint8_t>().swap(touched_);
   {
     Scoped s(tm_, kComm);
     rebalance_slabs();
@@ -71,7 +75,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
   {
     Scoped s(tm_, kNeighbor);
     index_cells(p_, slab_.grid(), slab_.n_left_ghosts(), nl_, true);
-    build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + skin_, nl_);
+    build_neighbor_lists(p_, slab_.grid(), 2.0 * sc_.R + skin_, nl_, &sort_order_);  // (the order is spent)
     if (size_ == 1) {
       // One rank is its own neighbour: every ghost is a copy of one of its own particles, with the same id and
       // coordinates (unshifted: min_image wraps every pair). The lists name the particle itself instead, so no

@@ -17,7 +17,8 @@
 
 namespace granular {
 
-void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl) {
+void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl,
+                          std::vector<std::uint32_t>* scratch) {
   // Cell-centric: the neighbour cells are found once per owned cell, with wrap-around by a compare instead of an
   // integer modulo, then every particle of the cell scans them. Each thread appends its particles' hits to a buffer
   // of its own. Only the half stencil is scanned, each pair found once, and the lists are assembled from the hits
@@ -246,7 +247,13 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   // hit j of i is also an entry of j's list: count those (back[j]), lay the lists out, copy each particle's forward
   // hits to the front of its list and fill the backward ones from its end (atomically: another thread's particle
   // may name it), then sort every list by id. The lists come out the same as the full stencil's.
-  std::vector<std::uint32_t> back(n, 0), fwd(counts, counts + n);
+  std::vector<std::uint32_t> own;
+  std::vector<std::uint32_t>& two = scratch ? *scratch : own;
+  two.resize(std::max(two.size(), 2 * n));
+  std::uint32_t* back = two.data();
+  std::uint32_t* fwd = two.data() + n;
+  std::fill(back, back + n, 0u);
+  std::copy(counts, counts + n, fwd);
   task_loop(nbuf, [&](int t) {
     for (const std::uint32_t j : bufs[static_cast<std::size_t>(t)])
       if (j < n) {

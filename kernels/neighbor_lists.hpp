@@ -32,7 +32,9 @@ struct NeighborLists {
 // sorted by global id: the canonical summation order that makes the forces independent of the decomposition.
 // Pairs are found once (a half stencil) where the grid has at least 3 cells across the slab, and both particles'
 // lists get them; the lists do not depend on which way they were found. Clears gap and flight (they described the
-// old lists).
-void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl);
+// old lists). scratch, if given, lends its storage to the build's two counts per particle (it is grown to at
+// least 2 n and its contents are lost): a caller with an idle index array saves that much peak memory.
+void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl,
+                          std::vector<std::uint32_t>* scratch = nullptr);
 
 }  // namespace granular

@@ -3,7 +3,8 @@
 # filesystem refuses O_DIRECT), then write_checkpoint/read_checkpoint of N particles (3D) on 1 and 2 ranks, in the
 # same directory. Prints a table; asserts nothing.
 #   scripts/bench_checkpoint.sh [BUILD_DIR (build-ckpt)] [N (1000000)] [REPEATS (4)]
-# The write time includes the redistribution into id blocks, the checksum, H5Fflush, fsync and the rename; the read
+# The write time includes the redistribution into id blocks, the checksum, H5Fflush, fsync and the rename (each
+# repeat writes a new file; the previous one is removed outside the timing); the read
 # includes validation and the checksum. Reads right after a write come from the page cache (no cache drop here).
 set -euo pipefail
 build=${1:-build-ckpt}

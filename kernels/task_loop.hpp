@@ -36,23 +36,28 @@ inline int loop_parts(std::size_t n) {
 // by one thread (the team's master in a region where the others wait for tasks, or a task): a taskloop, whose end
 // waits for its tasks only. Outside, it opens a region of its own with one thread creating the tasks. On one thread,
 // or with one part, a plain loop.
+namespace detail {
+// (a function of its own, not a lambda: Clang 14 crashes generating a taskloop inside a lambda)
+template <class Fn>
+void taskloop_parts(int parts, Fn& body) {
+#pragma omp taskloop grainsize(1) default(shared)
+  for (int c = 0; c < parts; ++c) body(c);
+}
+}  // namespace detail
+
 template <class Fn>
 void task_loop(int parts, Fn&& body) {
   if (parts <= 1 || loop_threads() <= 1) {
     for (int c = 0; c < parts; ++c) body(c);
     return;
   }
-  auto loop = [&] {
-#pragma omp taskloop grainsize(1) default(shared)
-    for (int c = 0; c < parts; ++c) body(c);
-  };
   if (omp_in_parallel()) {
-    loop();
+    detail::taskloop_parts(parts, body);
     return;
   }
 #pragma omp parallel
 #pragma omp single
-  loop();
+  detail::taskloop_parts(parts, body);
 }
 
 // body(lo, hi) for each of the loop_parts(n) parts [lo, hi) of [0, n), a task each (task_loop).

@@ -39,12 +39,15 @@ check "stopped at the signal's step" "[[ \$(field '$tmp/sig' steps_this_run) -eq
 OMP_NUM_THREADS=2 "${mpirun[@]}" -np 3 "$bin" run --restart "$tmp/sig/checkpoints" --quiet --out "$tmp/sig" || fail=1
 check "restart on 3x2 ends bitwise where the unbroken 2x1 run ends" "[[ '$(hash_of "$tmp/sig")' == '$full' && -n '$full' ]]"
 
-# stopped by its wall-time budget, continued on 1 rank
-OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --set output.walltime=1 --quiet --out "$tmp/wall"
+# stopped by its wall-time budget, continued on 1 rank. A cadence checkpoint every 3000 steps, each held 0.25 s
+# (test hook), makes the run outlast its 1 s budget on a machine of any speed.
+OMP_NUM_THREADS=1 "${mpirun[@]}" -np 2 "$bin" run "${scene[@]}" --set output.walltime=1 --set output.checkpoint_steps=3000 \
+  --test-hook stall_checkpoint_write=0.25 --quiet --out "$tmp/wall"
 rc=$?
 check "wall-time stop exits 0 (got $rc)" "[[ $rc -eq 0 && \$(field '$tmp/wall' stop_reason) == walltime ]]"
 # the budget is an output setting carried by the checkpoint's scene: lift it for the last link
-OMP_NUM_THREADS=1 "$bin" run --restart "$tmp/wall/checkpoints" --set output.walltime=0 --quiet --out "$tmp/wall" || fail=1
+OMP_NUM_THREADS=1 "$bin" run --restart "$tmp/wall/checkpoints" --set output.walltime=0 --set output.checkpoint_steps=0 \
+  --quiet --out "$tmp/wall" || fail=1
 check "restart on 1x1 ends bitwise where the unbroken run ends" "[[ '$(hash_of "$tmp/wall")' == '$full' ]]"
 rows=$(($(wc -l <"$tmp/wall/series.csv") - 1))
 full_rows=$(($(wc -l <"$tmp/full/series.csv") - 1))

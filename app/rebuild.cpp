@@ -93,8 +93,9 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     }
     std::vector<std::uint32_t>().swap(nl_.cell_start);  // the partition below reorders the particles: not needed
     moved_bound_ = 0;
-    // Gap bounds of the list entries and wake buckets from each particle's nearest one (a margin of 1e-9 R covers the
-    // rounding of r and M; the float is rounded down).
+    // Wake buckets from each particle's nearest list entry, then the blocks and the wake partition, then the gap
+    // bounds of the entries (a margin of 1e-9 R covers the rounding of r and M; the float is rounded down): the
+    // bounds are made in the final order, so the partition moves no per-entry array (time, and peak memory).
     // With neighbor.free_flight, also each entry's free-flight steps (kernels/force.hpp free_flight_steps): for j
     // owned, from the positions now and s = v dt (a particle with no contact keeps its v bit for bit: a = 0); 0 for a
     // ghost j (its copy is refreshed from elsewhere: no claim).
@@ -102,22 +103,23 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
     wake_h_ = 0.5 * skin_ / kWakeBuckets;
     // per particle during this rebuild: (segment, bucket) of the interior ones, bucket of the boundary ones
     std::vector<std::uint16_t> wake_key(n);
-    {
-      EntryBounds eb;
-      eb.two_r = 2.0 * sc_.R;
-      eb.margin = bound_margin();
-      eb.dt = sc_.dt;
-      eb.flight = sc_.free_flight;
-      const double rho = free_flight_radius(eb.two_r, sc_.L, sc_.dim);
-      eb.rho2 = rho * rho;
-      eb.wake_h = wake_h_;
-      eb.buckets = kWakeBuckets;
-      entry_bounds(p_, sc_.L, nl_, eb, wake_key.data());
-    }
+    EntryBounds eb;
+    eb.two_r = 2.0 * sc_.R;
+    eb.margin = bound_margin();
+    eb.dt = sc_.dt;
+    eb.flight = sc_.free_flight;
+    const double rho = free_flight_radius(eb.two_r, sc_.L, sc_.dim);
+    eb.rho2 = rho * rho;
+    eb.wake_h = wake_h_;
+    eb.buckets = kWakeBuckets;
+    eb.bounds = false;
+    entry_bounds(p_, sc_.L, nl_, eb, wake_key.data());
     // One rank sends nothing (its lists name no ghost): all its particles are interior, in dense segments.
     in_b_ = size_ == 1 ? 0 : std::min(slab_.send_left_end(), n);
     in_e_ = size_ == 1 ? n : std::max(in_b_, slab_.send_right_begin());
     cut_blocks(wake_key, accel_live);
+    eb.bounds = true;
+    entry_bounds(p_, sc_.L, nl_, eb, nullptr);
     if (size_ > 1) {  // (one rank refreshes no ghost: its lists name none, above)
       // each send range's particles by bucket, as positions in the range, for the ghost refresh of the awake
       // buckets only (stable counting sorts)

@@ -24,9 +24,10 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
   const double hL = 0.5 * L;
   const std::uint32_t* off = nl.offset.data();
   const std::uint32_t* idx = nl.index.data();
-  nl.gap.resize(nl.index.size());
+  const bool bounds = eb.bounds, flight = eb.bounds && eb.flight, keys = wake_key != nullptr;
+  if (bounds) nl.gap.resize(nl.index.size());
   float* gap = nl.gap.data();
-  if (eb.flight) nl.flight.resize(nl.index.size());
+  if (flight) nl.flight.resize(nl.index.size());
   std::uint16_t* fl = nl.flight.data();
   auto key_of = [&](double g) {
     return g < eb.wake_h ? std::uint16_t{0}
@@ -36,7 +37,8 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     std::size_t i0 = lo;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
     // Eight entries at a time: blocks of particles, each entry's owner in own[], the owner's and the neighbour's x
-    // (and v) gathered; the half gaps go to gqb[] for the per-particle minimum.
+    // (and v) gathered; the squared distances go to gqb[] for the per-particle minimum (half_gap is monotone, so the
+    // nearest entry's half gap is that of the least r2: one square root per particle).
     {
       constexpr std::size_t kBlock = 512;  // entries per block (a particle's list may make a block longer)
       std::vector<std::uint32_t> own;
@@ -79,12 +81,13 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
             d[k] = dk;
             r2 = k == 0 ? _mm512_mul_pd(dk, dk) : _mm512_add_pd(r2, _mm512_mul_pd(dk, dk));
           }
+          if (keys) _mm512_mask_storeu_pd(gqb.data() + c, lanes, r2);
+          if (!bounds) continue;
           const __m512d gq =
               _mm512_sub_pd(_mm512_mul_pd(halfv, _mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, r2), trv)), mgv);
-          _mm512_mask_storeu_pd(gqb.data() + c, lanes, gq);
           _mm256_mask_storeu_ps(gap + qb + c, lanes,
                                 _mm512_maskz_cvt_roundpd_ps(0xFF, gq, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
-          if (!eb.flight) continue;
+          if (!flight) continue;
           __m512d a2 = zero, b = zero, c0 = zero;
           for (int k = 0; k < D; ++k) {
             const __m512d vi = _mm512_mask_i32gather_pd(zero, lanes, iv, V[k], 8);
@@ -109,12 +112,16 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
           _mm_mask_storeu_epi16(fl + qb + c, lanes, _mm256_cvtepi32_epi16(s32));
         }
         // each particle's nearest entry: a running minimum per owner, then the keys (empty lists: buckets)
+        if (!keys) {
+          i0 = i1;
+          continue;
+        }
         double* near = gqb.data();  // reused in place: near[q] = the minimum of the owner's entries up to q
         for (std::size_t q = 1; q < m; ++q)
           near[q] = own[q] == own[q - 1] && near[q - 1] < near[q] ? near[q - 1] : near[q];
         for (std::size_t i = i0; i < i1; ++i) {
           const bool empty = off[i + 1] == off[i];
-          const double g = near[(empty ? off[i] + 1 : off[i + 1]) - qb - 1];
+          const double g = half_gap(near[(empty ? off[i] + 1 : off[i + 1]) - qb - 1], eb.two_r, eb.margin);
           const std::uint16_t k = key_of(g);
           wake_key[i] = empty ? static_cast<std::uint16_t>(eb.buckets) : k;
         }
@@ -124,10 +131,10 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
 #endif
     for (std::size_t i = i0; i < hi; ++i) {  // (all of them without AVX-512)
       if (off[i + 1] == off[i]) {
-        wake_key[i] = static_cast<std::uint16_t>(eb.buckets);
+        if (keys) wake_key[i] = static_cast<std::uint16_t>(eb.buckets);
         continue;
       }
-      double g = INFINITY;
+      double g2 = INFINITY;  // the least r2 (half_gap is monotone: its least value is half_gap(g2))
       for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
         const std::uint32_t j = idx[q];
         double r0[3] = {0, 0, 0}, r2 = 0;
@@ -135,10 +142,10 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
           r0[k] = min_image(p.x[k][i] - p.x[k][j], L, hL);
           r2 += r0[k] * r0[k];
         }
+        g2 = r2 < g2 ? r2 : g2;
+        if (!bounds) continue;
         gap[q] = gap_bound_of(r2, eb.two_r, eb.margin);
-        const double gq = half_gap(r2, eb.two_r, eb.margin);
-        g = gq < g ? gq : g;
-        if (!eb.flight) continue;
+        if (!flight) continue;
         if (j >= n) {
           fl[q] = 0;
           continue;
@@ -147,10 +154,35 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         for (int k = 0; k < D; ++k) w[k] = p.v[k][i] * eb.dt - p.v[k][j] * eb.dt;
         fl[q] = D == 3 ? free_flight_steps<3>(r0, w, eb.rho2) : free_flight_steps<2>(r0, w, eb.rho2);
       }
-      wake_key[i] = key_of(g);
+      if (keys) wake_key[i] = key_of(half_gap(g2, eb.two_r, eb.margin));
     }
   });
 }
+
+namespace {
+// dst[0, len) = src[0, len) for the short rows of a list (mostly 0 to 3 entries): one masked move where a row fits a
+// vector, instead of a call to memmove per row.
+template <class T>
+inline void copy_row(T* __restrict dst, const T* __restrict src, std::uint32_t len) {
+#if defined(__AVX512F__) && defined(__AVX512BW__)
+  static_assert(sizeof(T) == 4 || sizeof(T) == 2);
+  if constexpr (sizeof(T) == 4) {
+    if (len <= 16) {
+      const __mmask16 k = static_cast<__mmask16>((1u << len) - 1u);
+      _mm512_mask_storeu_epi32(dst, k, _mm512_maskz_loadu_epi32(k, src));
+      return;
+    }
+  } else {
+    if (len <= 32) {
+      const __mmask32 k = static_cast<__mmask32>(len == 32 ? ~0u : (1u << len) - 1u);
+      _mm512_mask_storeu_epi16(dst, k, _mm512_maskz_loadu_epi16(k, src));
+      return;
+    }
+  }
+#endif
+  std::copy(src, src + len, dst);
+}
+}  // namespace
 
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
@@ -190,7 +222,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     }
     starts[k + 1] = at;
   }
-  if (sorted) return;  // nothing moves
+ if (sorted) return;  // nothing moves
   order.resize(std::max(order.size(), 2 * m));  // [0, m): new position - b -> old index
   std::uint32_t* where = order.data() + m;  // old index - b -> new index
   std::uint32_t* ord = order.data();
@@ -215,6 +247,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   task_ranges(m, [&](std::size_t q0, std::size_t q1) {
     for (std::size_t q = q0; q < q1; ++q) where[ord[q] - b] = static_cast<std::uint32_t>(b + q);
   });
+
   if (Cn > 1) {  // (one part needs no part sums: part[0] = 0 is its start)
     task_loop(Cn, [&](int ci) {
       const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
@@ -236,6 +269,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
       o2[i + 1] = at;
     }
   });
+
   // The entries first, then the gaps (which follow their entries), each old array freed as soon as it is copied:
   // at most one array of the lists exists twice (peak memory), for one more pass over the offsets.
   {
@@ -256,6 +290,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     nl.index.swap(i2);
     std::vector<std::uint32_t>().swap(i2);
   }
+
   // the per-entry arrays (gaps, free-flight steps) follow their entries, one at a time
   auto move_entries = [&](auto& arr, auto& scratch) {
     if (arr.empty()) return;
@@ -263,9 +298,10 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     scratch.resize(arr.size());
     task_loop(Cn, [&](int ci) {
       const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
+      auto* dst = scratch.data();
       for (std::size_t i = lo; i < hi; ++i) {
         const std::size_t old = old_of(i);
-        std::copy(src + off[old], src + off[old + 1], scratch.data() + o2[i]);
+        copy_row(dst + o2[i], src + off[old], off[old + 1] - off[old]);
       }
     });
     arr.swap(scratch);
@@ -273,7 +309,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   };
   move_entries(nl.gap, nl.gap_scratch);
   move_entries(nl.flight, nl.flight_scratch);
-  nl.offset.swap(o2);
+ nl.offset.swap(o2);
   std::vector<std::uint32_t>().swap(o2);
   detail::permute_owned(p, order.data(), b, m, scratch, accel_live);
 }

@@ -28,9 +28,11 @@ inline float gap_bound_of(double r2, double two_r, double margin) {
 // the bucket of i's nearest entry: g < wake_h ? 0 : min(buckets - 1, floor(g / wake_h)) with g its least half gap
 // (double), buckets for an empty list. The AVX-512 path gives the same bits as the scalar one (same operations in
 // the same order, no FMA contraction).
+// The two outputs can be had apart: bounds = false writes no gap or flight, wake_key = nullptr no keys (the engine
+// takes the keys before the wake partition and the bounds after it, so that the partition moves no per-entry array).
 struct EntryBounds {
   double two_r = 2.0, margin = 0.0, dt = 0.0, rho2 = 0.0, wake_h = 1.0;
-  bool flight = false;
+  bool flight = false, bounds = true;
   int buckets = 1;
 };
 void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key);

@@ -251,7 +251,8 @@ TEST(Neighbors, ListsMatchBruteForce) {
 }
 
 // entry_bounds (its AVX-512 path where built) gives every entry the gap bound and free-flight steps of their scalar
-// formulas, bit for bit, with 0 steps for ghosts, and every particle the bucket of its nearest entry.
+// formulas, bit for bit, with 0 steps for ghosts, and every particle the bucket of its nearest entry; the same when
+// the keys and the bounds are asked for in two calls.
 TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
   for (int dim : {3, 2}) {
     for (double L : {7.9, 23.0}) {
@@ -296,6 +297,19 @@ TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
       }
       EXPECT_GT(claims, 20u) << "dim " << dim << " L " << L;
       EXPECT_GT(ghosts, 5u);
+      // as the engine calls it: the keys alone (no per-entry array written), then the bounds alone
+      NeighborLists split = s.nl;
+      split.gap.clear();
+      split.flight.clear();
+      std::vector<std::uint16_t> key2(s.n, 999);
+      EntryBounds keys_only = eb;
+      keys_only.bounds = false;
+      entry_bounds(p, L, split, keys_only, key2.data());
+      EXPECT_TRUE(split.gap.empty() && split.flight.empty());
+      entry_bounds(p, L, split, eb, nullptr);
+      EXPECT_EQ(key2, key);
+      EXPECT_EQ(split.gap, s.nl.gap);
+      EXPECT_EQ(split.flight, s.nl.flight);
     }
   }
 }

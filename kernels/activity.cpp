@@ -159,31 +159,6 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
   });
 }
 
-namespace {
-// dst[0, len) = src[0, len) for the short rows of a list (mostly 0 to 3 entries): one masked move where a row fits a
-// vector, instead of a call to memmove per row.
-template <class T>
-inline void copy_row(T* __restrict dst, const T* __restrict src, std::uint32_t len) {
-#if defined(__AVX512F__) && defined(__AVX512BW__)
-  static_assert(sizeof(T) == 4 || sizeof(T) == 2);
-  if constexpr (sizeof(T) == 4) {
-    if (len <= 16) {
-      const __mmask16 k = static_cast<__mmask16>((1u << len) - 1u);
-      _mm512_mask_storeu_epi32(dst, k, _mm512_maskz_loadu_epi32(k, src));
-      return;
-    }
-  } else {
-    if (len <= 32) {
-      const __mmask32 k = static_cast<__mmask32>(len == 32 ? ~0u : (1u << len) - 1u);
-      _mm512_mask_storeu_epi16(dst, k, _mm512_maskz_loadu_epi16(k, src));
-      return;
-    }
-  }
-#endif
-  std::copy(src, src + len, dst);
-}
-}  // namespace
-
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
                       std::vector<double>& scratch, bool accel_live) {
@@ -298,10 +273,9 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     scratch.resize(arr.size());
     task_loop(Cn, [&](int ci) {
       const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
-      auto* dst = scratch.data();
       for (std::size_t i = lo; i < hi; ++i) {
         const std::size_t old = old_of(i);
-        copy_row(dst + o2[i], src + off[old], off[old + 1] - off[old]);
+        std::copy(src + off[old], src + off[old + 1], scratch.data() + o2[i]);
       }
     });
     arr.swap(scratch);

@@ -118,16 +118,20 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   };
   // Appends the list (the half stencil's forward hits) of every particle of cell c to out (at *len, growing out as
   // needed; counts[i] = its length), candidates in stencil order.
-  auto scan_cell = [&](int c, int cz, const Rows& R, std::vector<std::uint32_t>& out, std::size_t& len_io) {
+  // room_c: the caller made sure out has room for all the cell's candidates (see the row loop below).
+  auto scan_cell = [&](auto room_c, int c, int cz, const Rows& R, std::vector<std::uint32_t>& out, std::size_t& len_io) {
     const std::size_t b0 = cs[c], e0 = cs[c + 1];
     if (b0 == e0) return;  // a dilute gas leaves most cells empty
     std::size_t rb[18], re[18];
     [[maybe_unused]] bool wraps = true;
     const int m = half_stencil(c, cz, R, rb, re, wraps);
-    std::size_t cand = 0, len = len_io;  // len in a register: the vector stores below may alias any memory
-    for (int q = 0; q < m; ++q) cand += re[q] - rb[q];
-    // room for every candidate of every particle of the cell, plus a vector's width of slack for full stores
-    if (out.size() < len + (e0 - b0) * cand + 16) out.resize(std::max(2 * out.size(), len + (e0 - b0) * cand + 16));
+    std::size_t len = len_io;  // len in a register: the vector stores below may alias any memory
+    if constexpr (!decltype(room_c)::value) {
+      std::size_t cand = 0;
+      for (int q = 0; q < m; ++q) cand += re[q] - rb[q];
+      // room for every candidate of every particle of the cell, plus a vector's width of slack for full stores
+      if (out.size() < len + (e0 - b0) * cand + 16) out.resize(std::max(2 * out.size(), len + (e0 - b0) * cand + 16));
+    }
 #if defined(__AVX512F__) && defined(__AVX512VL__)
     // Eight candidates at a time under a mask, the hits compressed into a register and stored whole (the slack
     // absorbs the unused lanes): a stencil range holds one or two particles in a dilute gas, and this loop has no
@@ -239,7 +243,14 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
     for (int c = cb; c < ce;) {  // row by row: (lx, cy) and the rows of the stencil once per row
       const int row = c / nz, row_end = std::min(ce, (row + 1) * nz);
       const Rows R = rows_of(c / cpl + 1, row % ny);
-      for (; c < row_end; ++c) scan_cell(c, c - row * nz, R, out, len);
+      // No cell of the row has more candidates than all the particles of its stencil rows: where out has room for
+      // that many for each particle of the row, its cells skip their own count (most rows of a gas).
+      std::size_t sten = 0;
+      for (int k = 0; k < R.n; ++k) sten += cs[R.base[k] + nz] - cs[R.base[k]];
+      if (out.size() >= len + static_cast<std::size_t>(cs[row_end] - cs[c]) * sten + 16)
+        for (; c < row_end; ++c) scan_cell(std::true_type{}, c, c - row * nz, R, out, len);
+      else
+        for (; c < row_end; ++c) scan_cell(std::false_type{}, c, c - row * nz, R, out, len);
     }
     out.resize(len);
   });

@@ -116,7 +116,9 @@ void Engine::cut_blocks(std::vector<std::uint16_t>& wake_key, bool accel_live) {
   }
   partition_by_key(p_, nl_, in_b_, in_e_, wake_key.data(), nseg_ * (kWakeBuckets + 1), in_start_.data(),
                    sort_order_, sort_scratch_, accel_live);
+  // the sort's scratch is spent until the next rebuild: not held through the steps and checkpoints (peak memory)
   std::vector<double>().swap(sort_scratch_);
+  std::vector<std::uint32_t>().swap(sort_order_);
   // the boundary particles (not permuted) by (group, bucket): a stable counting sort of [0, in_b_) then [in_e_, n)
   const std::size_t K1 = kWakeBuckets + 1, nkeys = static_cast<std::size_t>(nbg_) * K1;
   auto key = [&](std::size_t i) {

@@ -65,12 +65,16 @@ MemoryEstimate memory_estimate(const Scene& sc, int ranks) {
   const int layers = static_cast<int>(std::floor(sc.L / cutoff));
   const double n = static_cast<double>(sc.particles) / std::pow(sc.L, sc.dim);
   const double shell = sc.dim == 3 ? 4.0 / 3.0 * kPi * std::pow(cutoff, 3) : kPi * cutoff * cutoff;
-  // id 8 + x, v, a and one more array of d doubles (the spare that a permutation swaps through) + list offsets 4
-  // + sort scratch 16 + list entries 4 each
-  const double per = 8.0 + 4.0 * 8.0 * sc.dim + 4.0 + 16.0 + 4.0 * n * shell;
+  const double entries = n * shell;  // list entries per particle of a uniform gas at the full skin
+  // The arrays of id, x, v and a, sized with the ghosts and 1/32 headroom (Particles::reserve_total), then the larger
+  // of the rebuild's peak (the wake partition: the lists twice, 4 + 4 E each, the order and its inverse 8, the keys
+  // 2) and the standing lists between rebuilds (offsets 4, per entry index 4, gap 4 and flight 2, the free-flight
+  // claims and marks 3), and 6 for the rest (analysis, blocks, the allocator).
   const double ghost_frac = std::min(1.0, 2.0 * ranks / std::max(1, layers));
+  const double state = (8.0 + 3.0 * 8.0 * sc.dim) * (1.0 + 1.0 / 32.0) * (1.0 + ghost_frac);
+  const double per = state + std::max(18.0 + 8.0 * entries, 7.0 + 10.0 * entries) + 6.0;
   MemoryEstimate e;
-  e.bytes_per_particle = per * (1.0 + ghost_frac);
+  e.bytes_per_particle = per;
   e.total_bytes = static_cast<double>(sc.particles) * e.bytes_per_particle;
   return e;
 }

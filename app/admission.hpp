@@ -8,11 +8,11 @@
 
 namespace granular {
 
-// The peak memory of a run of sc on `ranks` ranks, from the per-rank data (id, x, v, a, the rebuild's reference
-// positions, list offsets, sort scratch, the neighbour lists at the scene's density) and the ghost layers; what
-// `granular info` reports. It leaves out the analysis grid and the libraries' fixed cost, so a measured peak RSS
-// is somewhat above it (bench/RESULTS.md: 141.5 B per particle at 1e6 where this gives about 129): a run right at
-// the limit can still fail to allocate, and then ends with the out-of-memory message (exit 2).
+// The peak memory of a run of sc on `ranks` ranks: the particle arrays with their ghost layers, and the rebuild's
+// peak or the standing lists, whichever is larger, with the lists of a uniform gas at the scene's density and full
+// skin; what `granular info` reports. It leaves out the libraries' fixed cost per process, and a gas that clusters
+// holds longer lists than a uniform one (the adaptive skin shortens them again as it cools): a run right at the
+// limit can still fail to allocate, and then ends with the out-of-memory message (exit 2).
 struct MemoryEstimate {
   double bytes_per_particle = 0;  // ghosts included
   double total_bytes = 0;         // over all ranks

@@ -309,7 +309,7 @@ class Engine {
   // drifts them first). Returns the old level.
   int wake();
 
-  std::vector<std::uint32_t> sort_order_;  // the cell sort's order, then the wake partition's
+  std::vector<std::uint32_t> sort_order_;  // the cell sort's order, then the wake partition's (freed after it)
   std::vector<double> sort_scratch_;
   Timers tm_;
   std::int64_t step0_ = 0, rebuilds_ = 0;

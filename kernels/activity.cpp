@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <type_traits>
 #include <utility>
 #include <omp.h>
@@ -33,6 +34,34 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     return g < eb.wake_h ? std::uint16_t{0}
                          : static_cast<std::uint16_t>(std::min<double>(eb.buckets - 1, std::floor(g / eb.wake_h)));
   };
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+  // A particle's key is a monotone function of its least r2 (half_gap and key_of are), so it is the number of
+  // thresholds thr[k - 1] (k = 1 .. buckets - 1: the least r2 whose key is at least k, found by bisection over the
+  // doubles) at or below that r2: the same keys without a square root and a division per particle.
+  double thr[16];
+  std::fill(thr, thr + 16, INFINITY);
+  const bool by_thr = keys && eb.buckets >= 1 && eb.buckets <= 17;
+  if (by_thr) {
+    auto key_r2 = [&](double r2) { return key_of(half_gap(r2, eb.two_r, eb.margin)); };
+    auto from_bits = [](std::uint64_t b) {
+      double d;
+      std::memcpy(&d, &b, sizeof d);
+      return d;
+    };
+    std::uint64_t inf_bits;
+    const double inf = INFINITY;
+    std::memcpy(&inf_bits, &inf, sizeof inf_bits);
+    for (int k = 1; k < eb.buckets; ++k) {
+      std::uint64_t lo = 0, hi = inf_bits;  // key_r2(+0) < k <= key_r2(inf) = buckets - 1 (g(0) < 0)
+      if (key_r2(0.0) >= k) hi = 0;
+      while (hi - lo > 1) {
+        const std::uint64_t mid = lo + (hi - lo) / 2;
+        (key_r2(from_bits(mid)) >= k ? hi : lo) = mid;
+      }
+      thr[k - 1] = from_bits(hi);
+    }
+  }
+#endif
   task_ranges(n, [&](std::size_t lo, std::size_t hi) {
     std::size_t i0 = lo;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
@@ -119,10 +148,18 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         double* near = gqb.data();  // reused in place: near[q] = the minimum of the owner's entries up to q
         for (std::size_t q = 1; q < m; ++q)
           near[q] = own[q] == own[q - 1] && near[q - 1] < near[q] ? near[q - 1] : near[q];
+        const __m512d t0 = _mm512_loadu_pd(thr), t1 = _mm512_loadu_pd(thr + 8);
         for (std::size_t i = i0; i < i1; ++i) {
           const bool empty = off[i + 1] == off[i];
-          const double g = half_gap(near[(empty ? off[i] + 1 : off[i + 1]) - qb - 1], eb.two_r, eb.margin);
-          const std::uint16_t k = key_of(g);
+          const double r2 = near[(empty ? off[i] + 1 : off[i + 1]) - qb - 1];
+          std::uint16_t k;
+          if (by_thr) {
+            const __m512d rv = _mm512_set1_pd(r2);
+            k = static_cast<std::uint16_t>(__builtin_popcount(_mm512_cmp_pd_mask(t0, rv, _CMP_LE_OQ)) +
+                                           __builtin_popcount(_mm512_cmp_pd_mask(t1, rv, _CMP_LE_OQ)));
+          } else {
+            k = key_of(half_gap(r2, eb.two_r, eb.margin));
+          }
           wake_key[i] = empty ? static_cast<std::uint16_t>(eb.buckets) : k;
         }
         i0 = i1;

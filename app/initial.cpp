@@ -36,7 +36,9 @@ void Engine::init_lattice() {
   };
   std::size_t n = 0;
   for (std::int64_t id = 0; id < N; ++id) n += mine(static_cast<std::uint64_t>(id));
-  p_.reserve_total(n);
+  // with room for the two ghost layers, so that the first rebuild does not regrow the arrays (a regrown array
+  // leaves its old block as a hole in the heap: peak RSS)
+  p_.reserve_total(n, 2 * n / static_cast<std::size_t>(std::max(1, slab_.grid().nl)));
   p_.nlocal = n;
   p_.nghost = 0;
   const double sd = std::sqrt(sc_.sigma);

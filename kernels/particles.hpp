@@ -20,15 +20,22 @@ struct Particles {
 
   std::size_t total() const { return nlocal + nghost; }
   // Grows the arrays to hold n particles and 8 more (the neighbour build's masked vector loads may touch up to 7
-  // slots past the last particle); never shrinks, so buffers are reused across rebuilds.
-  void reserve_total(std::size_t n) {
+  // slots past the last particle); never shrinks, so buffers are reused across rebuilds. Each array is reserved to
+  // exactly the new size first: resize alone would let the vector double its capacity (the arrays are most of the
+  // memory per particle, so 1/32 headroom, and a growth by a few ghosts must not double them).
+  // extra: room asked for beyond n and the headroom (the ghosts a slab will hold, at the start).
+  void reserve_total(std::size_t n, std::size_t extra = 0) {
     if (id.size() < n + 8) {
-      std::size_t cap = n + n / 32 + 16;  // little headroom: the arrays are most of the memory per particle
-      id.resize(cap);
+      const std::size_t cap = n + extra + n / 32 + 16;
+      auto grow = [cap](auto& arr) {
+        arr.reserve(cap);
+        arr.resize(cap);
+      };
+      grow(id);
       for (int k = 0; k < dim; ++k) {
-        x[k].resize(cap);
-        v[k].resize(cap);
-        a[k].resize(cap);
+        grow(x[k]);
+        grow(v[k]);
+        grow(a[k]);
       }
     }
   }

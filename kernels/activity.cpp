@@ -234,7 +234,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     }
     starts[k + 1] = at;
   }
- if (sorted) return;  // nothing moves
+  if (sorted) return;  // nothing moves
   order.resize(std::max(order.size(), 2 * m));  // [0, m): new position - b -> old index
   std::uint32_t* where = order.data() + m;  // old index - b -> new index
   std::uint32_t* ord = order.data();
@@ -259,7 +259,6 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   task_ranges(m, [&](std::size_t q0, std::size_t q1) {
     for (std::size_t q = q0; q < q1; ++q) where[ord[q] - b] = static_cast<std::uint32_t>(b + q);
   });
-
   if (Cn > 1) {  // (one part needs no part sums: part[0] = 0 is its start)
     task_loop(Cn, [&](int ci) {
       const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
@@ -281,7 +280,6 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
       o2[i + 1] = at;
     }
   });
-
   // The entries first, then the gaps (which follow their entries), each old array freed as soon as it is copied:
   // at most one array of the lists exists twice (peak memory), for one more pass over the offsets.
   {
@@ -302,7 +300,6 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     nl.index.swap(i2);
     std::vector<std::uint32_t>().swap(i2);
   }
-
   // the per-entry arrays (gaps, free-flight steps) follow their entries, one at a time
   auto move_entries = [&](auto& arr, auto& scratch) {
     if (arr.empty()) return;
@@ -320,7 +317,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
   };
   move_entries(nl.gap, nl.gap_scratch);
   move_entries(nl.flight, nl.flight_scratch);
- nl.offset.swap(o2);
+  nl.offset.swap(o2);
   std::vector<std::uint32_t>().swap(o2);
   detail::permute_owned(p, order.data(), b, m, scratch, accel_live);
 }

@@ -7,7 +7,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <type_traits>
 #include <utility>
 #include <omp.h>
 #if defined(__AVX512F__)
@@ -30,19 +29,19 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
   float* gap = nl.gap.data();
   if (flight) nl.flight.resize(nl.index.size());
   std::uint16_t* fl = nl.flight.data();
-  auto key_of = [&](double g) {
+  auto key_r2 = [&](double r2) {  // the key of a particle whose nearest entry is at squared distance r2
+    const double g = half_gap(r2, eb.two_r, eb.margin);
     return g < eb.wake_h ? std::uint16_t{0}
                          : static_cast<std::uint16_t>(std::min<double>(eb.buckets - 1, std::floor(g / eb.wake_h)));
   };
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
-  // A particle's key is a monotone function of its least r2 (half_gap and key_of are), so it is the number of
+  // A particle's key is a monotone function of its least r2 (key_r2 is), so it is the number of
   // thresholds thr[k - 1] (k = 1 .. buckets - 1: the least r2 whose key is at least k, found by bisection over the
   // doubles) at or below that r2: the same keys without a square root and a division per particle.
   double thr[16];
   std::fill(thr, thr + 16, INFINITY);
   const bool by_thr = keys && eb.buckets >= 1 && eb.buckets <= 17;
   if (by_thr) {
-    auto key_r2 = [&](double r2) { return key_of(half_gap(r2, eb.two_r, eb.margin)); };
     auto from_bits = [](std::uint64_t b) {
       double d;
       std::memcpy(&d, &b, sizeof d);
@@ -158,7 +157,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
             k = static_cast<std::uint16_t>(__builtin_popcount(_mm512_cmp_pd_mask(t0, rv, _CMP_LE_OQ)) +
                                            __builtin_popcount(_mm512_cmp_pd_mask(t1, rv, _CMP_LE_OQ)));
           } else {
-            k = key_of(half_gap(r2, eb.two_r, eb.margin));
+            k = key_r2(r2);
           }
           wake_key[i] = empty ? static_cast<std::uint16_t>(eb.buckets) : k;
         }
@@ -191,7 +190,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         for (int k = 0; k < D; ++k) w[k] = p.v[k][i] * eb.dt - p.v[k][j] * eb.dt;
         fl[q] = D == 3 ? free_flight_steps<3>(r0, w, eb.rho2) : free_flight_steps<2>(r0, w, eb.rho2);
       }
-      if (keys) wake_key[i] = key_of(half_gap(g2, eb.two_r, eb.margin));
+      if (keys) wake_key[i] = key_r2(g2);
     }
   });
 }
@@ -200,6 +199,9 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
                       std::vector<double>& scratch, bool accel_live) {
   const std::size_t n = p.nlocal, m = e - b;
+  // the per-entry bounds describe the old order: dropped (the engine makes them after the partition)
+  std::vector<float>().swap(nl.gap);
+  std::vector<std::uint16_t>().swap(nl.flight);
   // A stable counting sort in parts: [b, e) in C chunks (fixed, so the two passes below agree whichever thread runs
   // which chunk), counted per chunk; chunk c's particles of key k land after those of the earlier chunks. A count
   // per (chunk, key): as many chunks as threads, not more.
@@ -280,8 +282,7 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
       o2[i + 1] = at;
     }
   });
-  // The entries first, then the gaps (which follow their entries), each old array freed as soon as it is copied:
-  // at most one array of the lists exists twice (peak memory), for one more pass over the offsets.
+  // The entries, renumbered into a second array; the old one is freed at once (the index exists twice only here).
   {
     const std::uint32_t* idx = nl.index.data();
     std::vector<std::uint32_t>& i2 = nl.index_scratch;
@@ -300,23 +301,6 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     nl.index.swap(i2);
     std::vector<std::uint32_t>().swap(i2);
   }
-  // the per-entry arrays (gaps, free-flight steps) follow their entries, one at a time
-  auto move_entries = [&](auto& arr, auto& scratch) {
-    if (arr.empty()) return;
-    const auto* src = arr.data();
-    scratch.resize(arr.size());
-    task_loop(Cn, [&](int ci) {
-      const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
-      for (std::size_t i = lo; i < hi; ++i) {
-        const std::size_t old = old_of(i);
-        std::copy(src + off[old], src + off[old + 1], scratch.data() + o2[i]);
-      }
-    });
-    arr.swap(scratch);
-    std::remove_reference_t<decltype(scratch)>().swap(scratch);
-  };
-  move_entries(nl.gap, nl.gap_scratch);
-  move_entries(nl.flight, nl.flight_scratch);
   nl.offset.swap(o2);
   std::vector<std::uint32_t>().swap(o2);
   detail::permute_owned(p, order.data(), b, m, scratch, accel_live);

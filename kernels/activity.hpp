@@ -38,7 +38,8 @@ struct EntryBounds {
 void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
-// the sort), permuting id, x, v, a and renumbering the lists (gap and flight move with their entries); starts[k]
+// the sort), permuting id, x, v, a and renumbering the lists (gap and flight are cleared: entry_bounds makes them
+// for the new order); starts[k]
 // (k = 0..nkeys) receives where group k begins (starts[nkeys] = e). The engine sorts the particles that are
 // nobody's ghosts by (block, when they can first touch something), so the send ranges keep their order and the
 // particles that need per-step work are one dense run per block.

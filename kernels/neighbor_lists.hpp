@@ -24,8 +24,6 @@ struct NeighborLists {
   std::size_t entries_hint = 0;  // entries of the previous lists (a caller that frees them early sets it)
   std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
   std::vector<std::uint32_t> offset_scratch, index_scratch;  // reused by partition_by_key
-  std::vector<float> gap_scratch;
-  std::vector<std::uint16_t> flight_scratch;
 };
 
 // Builds full neighbour lists (each pair in both particles' lists) of pairs closer than rlist, each list

@@ -388,11 +388,14 @@ TEST(Neighbors, TeamSplitChangesNoOutput) {
       eb.wake_h = 0.05;
       eb.buckets = 16;
       std::vector<std::uint16_t> key(s.n);
+      eb.bounds = false;  // as the engine does: the keys, the partition, then the bounds in the new order
       entry_bounds(s.p, 23.0, s.nl, eb, key.data());
       std::vector<double> scratch;
       std::size_t starts[18];  // keys 0..16: bucket 16 for an empty list
       std::vector<std::uint32_t> order;
       partition_by_key(s.p, s.nl, s.n_first, s.n - s.n_last, key.data(), 17, starts, order, scratch);
+      eb.bounds = true;
+      entry_bounds(s.p, 23.0, s.nl, eb, nullptr);
       return std::make_tuple(std::vector<std::uint64_t>(s.p.id.begin(), s.p.id.begin() + s.n),
                              std::vector<double>(s.p.x[0].begin(), s.p.x[0].begin() + s.n), s.nl.offset, s.nl.index,
                              s.nl.gap, s.nl.flight);

@@ -235,7 +235,7 @@ int Engine::loop() {
       }
     });
     if (rebuild_now) {
-      rebuild(step, false);
+      rebuild(step, false, d.step2);
       rebuilt = graph_pending = true;
       woke_from = wake_;
       continue;

@@ -93,7 +93,9 @@ class Engine {
   // accel_live: a must survive (the restart's first rebuild, whose a comes from the checkpoint). Otherwise a is
   // dead (every rebuild in the loop comes between the kick-drift and the force evaluation, which writes the awake
   // particles' a; the rebuild zeroes the sleepers'), so the sorts skip it and use its storage as their scratch.
-  void rebuild(std::int64_t step, bool accel_live);
+  // step2: the global largest squared step of this step's decision (StepDecision), or negative where none was made
+  // (the first rebuild), for choose_skin.
+  void rebuild(std::int64_t step, bool accel_live, double step2 = -1.0);
   // The blocks of the next interval (see kWakeBuckets) and the blocks each block's force task reads.
   void cut_blocks(std::vector<std::uint16_t>& wake_key, bool accel_live);
   void find_block_deps();
@@ -280,7 +282,7 @@ class Engine {
   // The skin of the lists the last rebuild built (choose_skin): at most neighbor.skin, for which the cells and the
   // ghost layers are cut, so any value covers the pairs the lists need; the same value on every rank.
   double skin_ = 0;
-  double choose_skin();
+  double choose_skin(double step2);
   // the gate's view for the force evaluation at `step`
   FreeFlight free_flight_at(std::int64_t step) {
     FreeFlight f;

@@ -20,15 +20,20 @@ namespace granular::detail {
 // neighbor.skin]. M grows by about u a step, so the lists expire after about n steps: as the gas cools the lists
 // get shorter (fewer entries, fewer sleepers woken, fresher free-flight claims) at the same rebuild rate. The
 // skin only decides which pairs are listed and when the lists are renewed, both of which change no result.
-double Engine::choose_skin() {
+// u comes from the step's decision where there is one (step2 >= 0): the drift's steps of the awake particles and the
+// sleepers' longest step at the last rebuild, an upper bound of u (a woken sleeper's old step counts too) with no
+// pass over v and no reduction of its own.
+double Engine::choose_skin(double step2) {
   if (sc_.adapt_steps <= 0) return sc_.skin;
   const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
-  const double u = std::sqrt(comm::all_reduced(comm_, max_step2(v, sc_.dim, p_.nlocal, sc_.dt), comm::Reduce::Max));
+  const double u = std::sqrt(step2 >= 0.0 ? step2
+                                          : comm::all_reduced(comm_, max_step2(v, sc_.dim, p_.nlocal, sc_.dt),
+                                                              comm::Reduce::Max));
   const double s = 2.0 * static_cast<double>(sc_.adapt_steps) * u;
   return std::clamp(s, std::min(0.02 * sc_.R, sc_.skin), sc_.skin);
 }
 
-void Engine::rebuild(std::int64_t step, bool accel_live) {
+void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
   catch_up(step);
   {
     // A position changes only by the finite step of a finite velocity (the kick-drift's check), from checked
@@ -44,7 +49,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
           sc_.dim == 3 ? p_.x[2][bad] : 0.0, sc_.dt));
     comm::agree(comm_, e.get());
   }
-  skin_ = choose_skin();
+  skin_ = choose_skin(step2);
   // The free-flight claims and contact marks are made again at the end: not held through the sort and the lists
   // (peak memory).
   std::vector<std::uint16_t>().swap(fly_until_);
@@ -162,7 +167,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live) {
               double s2 = 0, v2 = 0;
               for (int d = 0; d < sc_.dim; ++d) {
                 p_.a[d][i] = 0.0;
-                p_.v[d][i] += 0.0;
+                if (p_.v[d][i] == 0.0) p_.v[d][i] = 0.0;  // (as v += 0.0: -0.0 becomes +0.0; no store else)
                 const double st = p_.v[d][i] * sc_.dt;
                 s2 += st * st;
                 v2 += p_.v[d][i] * p_.v[d][i];  // as kinetic_energy sums it

@@ -213,7 +213,7 @@ int Engine::loop() {
         if (!graph_pending) {
           ++step;
           d = decide<D>(step);
-          moved_bound_ += std::sqrt(d.step2);
+          moved_bound_ += std::max(std::sqrt(d.step2), least_step_);
           cur_step_ = step;
           if (lists_expire(moved_bound_)) {
             rebuild_now = true;

@@ -48,9 +48,10 @@ struct alignas(64) ThreadSlot {
 };
 
 // Wake buckets: a particle whose nearest list neighbour was at distance r at the rebuild cannot touch anything
-// while the displacement bound M (moved_bound_) stays below g = (r - 2R) / 2, since both particles moved at most
-// M. Bucket k holds g in [k h, (k + 1) h), h = skin / (2 K), and wakes when M >= k h; bucket K holds the particles
-// with an empty list, which never wake before the next rebuild.
+// while the displacement bound M (moved_bound_) stays below g = (r - 2R) / (1 + s): its neighbours moved at most
+// M, and asleep it moved by exactly its own step w each step, at most s M with s = w / u (M grows by at least u =
+// least_step_ a step; s <= 1). Bucket k holds g in [k h, (k + 1) h), h = skin / (2 K), and wakes when M >= k h;
+// bucket K holds the particles with an empty list, which never wake before the next rebuild.
 constexpr int kWakeBuckets = 16;
 
 // One step's decision, taken by all ranks together after its kick-drift (one max over the ranks): whether any
@@ -282,7 +283,10 @@ class Engine {
   // The skin of the lists the last rebuild built (choose_skin): at most neighbor.skin, for which the cells and the
   // ghost layers are cut, so any value covers the pairs the lists need; the same value on every rank.
   double skin_ = 0;
-  double choose_skin(double step2);
+  double choose_skin(double step2) const;
+  // The least growth of M per step until the next rebuild: the longest step at the rebuild (see rebuild). M grows
+  // by the step's longest step or by this, whichever is more, so M >= k least_step_ after k steps.
+  double least_step_ = 0;
   // the gate's view for the force evaluation at `step`
   FreeFlight free_flight_at(std::int64_t step) {
     FreeFlight f;

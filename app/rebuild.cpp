@@ -20,16 +20,10 @@ namespace granular::detail {
 // neighbor.skin]. M grows by about u a step, so the lists expire after about n steps: as the gas cools the lists
 // get shorter (fewer entries, fewer sleepers woken, fresher free-flight claims) at the same rebuild rate. The
 // skin only decides which pairs are listed and when the lists are renewed, both of which change no result.
-// u comes from the step's decision where there is one (step2 >= 0): the drift's steps of the awake particles and the
-// sleepers' longest step at the last rebuild, an upper bound of u (a woken sleeper's old step counts too) with no
-// pass over v and no reduction of its own.
-double Engine::choose_skin(double step2) {
+// step2: u^2 or an upper bound of it (rebuild).
+double Engine::choose_skin(double step2) const {
   if (sc_.adapt_steps <= 0) return sc_.skin;
-  const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
-  const double u = std::sqrt(step2 >= 0.0 ? step2
-                                          : comm::all_reduced(comm_, max_step2(v, sc_.dim, p_.nlocal, sc_.dt),
-                                                              comm::Reduce::Max));
-  const double s = 2.0 * static_cast<double>(sc_.adapt_steps) * u;
+  const double s = 2.0 * static_cast<double>(sc_.adapt_steps) * std::sqrt(step2);
   return std::clamp(s, std::min(0.02 * sc_.R, sc_.skin), sc_.skin);
 }
 
@@ -49,7 +43,17 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
           sc_.dim == 3 ? p_.x[2][bad] : 0.0, sc_.dt));
     comm::agree(comm_, e.get());
   }
+  // The longest step of any particle now, or an upper bound of it: the step's decision where there is one
+  // (step2 >= 0: the drift's steps of the awake particles and the sleepers' longest step at the last rebuild, with no
+  // pass over v and no reduction of its own), else a pass and a max over the ranks. The adaptive skin follows it,
+  // and M grows by at least this much a step until the next rebuild (least_step_), so that a sleeper's own motion
+  // is a known share of M (the wake keys below).
+  if (step2 < 0.0) {
+    const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
+    step2 = comm::all_reduced(comm_, max_step2(v, sc_.dim, p_.nlocal, sc_.dt), comm::Reduce::Max);
+  }
   skin_ = choose_skin(step2);
+  least_step_ = std::sqrt(step2);
   // The free-flight claims and contact marks are made again at the end: not held through the sort and the lists
   // (peak memory).
   std::vector<std::uint16_t>().swap(fly_until_);
@@ -116,6 +120,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     const double rho = free_flight_radius(eb.two_r, sc_.L, sc_.dim);
     eb.rho2 = rho * rho;
     eb.wake_h = wake_h_;
+    eb.step = least_step_;
     eb.buckets = kWakeBuckets;
     eb.bounds = false;
     entry_bounds(p_, sc_.L, nl_, eb, wake_key.data());
@@ -143,7 +148,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     std::vector<std::uint16_t>().swap(wake_key);  // its last use: not held through the rest of the rebuild
     find_block_deps();
     wake_ = 1;
-    // The sleeping particles have a = 0 (nothing within 2R + 2h, so no contact now) and add 0.0 to their velocity (as
+    // The sleeping particles have a = 0 (nothing within 2R + h, so no contact now) and add 0.0 to their velocity (as
     // the kick would: no -0.0 survives); each one's step length stays the same until it wakes.
     idle_step2_ = 0;
     idle_finite_ = true;

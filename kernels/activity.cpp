@@ -29,18 +29,21 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
   float* gap = nl.gap.data();
   if (flight) nl.flight.resize(nl.index.size());
   std::uint16_t* fl = nl.flight.data();
-  auto key_r2 = [&](double r2) {  // the key of a particle whose nearest entry is at squared distance r2
-    const double g = half_gap(r2, eb.two_r, eb.margin);
+  const double* V[3] = {p.v[0].data(), p.v[1].data(), D == 3 ? p.v[2].data() : nullptr};
+  auto key_r2 = [&](double r2, double own) {  // the key of a particle whose nearest entry is at squared distance r2
+    const double g = wake_gap(r2, own, eb.two_r, eb.margin);
     return g < eb.wake_h ? std::uint16_t{0}
                          : static_cast<std::uint16_t>(std::min<double>(eb.buckets - 1, std::floor(g / eb.wake_h)));
   };
+  auto own_of = [&](std::size_t i) { return own_share(V, i, D, eb.dt, eb.step); };
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
   // A particle's key is a monotone function of its least r2 (key_r2 is), so it is the number of
   // thresholds thr[k - 1] (k = 1 .. buckets - 1: the least r2 whose key is at least k, found by bisection over the
   // doubles) at or below that r2: the same keys without a square root and a division per particle.
   double thr[16];
   std::fill(thr, thr + 16, INFINITY);
-  const bool by_thr = keys && eb.buckets >= 1 && eb.buckets <= 17;
+  // (with own shares below 1 the keys differ per particle: key_r2 for each)
+  const bool by_thr = keys && eb.buckets >= 1 && eb.buckets <= 17 && !(eb.step > 0.0);
   if (by_thr) {
     auto from_bits = [](std::uint64_t b) {
       double d;
@@ -52,10 +55,10 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     std::memcpy(&inf_bits, &inf, sizeof inf_bits);
     for (int k = 1; k < eb.buckets; ++k) {
       std::uint64_t lo = 0, hi = inf_bits;  // key_r2(+0) < k <= key_r2(inf) = buckets - 1 (g(0) < 0)
-      if (key_r2(0.0) >= k) hi = 0;
+      if (key_r2(0.0, 1.0) >= k) hi = 0;
       while (hi - lo > 1) {
         const std::uint64_t mid = lo + (hi - lo) / 2;
-        (key_r2(from_bits(mid)) >= k ? hi : lo) = mid;
+        (key_r2(from_bits(mid), 1.0) >= k ? hi : lo) = mid;
       }
       thr[k - 1] = from_bits(hi);
     }
@@ -65,14 +68,13 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     std::size_t i0 = lo;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
     // Eight entries at a time: blocks of particles, each entry's owner in own[], the owner's and the neighbour's x
-    // (and v) gathered; the squared distances go to gqb[] for the per-particle minimum (half_gap is monotone, so the
-    // nearest entry's half gap is that of the least r2: one square root per particle).
+    // (and v) gathered; the squared distances go to gqb[] for the per-particle minimum (wake_gap is monotone in r2, so
+    // the nearest entry's is that of the least r2: one square root per particle).
     {
       constexpr std::size_t kBlock = 512;  // entries per block (a particle's list may make a block longer)
       std::vector<std::uint32_t> own;
       std::vector<double> gqb;
       const double* X[3] = {p.x[0].data(), p.x[1].data(), D == 3 ? p.x[2].data() : nullptr};
-      const double* V[3] = {p.v[0].data(), p.v[1].data(), D == 3 ? p.v[2].data() : nullptr};
       const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
                     trv = _mm512_set1_pd(eb.two_r), mgv = _mm512_set1_pd(eb.margin), halfv = _mm512_set1_pd(0.5),
                     dtv = _mm512_set1_pd(eb.dt), rho2v = _mm512_set1_pd(eb.rho2), zero = _mm512_setzero_pd(),
@@ -157,7 +159,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
             k = static_cast<std::uint16_t>(__builtin_popcount(_mm512_cmp_pd_mask(t0, rv, _CMP_LE_OQ)) +
                                            __builtin_popcount(_mm512_cmp_pd_mask(t1, rv, _CMP_LE_OQ)));
           } else {
-            k = key_r2(r2);
+            k = empty ? std::uint16_t{0} : key_r2(r2, own_of(i));
           }
           wake_key[i] = empty ? static_cast<std::uint16_t>(eb.buckets) : k;
         }
@@ -170,7 +172,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         if (keys) wake_key[i] = static_cast<std::uint16_t>(eb.buckets);
         continue;
       }
-      double g2 = INFINITY;  // the least r2 (half_gap is monotone: its least value is half_gap(g2))
+      double g2 = INFINITY;  // the least r2 (wake_gap is monotone in it: its least value is at g2)
       for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
         const std::uint32_t j = idx[q];
         double r0[3] = {0, 0, 0}, r2 = 0;
@@ -190,7 +192,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         for (int k = 0; k < D; ++k) w[k] = p.v[k][i] * eb.dt - p.v[k][j] * eb.dt;
         fl[q] = D == 3 ? free_flight_steps<3>(r0, w, eb.rho2) : free_flight_steps<2>(r0, w, eb.rho2);
       }
-      if (keys) wake_key[i] = key_r2(g2);
+      if (keys) wake_key[i] = key_r2(g2, own_of(i));
     }
   });
 }

@@ -13,7 +13,7 @@ namespace granular {
 
 // The gap bound of a pair at squared distance r2: (sqrt(r2) - 2R) / 2 less a margin (which covers the rounding of r2
 // and of the displacement bound M it is compared with), rounded down to float.
-// half_gap is the double value (the wake keys use it), gap_bound_of its float rounded down.
+// half_gap is the double value, gap_bound_of its float rounded down.
 inline double half_gap(double r2, double two_r, double margin) { return 0.5 * (std::sqrt(r2) - two_r) - margin; }
 inline float gap_bound_of(double r2, double two_r, double margin) {
   const double gq = half_gap(r2, two_r, margin);
@@ -22,16 +22,36 @@ inline float gap_bound_of(double r2, double two_r, double margin) {
   return gf;
 }
 
+// The wake gap of a particle whose nearest entry is at squared distance r2 and whose own step is own times the
+// least growth u of the displacement bound M per step: (r - 2R) / (1 + own) less margin. Asleep, the particle
+// moves by exactly its own step each step, at most own M in all, and its neighbours at most M each, so nothing
+// touches it while (1 + own) M < r - 2R. own = 1 gives the half gap, bit for bit (a halving is exact).
+inline double wake_gap(double r2, double own, double two_r, double margin) {
+  return (std::sqrt(r2) - two_r) / (1.0 + own) - margin;
+}
+// own = min(1, |v dt| / u) for a particle of velocity v (u <= 0: 1, the bound M for the particle itself).
+inline double own_share(const double* const* v, std::size_t i, int dim, double dt, double u) {
+  if (!(u > 0.0)) return 1.0;
+  double s2 = 0;
+  for (int d = 0; d < dim; ++d) {
+    const double st = v[d][i] * dt;  // as the step's largest step sums it
+    s2 += st * st;
+  }
+  const double r = std::sqrt(s2) / u;
+  return r < 1.0 ? r : 1.0;
+}
+
 // Per list entry (i, j) of the owned particles: nl.gap[q] = gap_bound_of(r2), the pair's half gap (r - 2R) / 2
 // less margin, rounded down to float; with flight, nl.flight[q] = free_flight_steps (kernels/force.hpp) for j owned, from the
 // positions now and s = v dt, and 0 for a ghost j (its copy is refreshed from elsewhere: no claim). wake_key[i] =
-// the bucket of i's nearest entry: g < wake_h ? 0 : min(buckets - 1, floor(g / wake_h)) with g its least half gap
-// (double), buckets for an empty list. The AVX-512 path gives the same bits as the scalar one (same operations in
-// the same order, no FMA contraction).
+// the bucket of i's nearest entry: g < wake_h ? 0 : min(buckets - 1, floor(g / wake_h)) with g = wake_gap(least
+// r2, own_share(i, step)) (double), buckets for an empty list. The AVX-512 path gives the same bits as the scalar
+// one (same operations in the same order, no FMA contraction).
 // The two outputs can be had apart: bounds = false writes no gap or flight, wake_key = nullptr no keys (the engine
 // takes the keys before the wake partition and the bounds after it, so that the partition moves no per-entry array).
+// step: the least growth of M per step in the coming interval (0: unknown, every own share 1).
 struct EntryBounds {
-  double two_r = 2.0, margin = 0.0, dt = 0.0, rho2 = 0.0, wake_h = 1.0;
+  double two_r = 2.0, margin = 0.0, dt = 0.0, rho2 = 0.0, wake_h = 1.0, step = 0.0;
   bool flight = false, bounds = true;
   int buckets = 1;
 };

@@ -221,7 +221,8 @@ ListState make_list_state(int dim, double L, double rl, std::size_t n, std::uint
 
 TEST(Neighbors, ListsMatchBruteForce) {
   for (int dim : {3, 2}) {
-    for (double L : {7.9, 23.0}) {
+    // dense boxes (many candidates per stencil) and dilute ones (a cell's whole stencil in one register)
+    for (double L : dim == 3 ? std::vector<double>{7.9, 23.0} : std::vector<double>{7.9, 23.0, 60.0}) {
       const double rl = 2.6;
       const std::size_t n = dim == 3 ? 400 : 300;
       ListState s = make_list_state(dim, L, rl, n, 5);
@@ -311,6 +312,67 @@ TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
       EXPECT_EQ(split.gap, s.nl.gap);
       EXPECT_EQ(split.flight, s.nl.flight);
     }
+  }
+}
+
+// The wake keys with own shares (EntryBounds::step = u > 0): a particle of key k cannot come within 2R of any of
+// its list neighbours before M, growing by u a step, reaches k h, when it moves by exactly its own step and each
+// neighbour by u a step straight at it (the worst case that M allows). The shares only delay keys (u = 0: the half
+// gap rule), and delay some.
+TEST(Neighbors, WakeKeysComeBeforeAnyContact) {
+  for (int dim : {3, 2}) {
+    const double L = dim == 3 ? 23.0 : 60.0;  // a dilute gas: most particles asleep at first
+    ListState s = make_list_state(dim, L, 2.6, dim == 3 ? 400 : 300, 17);
+    Particles& p = s.p;
+    const double dt = 4e-4;
+    double u = 0;
+    for (std::size_t i = 0; i < p.total(); ++i) {
+      const double f = 5.0 + 40.0 * static_cast<double>(i % 7) / 6.0;  // speeds over a decade
+      double s2 = 0;
+      for (int k = 0; k < dim; ++k) {
+        p.v[k][i] *= f;
+        s2 += (p.v[k][i] * dt) * (p.v[k][i] * dt);
+      }
+      u = std::max(u, std::sqrt(s2));
+    }
+    EntryBounds eb;
+    eb.two_r = 2.0;
+    eb.margin = 1e-9;
+    eb.dt = dt;
+    eb.wake_h = 0.3 / 16;
+    eb.buckets = 16;
+    eb.bounds = false;
+    std::vector<std::uint16_t> half(s.n), own(s.n);
+    entry_bounds(p, L, s.nl, eb, half.data());
+    eb.step = u;
+    entry_bounds(p, L, s.nl, eb, own.data());
+    std::size_t later = 0, checked = 0;
+    for (std::size_t i = 0; i < s.n; ++i) {
+      EXPECT_GE(own[i], half[i]) << "particle " << i;
+      later += own[i] > half[i];
+      if (own[i] == 0 || own[i] == 16) continue;  // awake at once, or nothing listed
+      const double wake_at = own[i] * eb.wake_h;  // the bucket wakes when M reaches this
+      for (std::uint32_t q = s.nl.offset[i]; q < s.nl.offset[i + 1]; ++q) {
+        const std::uint32_t j = s.nl.index[q];
+        double r0[3] = {0, 0, 0}, w[3] = {0, 0, 0};
+        for (int k = 0; k < dim; ++k) {
+          r0[k] = min_image(p.x[k][i] - p.x[k][j], L, 0.5 * L);
+          w[k] = p.v[k][i] * dt;
+        }
+        // the first step at which they may touch: i's own path, j up to k u closer
+        for (int k = 1; k * u < 0.5 * 2.6; ++k) {
+          double d2 = 0;
+          for (int c = 0; c < dim; ++c) d2 += (r0[c] + k * w[c]) * (r0[c] + k * w[c]);
+          if (std::sqrt(d2) - k * u < 2.0) {
+            EXPECT_GE(k * u, wake_at) << "dim " << dim << " particle " << i << " entry " << q << " step " << k;
+            ++checked;
+            break;
+          }
+        }
+      }
+    }
+    EXPECT_GT(later, s.n / 10) << "dim " << dim;
+    EXPECT_GT(checked, s.n / 10) << "dim " << dim;
   }
 }
 

@@ -33,17 +33,17 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
   auto key_r2 = [&](double r2, double own) {  // the key of a particle whose nearest entry is at squared distance r2
     const double g = wake_gap(r2, own, eb.two_r, eb.margin);
     return g < eb.wake_h ? std::uint16_t{0}
-                         : static_cast<std::uint16_t>(std::min<double>(eb.buckets - 1, std::floor(g / eb.wake_h)));
+                         : static_cast<std::uint16_t>(std::min<double>(eb.buckets, std::floor(g / eb.wake_h)));
   };
   auto own_of = [&](std::size_t i) { return own_share(V, i, D, eb.dt, eb.step); };
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
   // A particle's key is a monotone function of its least r2 (key_r2 is), so it is the number of
-  // thresholds thr[k - 1] (k = 1 .. buckets - 1: the least r2 whose key is at least k, found by bisection over the
+  // thresholds thr[k - 1] (k = 1 .. buckets: the least r2 whose key is at least k, found by bisection over the
   // doubles) at or below that r2: the same keys without a square root and a division per particle.
   double thr[16];
   std::fill(thr, thr + 16, INFINITY);
   // (with own shares below 1 the keys differ per particle: key_r2 for each)
-  const bool by_thr = keys && eb.buckets >= 1 && eb.buckets <= 17 && !(eb.step > 0.0);
+  const bool by_thr = keys && eb.buckets >= 1 && eb.buckets <= 16 && !(eb.step > 0.0);
   if (by_thr) {
     auto from_bits = [](std::uint64_t b) {
       double d;
@@ -53,8 +53,8 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     std::uint64_t inf_bits;
     const double inf = INFINITY;
     std::memcpy(&inf_bits, &inf, sizeof inf_bits);
-    for (int k = 1; k < eb.buckets; ++k) {
-      std::uint64_t lo = 0, hi = inf_bits;  // key_r2(+0) < k <= key_r2(inf) = buckets - 1 (g(0) < 0)
+    for (int k = 1; k <= eb.buckets; ++k) {
+      std::uint64_t lo = 0, hi = inf_bits;  // key_r2(+0) < k <= key_r2(inf) = buckets (g(0) < 0)
       if (key_r2(0.0, 1.0) >= k) hi = 0;
       while (hi - lo > 1) {
         const std::uint64_t mid = lo + (hi - lo) / 2;

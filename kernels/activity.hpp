@@ -44,8 +44,9 @@ inline double own_share(const double* const* v, std::size_t i, int dim, double d
 // Per list entry (i, j) of the owned particles: nl.gap[q] = gap_bound_of(r2), the pair's half gap (r - 2R) / 2
 // less margin, rounded down to float; with flight, nl.flight[q] = free_flight_steps (kernels/force.hpp) for j owned, from the
 // positions now and s = v dt, and 0 for a ghost j (its copy is refreshed from elsewhere: no claim). wake_key[i] =
-// the bucket of i's nearest entry: g < wake_h ? 0 : min(buckets - 1, floor(g / wake_h)) with g = wake_gap(least
-// r2, own_share(i, step)) (double), buckets for an empty list. The AVX-512 path gives the same bits as the scalar
+// the bucket of i's nearest entry: g < wake_h ? 0 : min(buckets, floor(g / wake_h)) with g = wake_gap(least r2,
+// own_share(i, step)) (double), buckets for an empty list (the engine's buckets wake_h is the lists' half skin:
+// key buckets, nothing to wake for before they expire). The AVX-512 path gives the same bits as the scalar
 // one (same operations in the same order, no FMA contraction).
 // The two outputs can be had apart: bounds = false writes no gap or flight, wake_key = nullptr no keys (the engine
 // takes the keys before the wake partition and the bounds after it, so that the partition moves no per-entry array).

@@ -293,7 +293,7 @@ TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
         }
         const std::uint16_t k = s.nl.offset[i + 1] == s.nl.offset[i] ? 16
                                 : g < eb.wake_h ? 0
-                                                : static_cast<std::uint16_t>(std::min(15.0, std::floor(g / eb.wake_h)));
+                                                : static_cast<std::uint16_t>(std::min(16.0, std::floor(g / eb.wake_h)));
         EXPECT_EQ(key[i], k) << "particle " << i;
       }
       EXPECT_GT(claims, 20u) << "dim " << dim << " L " << L;
@@ -350,8 +350,8 @@ TEST(Neighbors, WakeKeysComeBeforeAnyContact) {
     for (std::size_t i = 0; i < s.n; ++i) {
       EXPECT_GE(own[i], half[i]) << "particle " << i;
       later += own[i] > half[i];
-      if (own[i] == 0 || own[i] == 16) continue;  // awake at once, or nothing listed
-      const double wake_at = own[i] * eb.wake_h;  // the bucket wakes when M reaches this
+      if (own[i] == 0) continue;  // awake at once
+      const double wake_at = own[i] * eb.wake_h;  // the bucket wakes when M reaches this (16: the lists expire)
       for (std::uint32_t q = s.nl.offset[i]; q < s.nl.offset[i + 1]; ++q) {
         const std::uint32_t j = s.nl.index[q];
         double r0[3] = {0, 0, 0}, w[3] = {0, 0, 0};
@@ -360,7 +360,7 @@ TEST(Neighbors, WakeKeysComeBeforeAnyContact) {
           w[k] = p.v[k][i] * dt;
         }
         // the first step at which they may touch: i's own path, j up to k u closer
-        for (int k = 1; k * u < 0.5 * 2.6; ++k) {
+        for (int k = 1; k * u <= 16 * eb.wake_h; ++k) {  // until the lists expire (M at their half skin)
           double d2 = 0;
           for (int c = 0; c < dim; ++c) d2 += (r0[c] + k * w[c]) * (r0[c] + k * w[c]);
           if (std::sqrt(d2) - k * u < 2.0) {

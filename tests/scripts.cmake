@@ -63,6 +63,7 @@ if(GRANULAR_PYTHON)
   add_test(NAME scripts.py_compile
            COMMAND ${GRANULAR_PYTHON} -m py_compile scripts/plot_figures.py scripts/scaling_report.py scripts/thin_state.py
                    scripts/scaling_model.py scripts/plot_beta.py scripts/compare_series.py scripts/paper_table.py
+                   bench/skin_study.py
                    tests/make_fake_outdir.py
            WORKING_DIRECTORY ${_gr_src})
 

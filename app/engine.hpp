@@ -51,12 +51,14 @@ struct alignas(64) ThreadSlot {
 // while the displacement bound M (moved_bound_) stays below g = (r - 2R) / (1 + s): its neighbours moved at most
 // M, and asleep it moved by exactly its own step w each step, at most s M with s = w / u (M grows by at least u =
 // least_step_ a step; s <= 1). Bucket k holds g in [k h, (k + 1) h), h = skin / (2 K), and wakes when M >= k h;
-// bucket K holds the particles with an empty list, which never wake before the next rebuild.
+// bucket K holds the particles with an empty list or with g >= K h, which never wake before the next rebuild (the
+// lists expire first).
 constexpr int kWakeBuckets = 16;
 
 // One step's decision, taken by all ranks together after its kick-drift (one max over the ranks): whether any
-// particle went non-finite, the largest step length (the displacement bound grows by its root), the largest overlap
-// of the last force evaluation, and the outside reasons to stop or checkpoint (a signal, and rank 0's wall clock).
+// particle went non-finite, the largest step length (the displacement bound grows by its root, or by least_step_
+// if that is more), the largest overlap of the last force evaluation, and the outside reasons to stop or
+// checkpoint (a signal, and rank 0's wall clock).
 struct StepDecision {
   double step2 = 0, max_overlap = 0;
   bool non_finite = false, signal = false, ckpt_wall = false, budget = false;

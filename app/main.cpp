@@ -49,7 +49,7 @@ std::string clip_words(const std::string& msg) {
 
 constexpr const char* kHookKeys =
     "signal_at_step=STEP, slow_rank=RANK:FACTOR, verbose_balance=BOOL, fail_checkpoint_write=BOOL, "
-    "stall_checkpoint_write=SECONDS";
+    "stall_checkpoint_write=SECONDS, wake_all=BOOL";
 
 // One test hook, "KEY=VALUE", into h; `from` (the flag or the variable) and the entry name a bad one, which is an
 // InputError.
@@ -93,6 +93,8 @@ void apply_test_hook(granular::TestHooks& h, const std::string& entry, const std
     h.fail_checkpoint_write = boolean();
   } else if (key == "stall_checkpoint_write") {
     h.stall_checkpoint_write_seconds = number(val, true, "a number of seconds >= 0");
+  } else if (key == "wake_all") {
+    h.wake_all = boolean();
   } else {
     bad("unknown key " + key + " (keys: " + kHookKeys + ")");
   }

@@ -24,6 +24,7 @@ struct TestHooks {
   bool verbose_balance = false;             // rank 0 prints each rebalance (unless quiet)
   bool fail_checkpoint_write = false;       // every checkpoint write throws IOError half-way
   double stall_checkpoint_write_seconds = 0;  // every checkpoint write holds this long half-way
+  bool wake_all = false;                    // no particle sleeps: every one is awake at every step (the same bits)
 };
 
 struct RunOptions {

@@ -169,6 +169,84 @@ TEST(Engine, BalanceByTimeGivesASlowRankLess) {
   }
 }
 
+// Sleeping (the wake buckets, with each sleeper's own step in its key) skips work, never a contact: a dilute gas in
+// which most particles sleep most of the time ends in the same bits as with every particle awake at every step
+// (the wake_all hook), here and with the test's ranks x threads. Also in 2D, elastic, without the free-flight gate
+// and with a fixed skin.
+TEST(Engine, SleepersKeepTheBits) {
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  const std::vector<std::vector<std::string>> variants = {
+      {}, {"system.dimension=2", "system.volume_fraction=0.2"},
+      {"contact.normal_damping=0", "contact.tangential_damping=0"}, {"neighbor.free_flight=false"},
+      {"neighbor.adapt_steps=0"}, {"system.volume_fraction=0.15"}};
+  int v = 0;
+  for (const auto& extra : variants) {
+    std::vector<std::string> s = {"system.particles=3000", "system.volume_fraction=0.074", "run.steps=1500",
+                                  "analysis.enabled=false", "output.checkpoint_at_end=false"};
+    s.insert(s.end(), extra.begin(), extra.end());
+    const RunOut asleep = run_scene(MPI_COMM_WORLD, s, "sleep");
+    TestHooks all;
+    all.wake_all = true;
+    const RunOut awake = run_scene(MPI_COMM_WORLD, s, "awake", "", all);
+    ASSERT_EQ(asleep.rc, 0) << "variant " << v;
+    ASSERT_EQ(awake.rc, 0) << "variant " << v;
+    EXPECT_EQ(asleep.hash, awake.hash) << "variant " << v;
+    if (rank == 0) {  // the comparison means something only if many particles did sleep
+      EXPECT_LT(read_report(asleep.dir)["active_fraction"].get<double>(), 0.5) << "variant " << v;
+      EXPECT_EQ(read_report(awake.dir)["active_fraction"].get<double>(), 1.0) << "variant " << v;
+    }
+    ++v;
+  }
+}
+
+// A sleeper's own share of M holds because M grows by at least the longest step at the rebuild, even once that
+// particle has slowed: here the fastest pair collides at once (so the largest step falls below it for the rest of
+// the run), and a slower pair of sleepers, 0.7 times as fast, meets 30 steps later, when M would have grown by
+// about 0.7 of that. Same bits as with every particle awake, on the test's ranks x threads, and the slow pair met.
+TEST(Engine, SleepersKeepTheBitsAfterTheFastestSlows) {
+  int rank = 0;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  const std::string dir = temp_dir(MPI_COMM_WORLD, "sleep_slow");
+  const double L = 30.0, dt = 4e-4, fast = 10.0, slow = 7.0;
+  Particles p;
+  p.dim = 3;
+  if (rank == 0) {
+    p.reserve_total(8);
+    // id, x, y, vx: the fast pair 0.01 apart, the slow pair 30 steps of closing apart (gap 30 x 2 slow dt)
+    const double gap = 30.0 * 2.0 * slow * dt;
+    const double rows[4][4] = {{0, 5.0, 5.0, fast}, {1, 7.01, 5.0, -fast}, {2, 5.0, 20.0, slow},
+                               {3, 7.0 + gap, 20.0, -slow}};
+    for (std::size_t q = 0; q < 4; ++q) {
+      p.id[q] = static_cast<std::uint64_t>(rows[q][0]);
+      p.x[0][q] = rows[q][1];
+      p.x[1][q] = rows[q][2];
+      p.x[2][q] = 15.0;
+      p.v[0][q] = rows[q][3];
+      p.v[1][q] = p.v[2][q] = 0.0;
+      for (int k = 0; k < 3; ++k) p.a[k][q] = 0.0;
+    }
+    p.nlocal = 4;
+  }
+  CheckpointMeta meta;
+  meta.step = 0;
+  meta.dim = 3;
+  meta.box = L;
+  meta.particles = 4;
+  meta.scene_toml = fmt::format("[system]\nparticles = 4\nbox = {}\n[run]\ndt = {}\n", L, dt);
+  const std::string ckpt = write_checkpoint(MPI_COMM_WORLD, dir + "/start", p, meta, 0);
+  const std::vector<std::string> s = {"run.steps=200", "analysis.enabled=false", "output.checkpoint_at_end=false"};
+  const RunOut asleep = run_scene(MPI_COMM_WORLD, s, dir + "/asleep", ckpt);
+  TestHooks all;
+  all.wake_all = true;
+  const RunOut awake = run_scene(MPI_COMM_WORLD, s, dir + "/awake", ckpt, all);
+  ASSERT_EQ(asleep.rc, 0);
+  ASSERT_EQ(awake.rc, 0);
+  EXPECT_EQ(asleep.hash, awake.hash);
+  for (std::size_t i = 0; i < awake.state.nlocal; ++i)  // both pairs met: each particle now moves the other way
+    EXPECT_EQ(awake.state.v[0][i] > 0.0, awake.state.id[i] % 2 == 1) << "particle " << awake.state.id[i];
+}
+
 // The force loop's free-flight gate (neighbor.free_flight, kernels/force.hpp FreeFlight) skips entries, never a
 // contact: the busy scene (many collisions, so many particles leave free flight during an interval) ends in the same
 // bits with the gate on and off, here and with the test's ranks x threads.

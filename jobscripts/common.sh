@@ -32,12 +32,15 @@ gr_scheduler() {
 }
 
 # Open MPI refuses to run as root without these two (containers, CI); CMA single-copy is often blocked there
-# (ptrace scope), so use plain shared-memory copies. Harmless for a normal user on a cluster.
+# (ptrace scope), so use plain shared-memory copies. Messages of up to 32 KB between ranks of a node go eagerly:
+# a step's ghost refresh then moves while the interior forces run, instead of waiting in a rendezvous for the
+# sender's next MPI call. Harmless for a normal user on a cluster; a value set beforehand wins.
 gr_mpi_env() {
   if [[ $(id -u) -eq 0 ]]; then
     export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
   fi
   export OMPI_MCA_btl_vader_single_copy_mechanism=${OMPI_MCA_btl_vader_single_copy_mechanism:-none}
+  export OMPI_MCA_btl_vader_eager_limit=${OMPI_MCA_btl_vader_eager_limit:-32768}
 }
 
 # Cores available to this job (all nodes together).

@@ -97,7 +97,7 @@ class Engine {
   // dead (every rebuild in the loop comes between the kick-drift and the force evaluation, which writes the awake
   // particles' a; the rebuild zeroes the sleepers'), so the sorts skip it and use its storage as their scratch.
   // step2: the global largest squared step of this step's decision (StepDecision), or negative where none was made
-  // (the first rebuild), for choose_skin.
+  // (the first rebuild): its root is the adaptive skin's u and least_step_.
   void rebuild(std::int64_t step, bool accel_live, double step2 = -1.0);
   // The blocks of the next interval (see kWakeBuckets) and the blocks each block's force task reads.
   void cut_blocks(std::vector<std::uint16_t>& wake_key, bool accel_live);
@@ -285,7 +285,7 @@ class Engine {
   // The skin of the lists the last rebuild built (choose_skin): at most neighbor.skin, for which the cells and the
   // ghost layers are cut, so any value covers the pairs the lists need; the same value on every rank.
   double skin_ = 0;
-  double choose_skin(double step2) const;
+  double choose_skin(double u) const;
   // The least growth of M per step until the next rebuild: the longest step at the rebuild (see rebuild). M grows
   // by the step's longest step or by this, whichever is more, so M >= k least_step_ after k steps.
   double least_step_ = 0;

@@ -16,14 +16,13 @@
 
 namespace granular::detail {
 
-// With neighbor.adapt_steps = n: 2 n u, u the longest step of any particle now (a global max), within [0.02 R,
-// neighbor.skin]. M grows by about u a step, so the lists expire after about n steps: as the gas cools the lists
+// With neighbor.adapt_steps = n: 2 n u, u the longest step of any particle now (a global max, or the upper bound
+// of it that rebuild has), within [0.02 R, neighbor.skin]. M grows by about u a step, so the lists expire after about n steps: as the gas cools the lists
 // get shorter (fewer entries, fewer sleepers woken, fresher free-flight claims) at the same rebuild rate. The
 // skin only decides which pairs are listed and when the lists are renewed, both of which change no result.
-// step2: u^2 or an upper bound of it (rebuild).
-double Engine::choose_skin(double step2) const {
+double Engine::choose_skin(double u) const {
   if (sc_.adapt_steps <= 0) return sc_.skin;
-  const double s = 2.0 * static_cast<double>(sc_.adapt_steps) * std::sqrt(step2);
+  const double s = 2.0 * static_cast<double>(sc_.adapt_steps) * u;
   return std::clamp(s, std::min(0.02 * sc_.R, sc_.skin), sc_.skin);
 }
 
@@ -52,8 +51,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     const double* v[3] = {p_.v[0].data(), p_.v[1].data(), p_.v[2].data()};
     step2 = comm::all_reduced(comm_, max_step2(v, sc_.dim, p_.nlocal, sc_.dt), comm::Reduce::Max);
   }
-  skin_ = choose_skin(step2);
   least_step_ = std::sqrt(step2);
+  skin_ = choose_skin(least_step_);
   // The free-flight claims and contact marks are made again at the end: not held through the sort and the lists
   // (peak memory).
   std::vector<std::uint16_t>().swap(fly_until_);

@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "kernels/integrate.hpp"
 #include "kernels/neighbor_lists.hpp"
 #include "kernels/particles.hpp"
 
@@ -32,12 +33,7 @@ inline double wake_gap(double r2, double own, double two_r, double margin) {
 // own = min(1, |v dt| / u) for a particle of velocity v (u <= 0: 1, the bound M for the particle itself).
 inline double own_share(const double* const* v, std::size_t i, int dim, double dt, double u) {
   if (!(u > 0.0)) return 1.0;
-  double s2 = 0;
-  for (int d = 0; d < dim; ++d) {
-    const double st = v[d][i] * dt;  // as the step's largest step sums it
-    s2 += st * st;
-  }
-  const double r = std::sqrt(s2) / u;
+  const double r = std::sqrt(step2_of(v, i, dim, dt)) / u;  // (the step as the decision's largest step takes it)
   return r < 1.0 ? r : 1.0;
 }
 

@@ -83,7 +83,17 @@ inline std::size_t first_non_finite(const double* const* x, int d, std::size_t n
   return n;
 }
 
-// The largest squared step length sum_k (v_k dt)^2 over the n particles, as the drift computes a step (0 for n = 0).
+// Particle i's squared step length sum_k (v_k dt)^2, as the drift computes a step.
+inline double step2_of(const double* const* v, std::size_t i, int d, double dt) {
+  double s2 = 0;
+  for (int k = 0; k < d; ++k) {
+    const double st = v[k][i] * dt;
+    s2 += st * st;
+  }
+  return s2;
+}
+
+// The largest squared step length over the n particles (step2_of; 0 for n = 0).
 inline double max_step2(const double* const* v, int d, std::size_t n, double dt) {
   const int P = loop_parts(n);
   std::vector<double> top(static_cast<std::size_t>(P), 0.0);  // per part
@@ -91,11 +101,7 @@ inline double max_step2(const double* const* v, int d, std::size_t n, double dt)
     double t = 0;
     const std::size_t i0 = part_cut(n, c, P), i1 = part_cut(n, c + 1, P);
     for (std::size_t i = i0; i < i1; ++i) {
-      double s2 = 0;
-      for (int k = 0; k < d; ++k) {
-        const double st = v[k][i] * dt;
-        s2 += st * st;
-      }
+      const double s2 = step2_of(v, i, d, dt);
       t = s2 > t ? s2 : t;
     }
     top[static_cast<std::size_t>(c)] = t;

@@ -30,15 +30,16 @@ case $mode in
 esac
 # a small scene that still migrates particles between the two slabs; analysis on at a few times so that the
 # series and the analysis state cross the restart too
-kv="system.particles=4096 run.steps=$steps analysis.samples=12 analysis.growth_start=0.05 output.checkpoint_at_end=true"
+particles=4096
+kv="system.particles=$particles run.steps=$steps analysis.samples=12 analysis.growth_start=0.05 output.checkpoint_at_end=true"
 # shellcheck source=SCRIPTDIR/check_lib.sh
 source "$here/check_lib.sh"
 
 # the unbroken run, same ranks and threads (each sizing round replaces the last one's: --overwrite). In signal
-# mode it also sizes the timer: its step loop must last at least 4 s (more steps on a fast machine), and the timer
-# fires after the start-up time plus half the loop, so the first link is cut near the middle and there are two or
-# three links. (With 2 s, the timer's rounding up to whole seconds and a link that started faster than the
-# unbroken run let the first link finish before the signal.)
+# mode it also sizes the timer: its step loop must last at least 4 s (more steps, then more particles, on a fast
+# machine), and the timer fires after the start-up time plus half the loop, so the first link is cut near the
+# middle and there are two or three links. (With 2 s, the timer's rounding up to whole seconds and a link that
+# started faster than the unbroken run let the first link finish before the signal.)
 while :; do
   sets=()
   for s in $kv; do sets+=(--set "$s"); done
@@ -51,13 +52,20 @@ while :; do
   }
   elapsed=$(awk -v a="$t0" -v b="$(date +%s%N)" 'BEGIN { print (b - a) / 1e9 }')
   loop=$(sed -n 's/.*"wall_seconds": \([0-9.e+-]*\).*/\1/p' "$work/full/report.json")
-  [[ $mode == signal && $(awk -v l="$loop" 'BEGIN { print (l < 4) }') == 1 && $steps -lt 200000 ]] || break
-  steps=$((steps * 3))
-  kv="system.particles=4096 run.steps=$steps analysis.samples=12 analysis.growth_start=0.05 output.checkpoint_at_end=true"
+  [[ $mode == signal && $(awk -v l="$loop" 'BEGIN { print (l < 4) }') == 1 ]] || break
+  # longer first, then (past 200000 steps, t = 80) larger, up to a few seconds of loop on any machine
+  if ((steps < 200000)); then
+    steps=$((steps * 3))
+  elif ((particles < 300000)); then
+    particles=$((particles * 3))
+  else
+    break
+  fi
+  kv="system.particles=$particles run.steps=$steps analysis.samples=12 analysis.growth_start=0.05 output.checkpoint_at_end=true"
 done
 full=$(hash_of "$work/full")
 limit=$(awk -v e="$elapsed" -v l="$loop" 'BEGIN { t = (e - l) + l / 2; t = int(t + 0.999); print (t < 2 ? 2 : t) }')
-echo "unbroken run: $steps steps, ${elapsed} s (step loop ${loop} s); timer ${limit} s"
+echo "unbroken run: $particles particles, $steps steps, ${elapsed} s (step loop ${loop} s); timer ${limit} s"
 
 env_extra=()
 if [[ $mode == hook ]]; then

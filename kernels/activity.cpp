@@ -150,7 +150,42 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         for (std::size_t q = 1; q < m; ++q)
           near[q] = own[q] == own[q - 1] && near[q - 1] < near[q] ? near[q - 1] : near[q];
         const __m512d t0 = _mm512_loadu_pd(thr), t1 = _mm512_loadu_pd(thr + 8);
-        for (std::size_t i = i0; i < i1; ++i) {
+        std::size_t i = i0;
+        if (!by_thr) {
+          // Eight particles at a time, the key_r2 and own_of operations on each lane (sqrt, division, floor and the
+          // compares are correctly rounded, so each lane's key is the scalar one's), without a branch on the
+          // empty lists (a third of the particles in a dilute gas, at random).
+          const bool shares = eb.step > 0.0;
+          const __m512d wh = _mm512_set1_pd(eb.wake_h), ubv = _mm512_set1_pd(static_cast<double>(eb.buckets)),
+                        stepv = _mm512_set1_pd(eb.step);
+          const __m256i qb1 = _mm256_set1_epi32(static_cast<int>(qb + 1));
+          for (; i + 8 <= i1; i += 8) {
+            const __m256i o0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(off + i));
+            const __m256i o1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(off + i + 1));
+            const __mmask8 full = _mm256_cmpneq_epu32_mask(o0, o1);
+            // the least r2 of a non-empty list is at its last entry (the running minimum above)
+            const __m256i at = _mm256_sub_epi32(o1, qb1);
+            const __m512d r2 = _mm512_mask_i32gather_pd(one, full, at, near, 8);
+            __m512d own = one;
+            if (shares) {
+              __m512d s2 = zero;
+              for (int k = 0; k < D; ++k) {
+                const __m512d st = _mm512_mul_pd(_mm512_loadu_pd(V[k] + i), dtv);
+                s2 = _mm512_add_pd(s2, _mm512_mul_pd(st, st));
+              }
+              const __m512d r = _mm512_div_pd(_mm512_maskz_sqrt_pd(0xFF, s2), stepv);
+              own = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(r, one, _CMP_LT_OQ), one, r);
+            }
+            const __m512d g = _mm512_sub_pd(
+                _mm512_div_pd(_mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, r2), trv), _mm512_add_pd(one, own)), mgv);
+            const __m512d fl = _mm512_maskz_roundscale_pd(0xFF, _mm512_div_pd(g, wh), _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
+            __m512d kd = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(fl, ubv, _CMP_LT_OQ), ubv, fl);
+            kd = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(g, wh, _CMP_LT_OQ), kd, zero);
+            kd = _mm512_mask_blend_pd(full, ubv, kd);  // an empty list: buckets
+            _mm_storeu_si128(reinterpret_cast<__m128i*>(wake_key + i), _mm256_cvtepi32_epi16(_mm512_maskz_cvttpd_epi32(0xFF, kd)));
+          }
+        }
+        for (; i < i1; ++i) {
           const bool empty = off[i + 1] == off[i];
           const double r2 = near[(empty ? off[i] + 1 : off[i + 1]) - qb - 1];
           std::uint16_t k;

@@ -255,6 +255,7 @@ TEST(Neighbors, ListsMatchBruteForce) {
 // formulas, bit for bit, with 0 steps for ghosts, and every particle the bucket of its nearest entry; the same when
 // the keys and the bounds are asked for in two calls.
 TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
+  std::size_t between = 0;  // keys with own shares strictly between 0 and the last bucket
   for (int dim : {3, 2}) {
     for (double L : {7.9, 23.0}) {
       ListState s = make_list_state(dim, L, 2.6, dim == 3 ? 400 : 300, 11);
@@ -311,8 +312,41 @@ TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
       EXPECT_EQ(key2, key);
       EXPECT_EQ(split.gap, s.nl.gap);
       EXPECT_EQ(split.flight, s.nl.flight);
+      // with own shares (step = u > 0, here about the median step: shares on both sides of 1), each key is
+      // wake_gap's of the least r2 with the particle's own_share
+      EntryBounds shares = keys_only;
+      std::vector<double> steps;
+      const double* V[3] = {p.v[0].data(), p.v[1].data(), p.v[2].data()};
+      for (std::size_t i = 0; i < s.n; ++i) steps.push_back(std::sqrt(step2_of(V, i, dim, eb.dt)));
+      std::nth_element(steps.begin(), steps.begin() + static_cast<std::ptrdiff_t>(s.n / 2), steps.end());
+      shares.step = steps[s.n / 2];
+      std::vector<std::uint16_t> key3(s.n, 999);
+      entry_bounds(p, L, split, shares, key3.data());
+      std::size_t below = 0;
+      for (std::size_t i = 0; i < s.n; ++i) {
+        double r2min = INFINITY;
+        for (std::uint32_t q = s.nl.offset[i]; q < s.nl.offset[i + 1]; ++q) {
+          const std::uint32_t j = s.nl.index[q];
+          double r2 = 0;
+          for (int k = 0; k < dim; ++k) {
+            const double d = min_image(p.x[k][i] - p.x[k][j], L, 0.5 * L);
+            r2 += d * d;
+          }
+          r2min = std::min(r2min, r2);
+        }
+        const double own = own_share(V, i, dim, eb.dt, shares.step);
+        const double g = wake_gap(r2min, own, 2.0, 1e-9);
+        const std::uint16_t k = s.nl.offset[i + 1] == s.nl.offset[i] ? 16
+                                : g < eb.wake_h ? 0
+                                                : static_cast<std::uint16_t>(std::min(16.0, std::floor(g / eb.wake_h)));
+        EXPECT_EQ(key3[i], k) << "own shares, particle " << i;
+        below += own < 1.0;
+        between += k > 0 && k < 16;
+      }
+      EXPECT_GT(below, s.n / 4);
     }
   }
+  EXPECT_GT(between, 10u);  // (the dense boxes have keys 0 and 16 only)
 }
 
 // The wake keys with own shares (EntryBounds::step = u > 0): a particle of key k cannot come within 2R of any of

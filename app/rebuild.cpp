@@ -129,7 +129,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     in_e_ = size_ == 1 ? n : std::max(in_b_, slab_.send_right_begin());
     cut_blocks(wake_key, accel_live);
     eb.bounds = true;
-    entry_bounds(p_, sc_.L, nl_, eb, nullptr);
+    if (sc_.free_flight) fly_until_.resize(n);  // each particle's least free-flight steps, from the same pass
+    entry_bounds(p_, sc_.L, nl_, eb, nullptr, sc_.free_flight ? fly_until_.data() : nullptr);
     if (size_ > 1) {  // (one rank refreshes no ghost: its lists name none, above)
       // each send range's particles by bucket, as positions in the range, for the ghost refresh of the awake
       // buckets only (stable counting sorts)
@@ -197,16 +198,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     idle_step_ = step;
     built_step_ = step;
     if (sc_.free_flight) {
-      fly_until_.resize(n);
       const std::uint32_t* off = nl_.offset.data();
-      const std::uint16_t* fl = nl_.flight.data();
-      task_ranges(n, [&](std::size_t i0, std::size_t i1) {
-        for (std::size_t i = i0; i < i1; ++i) {
-          std::uint16_t m = 65535;
-          for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) m = fl[q] < m ? fl[q] : m;
-          fly_until_[i] = m;
-        }
-      });
       touched_.assign(p_.total(), 0);
       std::fill(touched_.begin() + static_cast<std::ptrdiff_t>(n), touched_.end(), std::uint8_t{1});
       if (accel_live)  // a restart's a is live: the particles with a != 0 have had their contact already

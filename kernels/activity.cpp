@@ -18,13 +18,15 @@
 
 namespace granular {
 
-void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key) {
+void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key,
+                  std::uint16_t* least_flight) {
   const std::size_t n = p.nlocal;
   const int D = p.dim;
   const double hL = 0.5 * L;
   const std::uint32_t* off = nl.offset.data();
   const std::uint32_t* idx = nl.index.data();
-  const bool bounds = eb.bounds, flight = eb.bounds && eb.flight, keys = wake_key != nullptr;
+  const bool bounds = eb.bounds, flight = eb.bounds && eb.flight, keys = wake_key != nullptr,
+             least = flight && least_flight != nullptr;
   if (bounds) nl.gap.resize(nl.index.size());
   float* gap = nl.gap.data();
   if (flight) nl.flight.resize(nl.index.size());
@@ -74,6 +76,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
       constexpr std::size_t kBlock = 512;  // entries per block (a particle's list may make a block longer)
       std::vector<std::uint32_t> own;
       std::vector<double> gqb;
+      std::vector<std::uint32_t> gfl;  // the running minimum of the flight steps (32-bit: gathered)
       const double* X[3] = {p.x[0].data(), p.x[1].data(), D == 3 ? p.x[2].data() : nullptr};
       const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
                     trv = _mm512_set1_pd(eb.two_r), mgv = _mm512_set1_pd(eb.margin), halfv = _mm512_set1_pd(0.5),
@@ -87,6 +90,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         const std::size_t qb = off[i0], m = off[i1] - qb;
         own.resize(m + 8);
         gqb.resize(m + 8);
+        if (least) gfl.resize(m + 8);
         // each entry's owner without a loop per list (list lengths 0, 1, 2 at random mispredict): mark where each
         // list starts (in index order, so a list's owner overwrites the empty lists before it), then a running max
         std::fill(own.begin(), own.begin() + static_cast<std::ptrdiff_t>(m + 1), 0u);
@@ -140,6 +144,26 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
           // a ghost neighbour: 0
           s32 = _mm256_mask_blend_epi32(_mm256_cmpge_epu32_mask(jv, nv), s32, _mm256_setzero_si256());
           _mm_mask_storeu_epi16(fl + qb + c, lanes, _mm256_cvtepi32_epi16(s32));
+        }
+        if (least) {  // each particle's least free-flight steps: a running minimum per owner (empty lists: 65535)
+          const std::uint16_t* f = fl + qb;
+          std::uint32_t run = 65535;
+          for (std::size_t q = 0; q < m; ++q) {
+            run = q > 0 && own[q] == own[q - 1] && run < f[q] ? run : f[q];
+            gfl[q] = run;
+          }
+          // the minimum at each list's last entry, eight particles at a time (no branch on the empty lists)
+          std::size_t i = i0;
+          const __m256i qb1 = _mm256_set1_epi32(static_cast<int>(qb + 1)), none = _mm256_set1_epi32(65535);
+          for (; i + 8 <= i1; i += 8) {
+            const __m256i o0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(off + i));
+            const __m256i o1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(off + i + 1));
+            const __mmask8 full = _mm256_cmpneq_epu32_mask(o0, o1);
+            const __m256i v = _mm256_mmask_i32gather_epi32(none, full, _mm256_sub_epi32(o1, qb1), gfl.data(), 4);
+            _mm_storeu_si128(reinterpret_cast<__m128i*>(least_flight + i), _mm256_cvtepi32_epi16(v));
+          }
+          for (; i < i1; ++i)
+            least_flight[i] = off[i + 1] == off[i] ? std::uint16_t{65535} : static_cast<std::uint16_t>(gfl[off[i + 1] - qb - 1]);
         }
         // each particle's nearest entry: a running minimum per owner, then the keys (empty lists: buckets)
         if (!keys) {
@@ -205,9 +229,11 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     for (std::size_t i = i0; i < hi; ++i) {  // (all of them without AVX-512)
       if (off[i + 1] == off[i]) {
         if (keys) wake_key[i] = static_cast<std::uint16_t>(eb.buckets);
+        if (least) least_flight[i] = 65535;
         continue;
       }
       double g2 = INFINITY;  // the least r2 (wake_gap is monotone in it: its least value is at g2)
+      std::uint16_t fmin = 65535;
       for (std::uint32_t q = off[i]; q < off[i + 1]; ++q) {
         const std::uint32_t j = idx[q];
         double r0[3] = {0, 0, 0}, r2 = 0;
@@ -221,13 +247,16 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
         if (!flight) continue;
         if (j >= n) {
           fl[q] = 0;
+          fmin = 0;
           continue;
         }
         double w[3] = {0, 0, 0};
         for (int k = 0; k < D; ++k) w[k] = p.v[k][i] * eb.dt - p.v[k][j] * eb.dt;
         fl[q] = D == 3 ? free_flight_steps<3>(r0, w, eb.rho2) : free_flight_steps<2>(r0, w, eb.rho2);
+        fmin = fl[q] < fmin ? fl[q] : fmin;
       }
       if (keys) wake_key[i] = key_r2(g2, own_of(i));
+      if (least) least_flight[i] = fmin;
     }
   });
 }

@@ -52,7 +52,10 @@ struct EntryBounds {
   bool flight = false, bounds = true;
   int buckets = 1;
 };
-void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key);
+// least_flight (with bounds and flight; may be nullptr): each owned particle's least nl.flight over its entries,
+// 65535 for an empty list.
+void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key,
+                  std::uint16_t* least_flight = nullptr);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
 // the sort), permuting id, x, v, a and renumbering the lists (gap and flight are cleared: entry_bounds makes them

@@ -252,8 +252,8 @@ TEST(Neighbors, ListsMatchBruteForce) {
 }
 
 // entry_bounds (its AVX-512 path where built) gives every entry the gap bound and free-flight steps of their scalar
-// formulas, bit for bit, with 0 steps for ghosts, and every particle the bucket of its nearest entry; the same when
-// the keys and the bounds are asked for in two calls.
+// formulas, bit for bit, with 0 steps for ghosts, and every particle the bucket of its nearest entry (with and
+// without own shares) and its least flight steps; the same when the keys and the bounds are asked for in two calls.
 TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
   std::size_t between = 0;  // keys with own shares strictly between 0 and the last bucket
   for (int dim : {3, 2}) {
@@ -308,10 +308,16 @@ TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
       keys_only.bounds = false;
       entry_bounds(p, L, split, keys_only, key2.data());
       EXPECT_TRUE(split.gap.empty() && split.flight.empty());
-      entry_bounds(p, L, split, eb, nullptr);
+      std::vector<std::uint16_t> least(s.n, 999);
+      entry_bounds(p, L, split, eb, nullptr, least.data());
       EXPECT_EQ(key2, key);
       EXPECT_EQ(split.gap, s.nl.gap);
       EXPECT_EQ(split.flight, s.nl.flight);
+      for (std::size_t i = 0; i < s.n; ++i) {  // and each particle's least flight steps (65535: an empty list)
+        std::uint16_t want = 65535;
+        for (std::uint32_t q = s.nl.offset[i]; q < s.nl.offset[i + 1]; ++q) want = std::min(want, s.nl.flight[q]);
+        EXPECT_EQ(least[i], want) << "particle " << i;
+      }
       // with own shares (step = u > 0, here about the median step: shares on both sides of 1), each key is
       // wake_gap's of the least r2 with the particle's own_share
       EntryBounds shares = keys_only;

@@ -8,7 +8,11 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <type_traits>
 #include <vector>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 #include "kernels/task_loop.hpp"
 
@@ -194,36 +198,146 @@ inline void kick(double* const* v, const double* const* a, std::size_t b, std::s
 // each step's kick leaves v as it is and its drift is x = wrap(x + v dt): `steps` such drifts of the particles
 // idx(b) .. idx(e - 1), done at once when somebody needs the positions. This is the arithmetic kick_drift does for
 // a = 0, bit for bit (v must not be -0.0, which the engine rules out by adding 0.0 when the particle goes idle), so
-// when the drifts are done does not change a bit. Blocks of particles advance together so the steps of one
-// particle (a dependency chain) overlap with those of the others (SIMD lanes).
+// when the drifts are done does not change a bit.
+//
+// Most coordinates take a closed form of the chain x_{k+1} = x_k + s (idle_closed_form); the others run the chain
+// step by step, W at a time so that the steps of one (a dependency chain) overlap with those of the others (SIMD
+// lanes).
+namespace detail {
+// The chain's end after steps >= 3 steps from x0 (no wrap) when it can be had without the steps: x1, x2, x3 by the
+// steps themselves and, if x1 .. x3 and the end lie strictly inside one binade [lo, 2 lo) and inside [0, L), the end
+// x2 + (steps - 2)(x3 - x2). Inside a binade the doubles are the multiples of one ulp u, so x + s rounds to x plus
+// the multiple of u nearest to s: the same increment at every step, except for a tie (s half-way between two
+// multiples), where rounding to even gives the same increment from an even x on, and x2, the result of such a
+// rounding inside the binade, is even. (steps - 2)(x3 - x2) is an integer multiple of u below 2^52 u, so the
+// product and the sum are exact, and an end that left the binade shows as outside it. ok = false: not taken.
+inline double idle_closed_form(double x0, double s, double steps_m2, double L, bool& ok) {
+  const double x1 = x0 + s, x2 = x1 + s, x3 = x2 + s, d = x3 - x2;
+  std::uint64_t bits;
+  std::memcpy(&bits, &x2, sizeof bits);
+  bits &= 0xfff0000000000000ull;  // x2 with its significand cleared: the binade's lower end (x2 > 0)
+  double lo;
+  std::memcpy(&lo, &bits, sizeof lo);
+  const double hi = 2.0 * lo, f = x2 + steps_m2 * d;
+  const double lo1 = x1 < x3 ? x1 : x3, lo2 = lo1 < f ? lo1 : f, hi1 = x1 > x3 ? x1 : x3, hi2 = hi1 > f ? hi1 : f;
+  ok = x2 > 0.0 && lo2 > lo && hi2 < hi && hi2 < L && std::fabs(d) * steps_m2 < lo;
+  return f;
+}
+#if defined(__AVX512F__)
+// idle_closed_form on eight lanes: the same operations, so the same bits; returns the lanes it takes.
+inline __mmask8 idle_closed_form8(__m512d x0, __m512d s, double steps_m2, double L, __m512d& f) {
+  const __m512d m2 = _mm512_set1_pd(steps_m2);
+  const __m512d x1 = _mm512_add_pd(x0, s), x2 = _mm512_add_pd(x1, s), x3 = _mm512_add_pd(x2, s),
+                d = _mm512_sub_pd(x3, x2);
+  const __m512d lo = _mm512_castsi512_pd(
+      _mm512_and_si512(_mm512_castpd_si512(x2), _mm512_set1_epi64(static_cast<long long>(0xfff0000000000000ull))));
+  const __m512d hi = _mm512_mul_pd(_mm512_set1_pd(2.0), lo);
+  f = _mm512_add_pd(x2, _mm512_mul_pd(m2, d));
+  // (the maskz forms: GCC 12's plain min and max read an undefined operand)
+  const __m512d lo2 = _mm512_maskz_min_pd(0xFF, _mm512_maskz_min_pd(0xFF, x1, x3), f),
+                hi2 = _mm512_maskz_max_pd(0xFF, _mm512_maskz_max_pd(0xFF, x1, x3), f);
+  const __m512d ad = _mm512_castsi512_pd(
+      _mm512_and_si512(_mm512_castpd_si512(d), _mm512_set1_epi64(0x7fffffffffffffffll)));
+  return _mm512_cmp_pd_mask(x2, _mm512_setzero_pd(), _CMP_GT_OQ) & _mm512_cmp_pd_mask(lo2, lo, _CMP_GT_OQ) &
+         _mm512_cmp_pd_mask(hi2, hi, _CMP_LT_OQ) & _mm512_cmp_pd_mask(hi2, _mm512_set1_pd(L), _CMP_LT_OQ) &
+         _mm512_cmp_pd_mask(_mm512_mul_pd(ad, m2), lo, _CMP_LT_OQ);
+}
+#endif
+}  // namespace detail
+
 template <int D, class Idx>
 inline void drift_idle(double* const* x, const double* const* v, Idx idx, std::size_t b, std::size_t e,
                        std::int64_t steps, double dt, double L) {
   constexpr std::size_t B = 32, W = D * B;  // W independent chains: enough to hide the add latency
   if (steps <= 0) return;
-  for (std::size_t q0 = b; q0 < e; q0 += B) {
-    const std::size_t m = e - q0 < B ? e - q0 : B;
-    double x0[W], xs[W], s[W];
-    for (int k = 0; k < D; ++k)
-      for (std::size_t j = 0; j < B; ++j) {
-        x0[k * B + j] = j < m ? x[k][idx(q0 + j)] : 0.0;
-        s[k * B + j] = j < m ? v[k][idx(q0 + j)] * dt : 0.0;
-      }
+  // the chains, W at a time: xs[j] from x0[j] by s[j], written to x[kd[j]][at[j]]
+  double x0[W], s[W], xs[W];
+  std::size_t at[W];
+  int kd[W];
+  std::size_t np = 0;
+  auto chains = [&] {
+    for (std::size_t j = np; j < W; ++j) x0[j] = 0.0, s[j] = 0.0;
     // The chain without the wrap: with a fixed step the sum is monotone, so if it ends inside [0, L) no step
     // left the box and no wrap would have fired: these are the wrapped chain's bits. The few coordinates that
     // crossed the boundary are redone with the wrap at every step.
     for (std::size_t j = 0; j < W; ++j) xs[j] = x0[j];
     for (std::int64_t n = 0; n < steps; ++n)
       for (std::size_t j = 0; j < W; ++j) xs[j] += s[j];
-    for (std::size_t j = 0; j < W; ++j)
+    for (std::size_t j = 0; j < np; ++j) {
       if (!(xs[j] >= 0.0 && xs[j] < L)) {
         double y = x0[j];
         for (std::int64_t n = 0; n < steps; ++n) y = wrap(y + s[j], L);
         xs[j] = y;
       }
-    for (int k = 0; k < D; ++k)
-      for (std::size_t j = 0; j < m; ++j) x[k][idx(q0 + j)] = xs[k * B + j];
+      x[kd[j]][at[j]] = xs[j];
+    }
+    np = 0;
+  };
+  if (steps < 8) {  // (shorter chains cost less than the closed form)
+    for (std::size_t q = b; q < e; ++q) {
+      const std::size_t i = idx(q);
+      for (int k = 0; k < D; ++k) {
+        x0[np] = x[k][i], s[np] = v[k][i] * dt, at[np] = i, kd[np] = k;
+        if (++np == W) chains();
+      }
+    }
+  } else {
+    const double m2 = static_cast<double>(steps - 2);
+#if defined(__AVX512F__)
+    // the closed form eight particles at a time (their coordinates loaded whole for a dense run, else gathered),
+    // each coordinate it cannot take queued for the chains
+    const __m512d dtv = _mm512_set1_pd(dt);
+    for (std::size_t q0 = b; q0 < e; q0 += 8) {
+      const std::size_t cnt = e - q0 < 8 ? e - q0 : 8;
+      const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
+      __m512i iv = _mm512_setzero_si512();
+      if constexpr (!std::is_same_v<Idx, Identity>) {
+        alignas(64) long long ix[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+        for (std::size_t l = 0; l < cnt; ++l) ix[l] = static_cast<long long>(idx(q0 + l));
+        iv = _mm512_load_si512(ix);
+      }
+      for (int k = 0; k < D; ++k) {
+        __m512d xv, vv;
+        if constexpr (std::is_same_v<Idx, Identity>) {
+          xv = _mm512_maskz_loadu_pd(lanes, x[k] + q0);
+          vv = _mm512_maskz_loadu_pd(lanes, v[k] + q0);
+        } else {
+          xv = _mm512_mask_i64gather_pd(_mm512_setzero_pd(), lanes, iv, x[k], 8);
+          vv = _mm512_mask_i64gather_pd(_mm512_setzero_pd(), lanes, iv, v[k], 8);
+        }
+        const __m512d sv = _mm512_mul_pd(vv, dtv);
+        __m512d fv;
+        const __mmask8 good = detail::idle_closed_form8(xv, sv, m2, L, fv) & lanes;
+        if constexpr (std::is_same_v<Idx, Identity>) _mm512_mask_storeu_pd(x[k] + q0, good, fv);
+        else _mm512_mask_i64scatter_pd(x[k], good, iv, fv, 8);
+        if (good == lanes) continue;
+        alignas(64) double xs0[8], ss[8];
+        _mm512_store_pd(xs0, xv);
+        _mm512_store_pd(ss, sv);
+        for (std::size_t l = 0; l < cnt; ++l) {
+          if ((good >> l) & 1) continue;
+          x0[np] = xs0[l], s[np] = ss[l], at[np] = idx(q0 + l), kd[np] = k;
+          if (++np == W) chains();
+        }
+      }
+    }
+#else
+    for (std::size_t q = b; q < e; ++q) {
+      const std::size_t i = idx(q);
+      for (int k = 0; k < D; ++k) {
+        bool ok;
+        const double sk = v[k][i] * dt, f = detail::idle_closed_form(x[k][i], sk, m2, L, ok);
+        if (ok) {
+          x[k][i] = f;
+          continue;
+        }
+        x0[np] = x[k][i], s[np] = sk, at[np] = i, kd[np] = k;
+        if (++np == W) chains();
+      }
+    }
+#endif
   }
+  if (np > 0) chains();
 }
 
 }  // namespace granular

@@ -789,6 +789,73 @@ TEST(Integrator, IdleDriftEqualsSteppedDrift) {
   }
 }
 
+// The same in a box of the paper's size at its speeds, where most coordinates take drift_idle's closed form, and
+// at the cases that bound it: ends just across a power of two (up and down), starts on one, rounding ties (an odd
+// and an even start), a step of 0, coordinates near 0 and near L; dense and through an index list.
+TEST(Integrator, IdleDriftClosedFormEqualsSteppedDrift) {
+  const double L = 153.6, dt = 0x1p-11;  // dt a power of two: v = s / dt gives the step s exactly
+  const std::size_t n = 1003;
+  std::vector<double> xs[3], vs[3], as[3];
+  CounterRng rng(5, 6, 3);
+  for (int k = 0; k < 3; ++k) {
+    xs[k].resize(n);
+    vs[k].resize(n);
+    as[k].assign(n, 0.0);
+  }
+  const double u64 = 0x1p-46;  // the ulp in [64, 128)
+  for (std::size_t i = 0; i < n; ++i)
+    for (int k = 0; k < 3; ++k) {
+      const std::uint64_t c = i * 3 + static_cast<std::uint64_t>(k);
+      double x = L * rng.uniform(c), s = 0.008 * (rng.uniform(5000 + c) - 0.5);
+      switch ((i + static_cast<std::size_t>(k)) % 12) {
+        case 0: x = 64.0 - 20.5 * std::fabs(s); s = std::fabs(s); break;       // up across 64 within 21 steps
+        case 1: x = 64.0 + 20.5 * std::fabs(s); s = -std::fabs(s); break;      // down across 64
+        case 2: x = 64.0; s = -std::fabs(s); break;                            // from a power of two, down
+        case 3: x = 64.0 + 1001.0 * u64; s = 12345.5 * u64; break;            // a tie from an odd start
+        case 4: x = 64.0 + 1000.0 * u64; s = 12345.5 * u64; break;            // a tie from an even start
+        case 5: x = 100.0 + 1001.0 * u64; s = -12344.5 * u64; break;          // a tie, down
+        case 6: s = 0.0; break;
+        case 7: x = 1e-3 * rng.uniform(9000 + c); break;                       // near 0: many binades, wraps
+        case 8: x = L - 1e-3 * rng.uniform(9000 + c); s = std::fabs(s); break; // across L
+        // down onto 64 exactly in 9 (21) steps of -1000 ulps inside [64, 128), where the next step's -1000.3
+        // ulps rounds on the finer grid below 64: the end is not 64 + 9 (21) increments
+        case 9: x = 64.0 + 9000.0 * u64; s = -1000.3 * u64; break;
+        case 10: x = 64.0 + 21000.0 * u64; s = -1000.3 * u64; break;
+        default: break;
+      }
+      xs[k][i] = x;
+      vs[k][i] = s / dt;
+    }
+  std::vector<std::uint32_t> list;
+  for (std::size_t i = 0; i < n; i += 2) list.push_back(static_cast<std::uint32_t>(i));
+  for (std::int64_t steps : {8, 9, 21, 75, 1000}) {
+    for (bool dense : {true, false}) {
+      std::vector<double> x1[3], x2[3], v1[3];
+      for (int k = 0; k < 3; ++k) {
+        x1[k] = x2[k] = xs[k];
+        v1[k] = vs[k];
+      }
+      double* xp1[3] = {x1[0].data(), x1[1].data(), x1[2].data()};
+      double* xp2[3] = {x2[0].data(), x2[1].data(), x2[2].data()};
+      double* vp1[3] = {v1[0].data(), v1[1].data(), v1[2].data()};
+      const double* vc[3] = {vs[0].data(), vs[1].data(), vs[2].data()};
+      const double* ap[3] = {as[0].data(), as[1].data(), as[2].data()};
+      auto at = [&](std::size_t q) { return static_cast<std::size_t>(list[q]); };
+      for (std::int64_t st = 0; st < steps; ++st) {
+        if (dense) kick_drift_at<3, true>(xp1, vp1, ap, Identity{}, 0, n, dt, L);
+        else kick_drift_at<3, true>(xp1, vp1, ap, at, 0, list.size(), dt, L);
+      }
+      if (dense) drift_idle<3>(xp2, vc, Identity{}, 0, n, steps, dt, L);
+      else drift_idle<3>(xp2, vc, at, 0, list.size(), steps, dt, L);
+      for (std::size_t i = 0; i < n; ++i)
+        for (int k = 0; k < 3; ++k)
+          EXPECT_EQ(std::memcmp(&x1[k][i], &x2[k][i], sizeof(double)), 0)
+              << "steps " << steps << (dense ? " dense" : " listed") << " particle " << i << " case "
+              << (i + static_cast<std::size_t>(k)) % 12 << ": " << x1[k][i] << " " << x2[k][i];
+    }
+  }
+}
+
 // The cooling fit recovers known parameters from a synthetic law with 1% multiplicative noise, and its error bars
 // cover the truth (3 stderr); with beta held at 2 it recovers t_c of a beta = 2 law.
 TEST(Fit, CoolingLawRecovered) {

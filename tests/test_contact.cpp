@@ -738,19 +738,50 @@ TEST(Integrator, FirstNonFinitePosition) {
   }
 }
 
+// The positions after `steps` stepped drifts (kick_drift_at with a = 0) and after drift_idle, from the same start:
+// the particles of list (or all of them, dense, when list is null).
+struct TwoDrifts {
+  std::vector<double> stepped[3], idle[3];
+};
+TwoDrifts drift_both_ways(const std::vector<double> (&xs)[3], const std::vector<double> (&vs)[3], int dim,
+                          std::int64_t steps, double dt, double L, const std::vector<std::uint32_t>* list) {
+  TwoDrifts r;
+  std::vector<double> v1[3], as[3];
+  for (int k = 0; k < 3; ++k) {
+    r.stepped[k] = r.idle[k] = xs[k];
+    v1[k] = vs[k];
+    as[k].assign(xs[k].size(), 0.0);
+  }
+  double* xp1[3] = {r.stepped[0].data(), r.stepped[1].data(), r.stepped[2].data()};
+  double* xp2[3] = {r.idle[0].data(), r.idle[1].data(), r.idle[2].data()};
+  double* vp1[3] = {v1[0].data(), v1[1].data(), v1[2].data()};
+  const double* vc[3] = {vs[0].data(), vs[1].data(), vs[2].data()};
+  const double* ap[3] = {as[0].data(), as[1].data(), as[2].data()};
+  auto at = [&](std::size_t q) { return static_cast<std::size_t>((*list)[q]); };
+  const std::size_t m = list ? list->size() : xs[0].size();
+  for (std::int64_t st = 0; st < steps; ++st) {
+    if (!list) dim == 3 ? (void)kick_drift_at<3, true>(xp1, vp1, ap, Identity{}, 0, m, dt, L)
+                        : (void)kick_drift_at<2, true>(xp1, vp1, ap, Identity{}, 0, m, dt, L);
+    else dim == 3 ? (void)kick_drift_at<3, true>(xp1, vp1, ap, at, 0, m, dt, L)
+                  : (void)kick_drift_at<2, true>(xp1, vp1, ap, at, 0, m, dt, L);
+  }
+  if (!list) dim == 3 ? drift_idle<3>(xp2, vc, Identity{}, 0, m, steps, dt, L) : drift_idle<2>(xp2, vc, Identity{}, 0, m, steps, dt, L);
+  else dim == 3 ? drift_idle<3>(xp2, vc, at, 0, m, steps, dt, L) : drift_idle<2>(xp2, vc, at, 0, m, steps, dt, L);
+  return r;
+}
+
 // Catching up the particles with no neighbours (drift_idle, n drifts at once) is bit for bit what n steps of the
 // integrator do to them (a = 0), wraps across the periodic boundary included.
 TEST(Integrator, IdleDriftEqualsSteppedDrift) {
   for (int dim : {3, 2}) {
     const double L = 3.0, dt = 1e-2;
     const std::size_t n = 77;  // not a multiple of the block
-    std::vector<double> xs[3], vs[3], as[3];
+    std::vector<double> xs[3], vs[3];
     std::vector<std::uint32_t> idx;
     CounterRng rng(3, 4, dim);
     for (int k = 0; k < 3; ++k) {
       xs[k].resize(2 * n);
       vs[k].resize(2 * n);
-      as[k].assign(2 * n, 0.0);
     }
     for (std::size_t i = 0; i < 2 * n; ++i)
       for (int k = 0; k < dim; ++k) {
@@ -762,23 +793,9 @@ TEST(Integrator, IdleDriftEqualsSteppedDrift) {
     vs[0][3] = -1e-300;  // -tiny + L rounds to L: the wrap's special case
     for (std::size_t i = 1; i < 2 * n; i += 2) idx.push_back(static_cast<std::uint32_t>(i));  // every other one
     for (std::int64_t steps : {0, 1, 7, 300}) {
-      std::vector<double> x1[3], x2[3], v1[3];
-      for (int k = 0; k < 3; ++k) {
-        x1[k] = x2[k] = xs[k];
-        v1[k] = vs[k];
-      }
-      double* xp1[3] = {x1[0].data(), x1[1].data(), x1[2].data()};
-      double* xp2[3] = {x2[0].data(), x2[1].data(), x2[2].data()};
-      double* vp1[3] = {v1[0].data(), v1[1].data(), v1[2].data()};
-      const double* vc[3] = {vs[0].data(), vs[1].data(), vs[2].data()};
-      const double* ap[3] = {as[0].data(), as[1].data(), as[2].data()};
-      auto at = [&](std::size_t q) { return static_cast<std::size_t>(idx[q]); };
-      for (std::int64_t s = 0; s < steps; ++s) {
-        if (dim == 3) kick_drift_at<3, true>(xp1, vp1, ap, at, 0, idx.size(), dt, L);
-        else kick_drift_at<2, true>(xp1, vp1, ap, at, 0, idx.size(), dt, L);
-      }
-      if (dim == 3) drift_idle<3>(xp2, vc, at, 0, idx.size(), steps, dt, L);
-      else drift_idle<2>(xp2, vc, at, 0, idx.size(), steps, dt, L);
+      const TwoDrifts r = drift_both_ways(xs, vs, dim, steps, dt, L, &idx);
+      const std::vector<double>(&x1)[3] = r.stepped;
+      const std::vector<double>(&x2)[3] = r.idle;
       for (std::size_t i = 0; i < 2 * n; ++i)
         for (int k = 0; k < dim; ++k) {
           EXPECT_EQ(std::memcmp(&x1[k][i], &x2[k][i], sizeof(double)), 0)
@@ -795,12 +812,11 @@ TEST(Integrator, IdleDriftEqualsSteppedDrift) {
 TEST(Integrator, IdleDriftClosedFormEqualsSteppedDrift) {
   const double L = 153.6, dt = 0x1p-11;  // dt a power of two: v = s / dt gives the step s exactly
   const std::size_t n = 1003;
-  std::vector<double> xs[3], vs[3], as[3];
+  std::vector<double> xs[3], vs[3];
   CounterRng rng(5, 6, 3);
   for (int k = 0; k < 3; ++k) {
     xs[k].resize(n);
     vs[k].resize(n);
-    as[k].assign(n, 0.0);
   }
   const double u64 = 0x1p-46;  // the ulp in [64, 128)
   for (std::size_t i = 0; i < n; ++i)
@@ -830,23 +846,9 @@ TEST(Integrator, IdleDriftClosedFormEqualsSteppedDrift) {
   for (std::size_t i = 0; i < n; i += 2) list.push_back(static_cast<std::uint32_t>(i));
   for (std::int64_t steps : {8, 9, 21, 75, 1000}) {
     for (bool dense : {true, false}) {
-      std::vector<double> x1[3], x2[3], v1[3];
-      for (int k = 0; k < 3; ++k) {
-        x1[k] = x2[k] = xs[k];
-        v1[k] = vs[k];
-      }
-      double* xp1[3] = {x1[0].data(), x1[1].data(), x1[2].data()};
-      double* xp2[3] = {x2[0].data(), x2[1].data(), x2[2].data()};
-      double* vp1[3] = {v1[0].data(), v1[1].data(), v1[2].data()};
-      const double* vc[3] = {vs[0].data(), vs[1].data(), vs[2].data()};
-      const double* ap[3] = {as[0].data(), as[1].data(), as[2].data()};
-      auto at = [&](std::size_t q) { return static_cast<std::size_t>(list[q]); };
-      for (std::int64_t st = 0; st < steps; ++st) {
-        if (dense) kick_drift_at<3, true>(xp1, vp1, ap, Identity{}, 0, n, dt, L);
-        else kick_drift_at<3, true>(xp1, vp1, ap, at, 0, list.size(), dt, L);
-      }
-      if (dense) drift_idle<3>(xp2, vc, Identity{}, 0, n, steps, dt, L);
-      else drift_idle<3>(xp2, vc, at, 0, list.size(), steps, dt, L);
+      const TwoDrifts r = drift_both_ways(xs, vs, 3, steps, dt, L, dense ? nullptr : &list);
+      const std::vector<double>(&x1)[3] = r.stepped;
+      const std::vector<double>(&x2)[3] = r.idle;
       for (std::size_t i = 0; i < n; ++i)
         for (int k = 0; k < 3; ++k)
           EXPECT_EQ(std::memcmp(&x1[k][i], &x2[k][i], sizeof(double)), 0)

@@ -353,15 +353,35 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     const std::uint32_t* idx = nl.index.data();
     std::vector<std::uint32_t>& i2 = nl.index_scratch;
     i2.resize(nl.index.size());
+    // Entry by entry in the old order, each one's owner from a mark at every list's start and a running maximum
+    // (no loop per list: lists of 0, 1 and 2 entries at random mispredict), in blocks of about kBlock entries;
+    // each part takes the entries of a range of old particles, so the parts write disjoint entries.
+    constexpr std::uint32_t kBlock = 1024;
+    const std::uint32_t mb = static_cast<std::uint32_t>(m);
+    auto new_of = [&](std::uint32_t old) {  // old index -> new index (where, inside [b, e))
+      const std::uint32_t r = old - static_cast<std::uint32_t>(b);
+      const std::uint32_t w = where[r < mb ? r : 0];
+      return r < mb ? w : old;
+    };
     task_loop(Cn, [&](int ci) {
       const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
-      for (std::size_t i = lo; i < hi; ++i) {
-        const std::size_t old = old_of(i);
-        std::uint32_t at = o2[i];
-        for (std::uint32_t q = off[old]; q < off[old + 1]; ++q, ++at) {
-          const std::uint32_t j = idx[q];
-          i2[at] = j >= b && j < e ? where[j - b] : j;
+      std::vector<std::uint32_t> own(kBlock + 1);
+      std::uint32_t* i2d = i2.data();
+      for (std::size_t i0 = lo; i0 < hi;) {
+        // the block: old particles [i0, i1), at least one, their entries [qb, qe)
+        std::size_t i1 = static_cast<std::size_t>(std::upper_bound(off + i0 + 1, off + hi + 1, off[i0] + kBlock) - off) - 1;
+        i1 = std::max(i1, i0 + 1);
+        const std::uint32_t qb = off[i0], mq = off[i1] - qb;
+        if (own.size() < mq + 1u) own.resize(mq + 1u);
+        std::fill(own.begin(), own.begin() + mq + 1, 0u);
+        for (std::size_t i = i0; i < i1; ++i) own[off[i] - qb] = static_cast<std::uint32_t>(i);
+        std::uint32_t run = static_cast<std::uint32_t>(i0);
+        for (std::uint32_t q = 0; q < mq; ++q) {
+          run = own[q] > run ? own[q] : run;
+          const std::uint32_t j = idx[qb + q];
+          i2d[o2[new_of(run)] + (qb + q - off[run])] = new_of(j);
         }
+        i0 = i1;
       }
     });
     nl.index.swap(i2);

@@ -296,21 +296,30 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   const std::uint32_t* off = nl.offset.data();
   // each part's forward hits to the front of its particles' lists, and each owned forward hit j of i: i into j's
   // list (from its end, atomically: another part's particle may name j); then the part's buffer is spent
+  // Hit by hit, each one's owner from a mark at the start of every particle's hits and a running maximum (no loop
+  // per particle: 0, 1 or 2 hits at random mispredict).
   task_loop(nbuf, [&](int t) {
     std::vector<std::uint32_t>& buf = bufs[static_cast<std::size_t>(t)];
     const auto [r0, r1] = range[static_cast<std::size_t>(t)];
-    const std::uint32_t* h = buf.data();
-    for (std::size_t i = r0; i < r1; ++i)
-      for (std::uint32_t q = 0; q < fwd[i]; ++q) idx[off[i] + q] = *h++;
-    h = buf.data();
-    for (std::size_t i = r0; i < r1; ++i)
-      for (std::uint32_t q = 0; q < fwd[i]; ++q) {
-        const std::uint32_t j = *h++;
-        if (j >= n) continue;
-        const std::uint32_t at = nbuf > 1 ? std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed)
-                                          : back[j]++;
-        idx[at] = static_cast<std::uint32_t>(i);
-      }
+    const std::size_t nh = buf.size();
+    std::vector<std::uint32_t> own(nh + 1, 0);
+    std::size_t c = 0;
+    for (std::size_t i = r0; i < r1; ++i) {  // (a particle with hits overwrites the marks of those without before it)
+      own[c] = static_cast<std::uint32_t>(i);
+      c += fwd[i];
+    }
+    std::uint32_t run = static_cast<std::uint32_t>(r0), first = 0;  // the owner, and where its hits begin
+    for (std::size_t q = 0; q < nh; ++q) {
+      const bool next = own[q] > run;
+      run = next ? own[q] : run;
+      first = next ? static_cast<std::uint32_t>(q) : first;
+      const std::uint32_t j = buf[q];
+      idx[off[run] + (static_cast<std::uint32_t>(q) - first)] = j;
+      if (j >= n) continue;
+      const std::uint32_t at = nbuf > 1 ? std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed)
+                                        : back[j]++;
+      idx[at] = run;
+    }
     std::vector<std::uint32_t>().swap(buf);
   });
   task_ranges(n, [&](std::size_t i0, std::size_t i1) {  // every list by id

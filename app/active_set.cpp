@@ -115,7 +115,7 @@ void Engine::cut_blocks(std::vector<std::uint16_t>& wake_key, bool accel_live) {
     });
   }
   partition_by_key(p_, nl_, in_b_, in_e_, wake_key.data(), nseg_ * (kWakeBuckets + 1), in_start_.data(),
-                   sort_order_, sort_scratch_, accel_live, fly_until_.empty() ? nullptr : fly_until_.data());
+                   sort_order_, sort_scratch_, accel_live);
   // the sort's scratch is spent until the next rebuild: not held through the steps and checkpoints (peak memory)
   std::vector<double>().swap(sort_scratch_);
   std::vector<std::uint32_t>().swap(sort_order_);

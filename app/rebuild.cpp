@@ -101,13 +101,12 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     }
     std::vector<std::uint32_t>().swap(nl_.cell_start);  // the partition below reorders the particles: not needed
     moved_bound_ = 0;
-    // In one pass over the entries, in cell order (a particle's neighbours lie near it in memory): wake buckets
-    // from each particle's nearest list entry and the gap bounds of the entries (a margin of 1e-9 R covers the
-    // rounding of r and M; the float is rounded down); with neighbor.free_flight, also each entry's free-flight
-    // steps (kernels/force.hpp free_flight_steps: for j owned, from the positions now and s = v dt, since a
-    // particle with no contact keeps its v bit for bit, a = 0; 0 for a ghost j, whose copy is refreshed from
-    // elsewhere: no claim) and each particle's least of them. Then the blocks and the wake partition, which moves
-    // the bounds with their entries.
+    // Wake buckets from each particle's nearest list entry, then the blocks and the wake partition, then the gap
+    // bounds of the entries (a margin of 1e-9 R covers the rounding of r and M; the float is rounded down): the
+    // bounds are made in the final order, so the partition moves no per-entry array (time, and peak memory).
+    // With neighbor.free_flight, also each entry's free-flight steps (kernels/force.hpp free_flight_steps): for j
+    // owned, from the positions now and s = v dt (a particle with no contact keeps its v bit for bit: a = 0); 0 for a
+    // ghost j (its copy is refreshed from elsewhere: no claim).
     const std::size_t n = p_.nlocal;
     wake_h_ = 0.5 * skin_ / kWakeBuckets;
     // per particle during this rebuild: (segment, bucket) of the interior ones, bucket of the boundary ones
@@ -122,14 +121,16 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     eb.wake_h = wake_h_;
     eb.step = least_step_;
     eb.buckets = kWakeBuckets;
-    eb.bounds = true;
-    if (sc_.free_flight) fly_until_.resize(n);
-    entry_bounds(p_, sc_.L, nl_, eb, wake_key.data(), sc_.free_flight ? fly_until_.data() : nullptr);
+    eb.bounds = false;
+    entry_bounds(p_, sc_.L, nl_, eb, wake_key.data());
     if (opt_.hooks.wake_all) std::fill(wake_key.begin(), wake_key.end(), std::uint16_t{0});  // (test hook)
     // One rank sends nothing (its lists name no ghost): all its particles are interior, in dense segments.
     in_b_ = size_ == 1 ? 0 : std::min(slab_.send_left_end(), n);
     in_e_ = size_ == 1 ? n : std::max(in_b_, slab_.send_right_begin());
     cut_blocks(wake_key, accel_live);
+    eb.bounds = true;
+    if (sc_.free_flight) fly_until_.resize(n);  // each particle's least free-flight steps, from the same pass
+    entry_bounds(p_, sc_.L, nl_, eb, nullptr, sc_.free_flight ? fly_until_.data() : nullptr);
     if (size_ > 1) {  // (one rank refreshes no ghost: its lists name none, above)
       // each send range's particles by bucket, as positions in the range, for the ghost refresh of the awake
       // buckets only (stable counting sorts)

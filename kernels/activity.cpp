@@ -7,7 +7,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <type_traits>
 #include <utility>
 #include <omp.h>
 #if defined(__AVX512F__)
@@ -264,8 +263,11 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
 
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& order,
-                      std::vector<double>& scratch, bool accel_live, std::uint16_t* with) {
+                      std::vector<double>& scratch, bool accel_live) {
   const std::size_t n = p.nlocal, m = e - b;
+  // the per-entry bounds describe the old order: dropped (the engine makes them after the partition)
+  std::vector<float>().swap(nl.gap);
+  std::vector<std::uint16_t>().swap(nl.flight);
   // A stable counting sort in parts: [b, e) in C chunks (fixed, so the two passes below agree whichever thread runs
   // which chunk), counted per chunk; chunk c's particles of key k land after those of the earlier chunks. A count
   // per (chunk, key): as many chunks as threads, not more.
@@ -346,13 +348,14 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
       o2[i + 1] = at;
     }
   });
-  // The entries, renumbered into a second array, and their bounds moved; each old array is freed at once (each
-  // exists twice only here).
+  // The entries, renumbered into a second array; the old one is freed at once (the index exists twice only here).
   {
+    const std::uint32_t* idx = nl.index.data();
+    std::vector<std::uint32_t>& i2 = nl.index_scratch;
+    i2.resize(nl.index.size());
     // Entry by entry in the old order, each one's owner from a mark at every list's start and a running maximum
     // (no loop per list: lists of 0, 1 and 2 entries at random mispredict), in blocks of about kBlock entries;
     // each part takes the entries of a range of old particles, so the parts write disjoint entries.
-    // move(q, to): entry q of the old order goes to position to.
     constexpr std::uint32_t kBlock = 1024;
     const std::uint32_t mb = static_cast<std::uint32_t>(m);
     auto new_of = [&](std::uint32_t old) {  // old index -> new index (where, inside [b, e))
@@ -360,53 +363,31 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
       const std::uint32_t w = where[r < mb ? r : 0];
       return r < mb ? w : old;
     };
-    auto each_entry = [&](auto&& move) {
-      task_loop(Cn, [&](int ci) {
-        const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
-        std::vector<std::uint32_t> own(kBlock + 1);
-        for (std::size_t i0 = lo; i0 < hi;) {
-          // the block: old particles [i0, i1), at least one, their entries from qb on
-          std::size_t i1 = static_cast<std::size_t>(std::upper_bound(off + i0 + 1, off + hi + 1, off[i0] + kBlock) - off) - 1;
-          i1 = std::max(i1, i0 + 1);
-          const std::uint32_t qb = off[i0], mq = off[i1] - qb;
-          if (own.size() < mq + 1u) own.resize(mq + 1u);
-          std::fill(own.begin(), own.begin() + mq + 1, 0u);
-          for (std::size_t i = i0; i < i1; ++i) own[off[i] - qb] = static_cast<std::uint32_t>(i);
-          std::uint32_t run = static_cast<std::uint32_t>(i0);
-          for (std::uint32_t q = 0; q < mq; ++q) {
-            run = own[q] > run ? own[q] : run;
-            move(qb + q, o2[new_of(run)] + (qb + q - off[run]));
-          }
-          i0 = i1;
+    task_loop(Cn, [&](int ci) {
+      const auto [lo, hi] = nchunk(static_cast<std::size_t>(ci));
+      std::vector<std::uint32_t> own(kBlock + 1);
+      std::uint32_t* i2d = i2.data();
+      for (std::size_t i0 = lo; i0 < hi;) {
+        // the block: old particles [i0, i1), at least one, their entries [qb, qe)
+        std::size_t i1 = static_cast<std::size_t>(std::upper_bound(off + i0 + 1, off + hi + 1, off[i0] + kBlock) - off) - 1;
+        i1 = std::max(i1, i0 + 1);
+        const std::uint32_t qb = off[i0], mq = off[i1] - qb;
+        if (own.size() < mq + 1u) own.resize(mq + 1u);
+        std::fill(own.begin(), own.begin() + mq + 1, 0u);
+        for (std::size_t i = i0; i < i1; ++i) own[off[i] - qb] = static_cast<std::uint32_t>(i);
+        std::uint32_t run = static_cast<std::uint32_t>(i0);
+        for (std::uint32_t q = 0; q < mq; ++q) {
+          run = own[q] > run ? own[q] : run;
+          const std::uint32_t j = idx[qb + q];
+          i2d[o2[new_of(run)] + (qb + q - off[run])] = new_of(j);
         }
-      });
-    };
-    // one array at a time, each old copy freed before the next new one (peak memory)
-    auto moved = [&](auto& arr, auto&& value) {
-      std::remove_reference_t<decltype(arr)> to(arr.size());
-      auto* t = to.data();
-      each_entry([&](std::uint32_t q, std::uint32_t at) { t[at] = value(q); });
-      arr.swap(to);
-    };
-    {
-      const std::uint32_t* idx = nl.index.data();
-      moved(nl.index, [&](std::uint32_t q) { return new_of(idx[q]); });
-    }
-    if (!nl.gap.empty()) {
-      const float* g = nl.gap.data();
-      moved(nl.gap, [&](std::uint32_t q) { return g[q]; });
-    }
-    if (!nl.flight.empty()) {
-      const std::uint16_t* f = nl.flight.data();
-      moved(nl.flight, [&](std::uint32_t q) { return f[q]; });
-    }
+        i0 = i1;
+      }
+    });
+    nl.index.swap(i2);
+    std::vector<std::uint32_t>().swap(i2);
   }
   nl.offset.swap(o2);
-  if (with) {  // the caller's per-particle array, in the new order (through the old offsets' storage: n + 1 >= m)
-    std::uint32_t* w = o2.data();
-    for (std::size_t q = 0; q < m; ++q) w[q] = with[ord[q]];
-    for (std::size_t q = 0; q < m; ++q) with[b + q] = static_cast<std::uint16_t>(w[q]);
-  }
   std::vector<std::uint32_t>().swap(o2);
   detail::permute_owned(p, order.data(), b, m, scratch, accel_live);
 }

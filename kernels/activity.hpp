@@ -45,7 +45,7 @@ inline double own_share(const double* const* v, std::size_t i, int dim, double d
 // key buckets, nothing to wake for before they expire). The AVX-512 path gives the same bits as the scalar
 // one (same operations in the same order, no FMA contraction).
 // The two outputs can be had apart: bounds = false writes no gap or flight, wake_key = nullptr no keys (the engine
-// takes both in one pass, in cell order, before the wake partition, which moves the bounds with their entries).
+// takes the keys before the wake partition and the bounds after it, so that the partition moves no per-entry array).
 // step: the least growth of M per step in the coming interval (0: unknown, every own share 1).
 struct EntryBounds {
   double two_r = 2.0, margin = 0.0, dt = 0.0, rho2 = 0.0, wake_h = 1.0, step = 0.0;
@@ -58,8 +58,8 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
                   std::uint16_t* least_flight = nullptr);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
-// the sort), permuting id, x, v, a (and with[i], a per-particle array of the caller's, if given) and renumbering the
-// lists, whose gap and flight (where made) move with their entries; starts[k]
+// the sort), permuting id, x, v, a and renumbering the lists (gap and flight are cleared: entry_bounds makes them
+// for the new order); starts[k]
 // (k = 0..nkeys) receives where group k begins (starts[nkeys] = e). The engine sorts the particles that are
 // nobody's ghosts by (block, when they can first touch something), so the send ranges keep their order and the
 // particles that need per-step work are one dense run per block.
@@ -68,6 +68,6 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
 // (sort_owned_by_cell, kernels/cell_sort.hpp).
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,
                       int nkeys, std::size_t* starts, std::vector<std::uint32_t>& scratch_order,
-                      std::vector<double>& scratch, bool accel_live = true, std::uint16_t* with = nullptr);
+                      std::vector<double>& scratch, bool accel_live = true);
 
 }  // namespace granular

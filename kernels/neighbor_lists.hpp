@@ -23,7 +23,7 @@ struct NeighborLists {
   std::vector<std::uint16_t> flight;
   std::size_t entries_hint = 0;  // entries of the previous lists (a caller that frees them early sets it)
   std::vector<std::vector<std::uint32_t>> thread_buffers;  // reused by build_neighbor_lists
-  std::vector<std::uint32_t> offset_scratch;  // reused by partition_by_key
+  std::vector<std::uint32_t> offset_scratch, index_scratch;  // reused by partition_by_key
 };
 
 // Builds full neighbour lists (each pair in both particles' lists) of pairs closer than rlist, each list

@@ -450,28 +450,10 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
     for (std::size_t i = 0; i < s.n; ++i) key[i] = key_of(i);
     for (std::size_t i = b; i < e; ++i) groups_before[key[i]].push_back(s.p.id[i]);
     for (const auto& g : groups_before) ASSERT_FALSE(g.empty());
-    // per-entry bounds and a per-particle array of the caller's: they must travel with their entries and particles
-    EntryBounds eb;
-    eb.dt = 4e-4;
-    eb.flight = true;
-    eb.rho2 = 4.1;
-    entry_bounds(s.p, L, s.nl, eb, nullptr);
-    auto bounds_by_pair = [](const ListState& t) {
-      std::map<std::pair<std::uint64_t, std::uint64_t>, std::pair<float, std::uint16_t>> m;
-      for (std::size_t i = 0; i < t.n; ++i)
-        for (std::uint32_t q = t.nl.offset[i]; q < t.nl.offset[i + 1]; ++q)
-          m[{t.p.id[i], t.p.id[t.nl.index[q]]}] = {t.nl.gap[q], t.nl.flight[q]};
-      return m;
-    };
-    const auto bounds_before = bounds_by_pair(s);
-    std::vector<std::uint16_t> tag(s.n);
-    for (std::size_t i = 0; i < s.n; ++i) tag[i] = static_cast<std::uint16_t>(s.p.id[i] * 7 + 3);
     std::vector<double> scratch;
     std::size_t starts[4];
     std::vector<std::uint32_t> order;
-    partition_by_key(s.p, s.nl, b, e, key.data(), 3, starts, order, scratch, true, tag.data());
-    EXPECT_TRUE(bounds_by_pair(s) == bounds_before) << "dim " << dim;
-    for (std::size_t i = 0; i < s.n; ++i) EXPECT_EQ(tag[i], static_cast<std::uint16_t>(s.p.id[i] * 7 + 3));
+    partition_by_key(s.p, s.nl, b, e, key.data(), 3, starts, order, scratch);
     EXPECT_EQ(starts[0], b);
     EXPECT_EQ(starts[3], e);
     for (int k = 0; k < 3; ++k) {
@@ -491,7 +473,7 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
 // The rebuild's kernels cut their loops into parts run as tasks (kernels/task_loop.hpp); neither the cut nor the
 // order changes an output. Two and three threads (several parts, in any order; the cell sort by shares of the
 // cells) against one (one part; the cell sort a single pass): the cell sort, the lists, the gap pass and the wake
-// partition give the same ids, positions, offsets, entries, gaps, flight steps and least flight steps.
+// partition give the same ids, positions, offsets, entries and gaps.
 TEST(Neighbors, TeamSplitChangesNoOutput) {
   const int saved = omp_get_max_threads();
   omp_set_num_threads(3);
@@ -507,17 +489,18 @@ TEST(Neighbors, TeamSplitChangesNoOutput) {
       eb.rho2 = rho * rho;
       eb.wake_h = 0.05;
       eb.buckets = 16;
-      std::vector<std::uint16_t> key(s.n), least(s.n);
-      // as the engine does: the keys, bounds and least flight steps in one pass, then the partition moves them
-      entry_bounds(s.p, 23.0, s.nl, eb, key.data(), least.data());
+      std::vector<std::uint16_t> key(s.n);
+      eb.bounds = false;  // as the engine does: the keys, the partition, then the bounds in the new order
+      entry_bounds(s.p, 23.0, s.nl, eb, key.data());
       std::vector<double> scratch;
       std::size_t starts[18];  // keys 0..16: bucket 16 for an empty list
       std::vector<std::uint32_t> order;
-      partition_by_key(s.p, s.nl, s.n_first, s.n - s.n_last, key.data(), 17, starts, order, scratch, true,
-                       least.data());
+      partition_by_key(s.p, s.nl, s.n_first, s.n - s.n_last, key.data(), 17, starts, order, scratch);
+      eb.bounds = true;
+      entry_bounds(s.p, 23.0, s.nl, eb, nullptr);
       return std::make_tuple(std::vector<std::uint64_t>(s.p.id.begin(), s.p.id.begin() + s.n),
                              std::vector<double>(s.p.x[0].begin(), s.p.x[0].begin() + s.n), s.nl.offset, s.nl.index,
-                             s.nl.gap, s.nl.flight, least);
+                             s.nl.gap, s.nl.flight);
     };
     omp_set_num_threads(1);
     const auto one = run();  // one thread: the one-pass cell sort

@@ -26,7 +26,8 @@ struct CellGrid {
   int global_layer(double x) const;
 };
 
-// Defined here, inline: the cell sort and index_cells (kernels/cell_sort.cpp) call them for every particle.
+// Defined here, inline: index_cells (kernels/cell_sort.cpp) calls them for every ghost, and the cell sort does the
+// same arithmetic (OwnedCells there) for every owned particle.
 inline int CellGrid::global_layer(double x) const {
   int c = static_cast<int>(x / w[0]);
   return c < 0 ? 0 : (c >= nc[0] ? nc[0] - 1 : c);

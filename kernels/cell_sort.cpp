@@ -12,10 +12,30 @@
 namespace granular {
 
 namespace {
-// cell of an owned particle, in storage order (owned layer 1 is slot 0)
+// The cell of an owned particle, in storage order (owned layer 1 is slot 0): CellGrid::global_layer and cell_yz on
+// copies of the grid's numbers (stores of the cells could alias the grid's ints, and would make a loop reload them,
+// one particle at a time, instead of running in SIMD lanes).
+struct OwnedCells {
+  double w0, w1, w2;
+  int n0, n1, n2, cx0, cpl;
+  explicit OwnedCells(const CellGrid& g)
+      : w0(g.w[0]), w1(g.w[1]), w2(g.w[2]), n0(g.nc[0]), n1(g.nc[1]), n2(g.nc[2]), cx0(g.cx0),
+        cpl(g.cells_per_layer()) {}
+  template <bool D3>
+  int of(double x, double y, double z) const {
+    int c0 = static_cast<int>(x / w0), c1 = static_cast<int>(y / w1), c2 = 0;
+    c0 = c0 < 0 ? 0 : (c0 >= n0 ? n0 - 1 : c0);
+    c1 = c1 < 0 ? 0 : (c1 >= n1 ? n1 - 1 : c1);
+    if constexpr (D3) {
+      c2 = static_cast<int>(z / w2);
+      c2 = c2 < 0 ? 0 : (c2 >= n2 ? n2 - 1 : c2);
+    }
+    return (c0 - cx0) * cpl + c1 * n2 + c2;
+  }
+};
 inline int owned_cell(const Particles& p, const CellGrid& g, std::size_t i) {
-  const int slot = g.global_layer(p.x[0][i]) - g.cx0;
-  return slot * g.cells_per_layer() + g.cell_yz(p.x[1][i], g.dim == 3 ? p.x[2][i] : 0.0);
+  const OwnedCells oc(g);
+  return g.dim == 3 ? oc.of<true>(p.x[0][i], p.x[1][i], p.x[2][i]) : oc.of<false>(p.x[0][i], p.x[1][i], 0.0);
 }
 }  // namespace
 
@@ -97,7 +117,16 @@ void sort_owned_by_cell(Particles& p, const CellGrid& g, std::vector<std::uint32
   // so there are as many parts as threads (not more), but the random increments and writes, the slow part, are
   // shared out; and the order is the same as one pass's (each cell's particles by index).
   task_ranges(n, [&](std::size_t i0, std::size_t i1) {
-    for (std::size_t i = i0; i < i1; ++i) cell[i] = static_cast<std::uint32_t>(owned_cell(p, g, i));
+    const OwnedCells oc(g);
+    const double* X0 = p.x[0].data();
+    const double* X1 = p.x[1].data();
+    std::uint32_t* __restrict out = cell;
+    if (g.dim == 3) {
+      const double* X2 = p.x[2].data();
+      for (std::size_t i = i0; i < i1; ++i) out[i] = static_cast<std::uint32_t>(oc.of<true>(X0[i], X1[i], X2[i]));
+    } else {
+      for (std::size_t i = i0; i < i1; ++i) out[i] = static_cast<std::uint32_t>(oc.of<false>(X0[i], X1[i], 0.0));
+    }
   });
   const int T = std::min(loop_parts(n), loop_threads());
   if (T == 1) {

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -157,13 +158,19 @@ void Engine::find_block_deps() {
       std::vector<std::uint32_t>& d = deps[static_cast<std::size_t>(b)];
       seen[static_cast<std::size_t>(b)] = 1;
       d.push_back(static_cast<std::uint32_t>(b));
+      auto see = [&](std::uint32_t j) {
+        if (j >= n) return;  // a ghost: the halo's token
+        const std::uint16_t c = blk[j];
+        if (!seen[c]) seen[c] = 1, d.push_back(c);
+      };
       in_block(b, 0, kWakeBuckets + 1, [&](auto at, std::size_t i0, std::size_t i1) {
-        for (std::size_t q = i0; q < i1; ++q) {
-          const std::size_t i = at(q);
-          for (std::uint32_t e = off[i]; e < off[i + 1]; ++e) {
-            if (idx[e] >= n) continue;  // a ghost: the halo's token
-            const std::uint16_t c = blk[idx[e]];
-            if (!seen[c]) seen[c] = 1, d.push_back(c);
+        if constexpr (std::is_same_v<decltype(at), Identity>) {
+          // a dense run: its particles' entries are one run too (no loop per list)
+          for (std::uint32_t e = off[i0]; e < off[i1]; ++e) see(idx[e]);
+        } else {
+          for (std::size_t q = i0; q < i1; ++q) {
+            const std::size_t i = at(q);
+            for (std::uint32_t e = off[i]; e < off[i + 1]; ++e) see(idx[e]);
           }
         }
       });

@@ -295,30 +295,40 @@ void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, N
   std::uint32_t* idx = nl.index.data();
   const std::uint32_t* off = nl.offset.data();
   // each part's forward hits to the front of its particles' lists, and each owned forward hit j of i: i into j's
-  // list (from its end, atomically: another part's particle may name j); then the part's buffer is spent
-  // Hit by hit, each one's owner from a mark at the start of every particle's hits and a running maximum (no loop
-  // per particle: 0, 1 or 2 hits at random mispredict).
+  // list (from its end, atomically: another part's particle may name j); then the part's buffer is spent. Hit by
+  // hit, each one's owner from a mark at the start of every particle's hits and a running maximum (no loop per
+  // particle: 0, 1 or 2 hits at random mispredict), in blocks of particles with about kBlock hits (a bounded array
+  // of marks).
   task_loop(nbuf, [&](int t) {
+    constexpr std::size_t kBlock = 4096;
     std::vector<std::uint32_t>& buf = bufs[static_cast<std::size_t>(t)];
     const auto [r0, r1] = range[static_cast<std::size_t>(t)];
-    const std::size_t nh = buf.size();
-    std::vector<std::uint32_t> own(nh + 1, 0);
-    std::size_t c = 0;
-    for (std::size_t i = r0; i < r1; ++i) {  // (a particle with hits overwrites the marks of those without before it)
-      own[c] = static_cast<std::uint32_t>(i);
-      c += fwd[i];
-    }
-    std::uint32_t run = static_cast<std::uint32_t>(r0), first = 0;  // the owner, and where its hits begin
-    for (std::size_t q = 0; q < nh; ++q) {
-      const bool next = own[q] > run;
-      run = next ? own[q] : run;
-      first = next ? static_cast<std::uint32_t>(q) : first;
-      const std::uint32_t j = buf[q];
-      idx[off[run] + (static_cast<std::uint32_t>(q) - first)] = j;
-      if (j >= n) continue;
-      const std::uint32_t at = nbuf > 1 ? std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed)
-                                        : back[j]++;
-      idx[at] = run;
+    std::vector<std::uint32_t> own(kBlock + 1);
+    std::size_t h0 = 0;  // the block's first hit
+    for (std::size_t i0 = r0; i0 < r1;) {
+      std::size_t i1 = i0 + 1, h1 = h0 + fwd[i0];  // the block: particles [i0, i1), hits [h0, h1)
+      while (i1 < r1 && h1 + fwd[i1] - h0 <= kBlock) h1 += fwd[i1++];
+      const std::size_t mh = h1 - h0;
+      if (own.size() < mh + 1) own.resize(mh + 1);
+      std::size_t c = 0;
+      for (std::size_t i = i0; i < i1; ++i) {  // (a particle with hits overwrites the marks of those without before it)
+        own[c] = static_cast<std::uint32_t>(i);
+        c += fwd[i];
+      }
+      std::uint32_t run = static_cast<std::uint32_t>(i0), first = 0;  // the owner, and where its hits begin
+      for (std::size_t q = 0; q < mh; ++q) {
+        const bool next = own[q] > run;
+        run = next ? own[q] : run;
+        first = next ? static_cast<std::uint32_t>(q) : first;
+        const std::uint32_t j = buf[h0 + q];
+        idx[off[run] + (static_cast<std::uint32_t>(q) - first)] = j;
+        if (j >= n) continue;
+        const std::uint32_t at = nbuf > 1 ? std::atomic_ref<std::uint32_t>(back[j]).fetch_add(1, std::memory_order_relaxed)
+                                          : back[j]++;
+        idx[at] = run;
+      }
+      i0 = i1;
+      h0 = h1;
     }
     std::vector<std::uint32_t>().swap(buf);
   });

@@ -17,9 +17,10 @@
 namespace granular::detail {
 
 // With neighbor.adapt_steps = n: 2 n u, u the longest step of any particle now (a global max, or the upper bound
-// of it that rebuild has), within [0.02 R, neighbor.skin]. M grows by about u a step, so the lists expire after about n steps: as the gas cools the lists
-// get shorter (fewer entries, fewer sleepers woken, fresher free-flight claims) at the same rebuild rate. The
-// skin only decides which pairs are listed and when the lists are renewed, both of which change no result.
+// of it that rebuild has), within [0.02 R, neighbor.skin]. M grows by about u a step, so the lists expire after
+// about n steps: as the gas cools the lists get shorter (fewer entries, fewer sleepers woken, fresher free-flight
+// claims) at the same rebuild rate. The skin only decides which pairs are listed and when the lists are renewed,
+// both of which change no result.
 double Engine::choose_skin(double u) const {
   if (sc_.adapt_steps <= 0) return sc_.skin;
   const double s = 2.0 * static_cast<double>(sc_.adapt_steps) * u;
@@ -53,8 +54,8 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
   }
   least_step_ = std::sqrt(step2);
   skin_ = choose_skin(least_step_);
-  // The free-flight claims and contact marks are made again at the end: not held through the sort and the lists
-  // (peak memory).
+  // The free-flight claims and contact marks are made again once the lists are (the claims in the bounds pass, the
+  // marks at the end): not held through the sort and the list build (peak memory).
   std::vector<std::uint16_t>().swap(fly_until_);
   std::vector<std::uint8_t>().swap(touched_);
   {

@@ -73,7 +73,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
     // (and v) gathered; the squared distances go to gqb[] for the per-particle minimum (wake_gap is monotone in r2, so
     // the nearest entry's is that of the least r2: one square root per particle).
     {
-      constexpr std::size_t kBlock = 512;  // entries per block (a particle's list may make a block longer)
+      constexpr std::uint32_t kBlock = 512;  // entries per block (a particle's list may make a block longer)
       std::vector<std::uint32_t> own;
       std::vector<double> gqb;
       std::vector<std::uint32_t> gfl;  // the running minimum of the flight steps (32-bit: gathered)
@@ -85,21 +85,12 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
                     cap = _mm512_set1_pd(65535.0);
       const __m256i nv = _mm256_set1_epi32(static_cast<int>(n));
       while (i0 < hi) {
-        std::size_t i1 = i0;
-        while (i1 < hi && off[i1] - off[i0] < kBlock) ++i1;
+        const std::size_t i1 = list_block_end(off, i0, hi, kBlock);
         const std::size_t qb = off[i0], m = off[i1] - qb;
         own.resize(m + 8);
         gqb.resize(m + 8);
         if (least) gfl.resize(m + 8);
-        // each entry's owner without a loop per list (list lengths 0, 1, 2 at random mispredict): mark where each
-        // list starts (in index order, so a list's owner overwrites the empty lists before it), then a running max
-        std::fill(own.begin(), own.begin() + static_cast<std::ptrdiff_t>(m + 1), 0u);
-        for (std::size_t i = i0; i < i1; ++i) own[off[i] - qb] = static_cast<std::uint32_t>(i);
-        std::uint32_t run = static_cast<std::uint32_t>(i0);
-        for (std::size_t q = 0; q < m; ++q) {
-          run = own[q] > run ? own[q] : run;
-          own[q] = run;
-        }
+        list_owners(off, i0, i1, own.data());  // each entry's owner
         for (std::size_t c = 0; c < m; c += 8) {
           const std::size_t cnt = m - c < 8 ? m - c : 8;
           const __mmask8 lanes = static_cast<__mmask8>((1u << cnt) - 1u);
@@ -353,9 +344,8 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
     const std::uint32_t* idx = nl.index.data();
     std::vector<std::uint32_t>& i2 = nl.index_scratch;
     i2.resize(nl.index.size());
-    // Entry by entry in the old order, each one's owner from a mark at every list's start and a running maximum
-    // (no loop per list: lists of 0, 1 and 2 entries at random mispredict), in blocks of about kBlock entries;
-    // each part takes the entries of a range of old particles, so the parts write disjoint entries.
+    // Entry by entry in the old order, each one's owner from list_owners, in blocks of about kBlock entries; each part
+    // takes the entries of a range of old particles, so the parts write disjoint entries.
     constexpr std::uint32_t kBlock = 1024;
     const std::uint32_t mb = static_cast<std::uint32_t>(m);
     auto new_of = [&](std::uint32_t old) {  // old index -> new index (where, inside [b, e))
@@ -368,17 +358,13 @@ void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_
       std::vector<std::uint32_t> own(kBlock + 1);
       std::uint32_t* i2d = i2.data();
       for (std::size_t i0 = lo; i0 < hi;) {
-        // the block: old particles [i0, i1), at least one, their entries [qb, qe)
-        std::size_t i1 = static_cast<std::size_t>(std::upper_bound(off + i0 + 1, off + hi + 1, off[i0] + kBlock) - off) - 1;
-        i1 = std::max(i1, i0 + 1);
+        // the block: old particles [i0, i1), their entries from qb on
+        const std::size_t i1 = list_block_end(off, i0, hi, kBlock);
         const std::uint32_t qb = off[i0], mq = off[i1] - qb;
         if (own.size() < mq + 1u) own.resize(mq + 1u);
-        std::fill(own.begin(), own.begin() + mq + 1, 0u);
-        for (std::size_t i = i0; i < i1; ++i) own[off[i] - qb] = static_cast<std::uint32_t>(i);
-        std::uint32_t run = static_cast<std::uint32_t>(i0);
+        list_owners(off, i0, i1, own.data());
         for (std::uint32_t q = 0; q < mq; ++q) {
-          run = own[q] > run ? own[q] : run;
-          const std::uint32_t j = idx[qb + q];
+          const std::uint32_t run = own[q], j = idx[qb + q];
           i2d[o2[new_of(run)] + (qb + q - off[run])] = new_of(j);
         }
         i0 = i1;

@@ -1,6 +1,7 @@
 // Verlet neighbour lists of one rank (no MPI): NeighborLists and build_neighbor_lists, which fills them from the
 // cell grid (kernels/cell_grid.hpp) and the cell starts (index_cells, kernels/cell_sort.hpp).
 #pragma once
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 #include <vector>
@@ -34,5 +35,28 @@ struct NeighborLists {
 // least 2 n and its contents are lost): a caller with an idle index array saves that much peak memory.
 void build_neighbor_lists(const Particles& p, const CellGrid& g, double rlist, NeighborLists& nl,
                           std::vector<std::uint32_t>* scratch = nullptr);
+
+// Passes over the lists entry by entry, each entry's owner known without a loop per list (lists of 0, 1 and 2
+// entries at random mispredict), in blocks of particles:
+// list_block_end: the end i1 of the block that starts at particle i0, at most hi: the last i1 whose particles'
+// entries number at most `entries`, and at least i0 + 1 (a single longer list).
+inline std::size_t list_block_end(const std::uint32_t* off, std::size_t i0, std::size_t hi, std::uint32_t entries) {
+  const auto end = std::upper_bound(off + i0 + 1, off + hi + 1, off[i0] + entries);
+  const std::size_t i1 = static_cast<std::size_t>(end - off) - 1;
+  return i1 > i0 ? i1 : i0 + 1;
+}
+// own[q] = the particle whose list holds entry off[i0] + q, for the entries of particles [i0, i1) (own holds at least
+// off[i1] - off[i0] + 1): a mark where each list starts, in index order so that a list's owner overwrites the empty
+// lists before it, then a running maximum.
+inline void list_owners(const std::uint32_t* off, std::size_t i0, std::size_t i1, std::uint32_t* own) {
+  const std::uint32_t qb = off[i0], m = off[i1] - qb;
+  std::fill(own, own + m + 1, 0u);
+  for (std::size_t i = i0; i < i1; ++i) own[off[i] - qb] = static_cast<std::uint32_t>(i);
+  std::uint32_t run = static_cast<std::uint32_t>(i0);
+  for (std::uint32_t q = 0; q < m; ++q) {
+    run = own[q] > run ? own[q] : run;
+    own[q] = run;
+  }
+}
 
 }  // namespace granular

@@ -1,5 +1,6 @@
 // The activity pass of a rebuild: each list entry's gap bound and free-flight steps and each particle's wake key
-// (entry_bounds, AVX-512 or scalar), and the stable partition of the owned particles by key (partition_by_key).
+// (entry_bounds, AVX-512 or scalar), the keys raised by both ends' own steps (pair_wake_keys), and the stable
+// partition of the owned particles by key (partition_by_key).
 #include "kernels/activity.hpp"
 #include "kernels/cells_detail.hpp"
 #include "kernels/task_loop.hpp"
@@ -8,6 +9,7 @@
 #include <cmath>
 #include <cstring>
 #include <utility>
+#include <cstdio>
 #include <omp.h>
 #if defined(__AVX512F__)
 #include <immintrin.h>
@@ -250,6 +252,226 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
       if (least) least_flight[i] = fmin;
     }
   });
+}
+
+void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const EntryBounds& eb,
+                    std::uint16_t* wake_key) {
+  const std::size_t n = p.nlocal;
+  if (!(eb.step > 0.0) || eb.buckets < 1 || n == 0) return;
+  const int D = p.dim;
+  const double hL = 0.5 * L, h = eb.wake_h, inv_h = 1.0 / h, u = eb.step, lost = eb.two_r + 2.0 * eb.margin;
+  const std::uint16_t K = static_cast<std::uint16_t>(eb.buckets);
+  const std::uint32_t* off = nl.offset.data();
+  const std::uint32_t* idx = nl.index.data();
+  const double* V[3] = {p.v[0].data(), p.v[1].data(), D == 3 ? p.v[2].data() : nullptr};
+  const double* X[3] = {p.x[0].data(), p.x[1].data(), D == 3 ? p.x[2].data() : nullptr};
+  // The live particles (a list, and a key below buckets: only theirs can rise) and their entries, numbered
+  // consecutively: live[w] is the particle, its entries are [first[w], first[w + 1]), at[e] the live number
+  // of entry e's owner. Per live entry, rounded down to floats (a smaller bound is still a bound): the
+  // both-asleep bound D / (own_i + own_j) and the coefficients of the bound once j is awake, D / (1 + own_i)
+  // + (1 - own_j) / (1 + own_i) W_j (a ghost: own_j = 1, slope 0). The margin in D covers the rounding in
+  // doubles.
+  std::vector<std::uint32_t> live(n + 16);
+  std::size_t m = 0, i0 = 0;
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+  {
+    const __m512i iota = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
+    const __m256i Kv = _mm256_set1_epi16(static_cast<short>(K));
+    for (; i0 + 16 <= n; i0 += 16) {  // (no branch: a quarter of the particles are live, at random)
+      const __m512i o0 = _mm512_loadu_si512(off + i0), o1 = _mm512_loadu_si512(off + i0 + 1);
+      const __m256i k = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(wake_key + i0));
+      const __mmask16 on = _mm512_cmpgt_epu32_mask(o1, o0) & _mm256_cmplt_epu16_mask(k, Kv);
+      _mm512_mask_compressstoreu_epi32(live.data() + m, on,
+                                       _mm512_add_epi32(iota, _mm512_set1_epi32(static_cast<int>(i0))));
+      m += static_cast<std::size_t>(__builtin_popcount(on));
+    }
+  }
+#endif
+  for (std::size_t i = i0; i < n; ++i) {
+    live[m] = static_cast<std::uint32_t>(i);
+    m += off[i + 1] > off[i] && wake_key[i] < K;
+  }
+  if (m == 0) return;
+  live.resize(m);
+  std::vector<std::uint32_t> first(m + 1);
+  for (std::size_t w = 0; w < m; ++w) first[w + 1] = first[w] + (off[live[w] + 1] - off[live[w]]);
+  const std::size_t E = first[m];
+  std::vector<std::uint32_t> at(E), nbr(E);
+  for (std::size_t w = 0; w < m; ++w) {
+    const std::uint32_t q0 = off[live[w]], len = first[w + 1] - first[w];
+    for (std::uint32_t c = 0; c < len; ++c) {
+      at[first[w] + c] = static_cast<std::uint32_t>(w);
+      nbr[first[w] + c] = idx[q0 + c];
+    }
+  }
+  std::vector<float> both(E), base(E), slope(E);
+  auto down = [](double x) {  // x rounded down to a float
+    float f = static_cast<float>(x);
+    return static_cast<double>(f) > x ? std::nextafter(f, -INFINITY) : f;
+  };
+  std::size_t q0 = 0;
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+  {
+    const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
+                  zero = _mm512_setzero_pd(), one = _mm512_set1_pd(1.0), dtv = _mm512_set1_pd(eb.dt),
+                  uv = _mm512_set1_pd(u), lostv = _mm512_set1_pd(lost);
+    const __m256i nv = _mm256_set1_epi32(static_cast<int>(n));
+    auto own_of = [&](__m256i pi, __mmask8 lanes) {  // own_share on each lane (1 where not lanes)
+      __m512d s2 = zero;
+      for (int k = 0; k < D; ++k) {
+        const __m512d st = _mm512_mul_pd(_mm512_mask_i32gather_pd(zero, lanes, pi, V[k], 8), dtv);
+        s2 = _mm512_add_pd(s2, _mm512_mul_pd(st, st));
+      }
+      const __m512d r = _mm512_div_pd(_mm512_maskz_sqrt_pd(0xFF, s2), uv);
+      return _mm512_mask_blend_pd(_mm512_cmp_pd_mask(r, one, _CMP_LT_OQ) & lanes, one, r);
+    };
+    auto store_down = [](float* dst, __m512d x) {
+      _mm256_storeu_ps(dst, _mm512_maskz_cvt_roundpd_ps(0xFF, x, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
+    };
+    for (; q0 + 8 <= E; q0 += 8) {
+      const __m256i wv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(at.data() + q0));
+      const __m256i iv = _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), 0xFF, wv, live.data(), 4);
+      const __m256i jv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(nbr.data() + q0));
+      const __mmask8 mine = _mm256_cmplt_epu32_mask(jv, nv);
+      __m512d r2 = zero;
+      for (int k = 0; k < D; ++k) {
+        __m512d dk = _mm512_sub_pd(_mm512_mask_i32gather_pd(zero, 0xFF, iv, X[k], 8),
+                                   _mm512_mask_i32gather_pd(zero, 0xFF, jv, X[k], 8));
+        dk = _mm512_mask_sub_pd(dk, _mm512_cmp_pd_mask(dk, hv, _CMP_GT_OQ), dk, Lv);
+        dk = _mm512_mask_add_pd(dk, _mm512_cmp_pd_mask(dk, nhv, _CMP_LT_OQ), dk, Lv);
+        r2 = _mm512_add_pd(r2, _mm512_mul_pd(dk, dk));
+      }
+      const __m512d g = _mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, r2), lostv);
+      const __m512d oi = own_of(iv, 0xFF), oj = own_of(jv, mine);
+      const __m512d inv1 = _mm512_div_pd(one, _mm512_add_pd(one, oi));
+      store_down(both.data() + q0, _mm512_div_pd(g, _mm512_add_pd(oi, oj)));
+      store_down(base.data() + q0, _mm512_mul_pd(g, inv1));
+      store_down(slope.data() + q0, _mm512_mul_pd(_mm512_sub_pd(one, oj), inv1));
+    }
+  }
+#endif
+  for (std::size_t q = q0; q < E; ++q) {
+    const std::size_t i = live[at[q]], j = nbr[q];
+    double r2 = 0;
+    for (int k = 0; k < D; ++k) {
+      const double d = min_image(X[k][i] - X[k][j], L, hL);
+      r2 += d * d;
+    }
+    const double g = std::sqrt(r2) - lost;
+    const double oi = own_share(V, i, D, eb.dt, u), oj = j < n ? own_share(V, j, D, eb.dt, u) : 1.0;
+    const double inv1 = 1.0 / (1.0 + oi);
+    both[q] = down(g / (oi + oj));
+    base[q] = down(g * inv1);
+    slope[q] = down((1.0 - oj) * inv1);
+  }
+  // the bucket of bound g: the largest k <= buckets with k h <= g (the engine wakes bucket k once M >= k h),
+  // 0 for a NaN; no branch (the bounds fall on either side of h and of buckets h at random)
+  const double Kd = static_cast<double>(K);
+  auto bucket = [&](double g) -> std::uint16_t {
+    double t = g * inv_h;
+    t = t > 0.0 ? t : 0.0;
+    t = t < Kd ? t : Kd;
+    int k = static_cast<int>(t);
+    k -= (k > 0) & (static_cast<double>(k) * h > g) ? 1 : 0;
+    k += (k < K) & (static_cast<double>(k + 1) * h <= g) ? 1 : 0;
+    return static_cast<std::uint16_t>(k);
+  };
+  // The greatest keys that hold together: each live key starts at buckets (its neighbours asleep until the
+  // lists expire) and falls, pass by pass, to the bucket of its least bound with its neighbours' keys of the
+  // pass before (never below its key on entry), until no key changes: then each key holds given the buckets
+  // its neighbours wake in. Each pass takes the same values whatever the particles' order (min and max over
+  // the same bounds), so the keys do not depend on it. Should the keys still change after kPasses, the ones
+  // on entry stay (they hold whatever the neighbours do). Each pass: every live entry's bound, the running
+  // least per owner (an owner's least at its last entry), then each live particle's key.
+  constexpr int kPasses = 24;
+  std::vector<std::uint16_t> entry_key(n + 2), key(m);  // (+2: the gathers read 32 bits at a 16-bit key)
+  std::copy(wake_key, wake_key + n, entry_key.begin());
+  std::vector<std::uint16_t> prev(n + 2);  // (+2: the gathers read 32 bits at a 16-bit key)
+  std::copy(wake_key, wake_key + n, prev.begin());
+  for (const std::uint32_t i : live) prev[i] = K;
+  std::vector<double> least(E);
+  bool settled = false;
+  for (int pass = 0; pass < kPasses && !settled; ++pass) {
+    std::size_t q = 0;
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+    {
+      const __m256i nv = _mm256_set1_epi32(static_cast<int>(n)), low = _mm256_set1_epi32(0xFFFF);
+      const __m512d hv = _mm512_set1_pd(h);
+      for (; q + 8 <= E; q += 8) {
+        const __m256i jv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(nbr.data() + q));
+        const __mmask8 mine = _mm256_cmplt_epu32_mask(jv, nv);
+        const __m256i kj = _mm256_and_si256(
+            _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), mine, jv, prev.data(), 2), low);
+        const __m512d W =
+            _mm512_mul_pd(_mm512_maskz_cvtepi32_pd(0xFF, kj), hv);  // 0 for a ghost (its slope is 0 too)
+        const __m512d x =
+            _mm512_add_pd(_mm512_maskz_cvtps_pd(0xFF, _mm256_loadu_ps(base.data() + q)),
+                          _mm512_mul_pd(_mm512_maskz_cvtps_pd(0xFF, _mm256_loadu_ps(slope.data() + q)), W));
+        _mm512_storeu_pd(
+            least.data() + q,
+            _mm512_maskz_min_pd(0xFF, _mm512_maskz_cvtps_pd(0xFF, _mm256_loadu_ps(both.data() + q)), x));
+      }
+    }
+#endif
+    for (; q < E; ++q) {  // (min_pd's order: the second operand for a NaN)
+      const std::uint32_t j = nbr[q];
+      const double W = j < n ? static_cast<double>(prev[j]) * h : 0.0;
+      const double x = static_cast<double>(base[q]) + static_cast<double>(slope[q]) * W, a = both[q];
+      least[q] = a < x ? a : x;
+    }
+    double run = least[0];  // (in a register: no store-to-load chain through least)
+    for (std::size_t e = 1; e < E; ++e) {
+      const double lo = std::min(run, least[e]);
+      run = at[e] == at[e - 1] ? lo : least[e];
+      least[e] = run;
+    }
+    settled = true;
+    std::size_t w = 0;
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+    {
+      // eight live particles at a time, bucket's operations on each lane
+      const __m512d hv = _mm512_set1_pd(h), ihv = _mm512_set1_pd(inv_h), zero = _mm512_setzero_pd(),
+                    Kv = _mm512_set1_pd(Kd);
+      const __m256i one = _mm256_set1_epi32(1), Ki = _mm256_set1_epi32(K), low = _mm256_set1_epi32(0xFFFF);
+      __mmask8 moved = 0;
+      for (; w + 8 <= m; w += 8) {
+        const __m256i lastv =
+            _mm256_sub_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(first.data() + w + 1)), one);
+        const __m512d g = _mm512_mask_i32gather_pd(zero, 0xFF, lastv, least.data(), 8);
+        __m512d t = _mm512_mul_pd(g, ihv);
+        t = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(t, zero, _CMP_GT_OQ), zero, t);  // (a NaN: 0)
+        t = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(t, Kv, _CMP_LT_OQ), Kv, t);
+        __m256i k = _mm512_maskz_cvttpd_epi32(0xFF, t);
+        const __mmask8 over =
+            _mm256_cmpgt_epi32_mask(k, _mm256_setzero_si256()) &
+            _mm512_cmp_pd_mask(_mm512_mul_pd(_mm512_maskz_cvtepi32_pd(0xFF, k), hv), g, _CMP_GT_OQ);
+        k = _mm256_mask_sub_epi32(k, over, k, one);
+        const __m512d k1 = _mm512_maskz_cvtepi32_pd(0xFF, _mm256_add_epi32(k, one));
+        const __mmask8 under =
+            _mm256_cmplt_epi32_mask(k, Ki) & _mm512_cmp_pd_mask(_mm512_mul_pd(k1, hv), g, _CMP_LE_OQ);
+        k = _mm256_mask_add_epi32(k, under, k, one);
+        const __m256i iv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(live.data() + w));
+        const __m256i ek = _mm256_and_si256(
+            _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), 0xFF, iv, entry_key.data(), 2), low);
+        const __m256i pk = _mm256_and_si256(
+            _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), 0xFF, iv, prev.data(), 2), low);
+        k = _mm256_max_epu32(k, ek);
+        moved |= _mm256_cmpneq_epu32_mask(k, pk);
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(key.data() + w), _mm256_cvtepi32_epi16(k));
+      }
+      settled = moved == 0;
+    }
+#endif
+    for (; w < m; ++w) {
+      const std::uint32_t i = live[w];
+      const std::uint16_t k = std::max(bucket(least[first[w + 1] - 1]), entry_key[i]);
+      settled = settled && k == prev[i];
+      key[w] = k;
+    }
+    for (std::size_t c = 0; c < m; ++c) prev[live[c]] = key[c];
+  }
+  for (std::size_t c = 0; c < m; ++c) wake_key[live[c]] = key[c];
+  if (!settled) std::copy(entry_key.begin(), entry_key.begin() + static_cast<std::ptrdiff_t>(n), wake_key);
 }
 
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,

@@ -1,5 +1,6 @@
 // The activity pass of a rebuild (no MPI): the gap bound and free-flight steps of every list entry and the wake
-// key of every owned particle (entry_bounds), and the partition of the owned particles by key (partition_by_key).
+// key of every owned particle (entry_bounds, pair_wake_keys), and the partition of the owned particles by key
+// (partition_by_key).
 #pragma once
 #include <cmath>
 #include <cstddef>
@@ -56,6 +57,22 @@ struct EntryBounds {
 // 65535 for an empty list.
 void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBounds& eb, std::uint16_t* wake_key,
                   std::uint16_t* least_flight = nullptr);
+
+// The wake keys refined with both ends' own shares (after entry_bounds' keys, which bound every neighbour's
+// displacement by M). A sleeper moves by exactly its own step each step, at most own M in all, and once its bucket k
+// wakes (M >= W = k wake_h) by at most the growth of M a step: its displacement is at most max(own M, M - (1 - own)
+// W). So an owned pair (i, j), i asleep, cannot touch while own_i M + max(own_j M, M - (1 - own_j) W_j) < D (D the
+// gap r - 2R less twice the margin): before the least M solving either, min(D / (own_i + own_j), (D + (1 - own_j)
+// W_j) / (1 + own_i)). A ghost j counts as awake from the start (own_j = 1, W_j = 0: entry_bounds' bound). Each
+// particle's key is the bucket of the least of those over its entries, never below the key it had on entry (which
+// holds whatever its neighbours do), found for all particles together: every key starts at buckets and falls, pass
+// by pass, until the keys are a fixpoint (each valid given the buckets its neighbours wake in; after 24 passes without
+// one, the keys on entry stay). The keys do not depend on the particles' order, but on which neighbours are ghosts.
+// Keys only rise from entry_bounds', so a particle sleeps at least as long, and nothing it could touch is missed:
+// the same bits.
+// eb.step = 0 (no least growth of M known): every own share is 1 and the keys stay as they are.
+void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const EntryBounds& eb,
+                    std::uint16_t* wake_key);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
 // the sort), permuting id, x, v, a and renumbering the lists (gap and flight are cleared: entry_bounds makes them

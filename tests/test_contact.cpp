@@ -416,8 +416,76 @@ TEST(Neighbors, WakeKeysComeBeforeAnyContact) {
   }
 }
 
-// Sorting the range that is nobody's ghost by a key (what the engine does at each rebuild, with the wake bucket)
-// keeps each group's order, each particle's list (as ids) and every acceleration, bit for bit.
+// The pair keys (pair_wake_keys): never below entry_bounds' keys with own shares, later for many, and a particle of
+// key k still cannot come within 2R of a list neighbour before M (growing by u a step) reaches k h, when it moves on
+// its own path and the neighbour on its own path until its own bucket wakes (a ghost: from the start), then up to u a
+// step straight at it. Tight for some: the first such contact within two buckets of the wake.
+TEST(Neighbors, PairWakeKeysComeBeforeAnyContact) {
+  for (int dim : {3, 2}) {
+    const double L = dim == 3 ? 23.0 : 60.0;
+    ListState s = make_list_state(dim, L, 2.6, dim == 3 ? 400 : 300, 17);
+    Particles& p = s.p;
+    const double dt = 4e-4;
+    double u = 0;
+    for (std::size_t i = 0; i < p.total(); ++i) {
+      const double f = 5.0 + 40.0 * static_cast<double>(i % 7) / 6.0;  // speeds over a decade
+      double s2 = 0;
+      for (int k = 0; k < dim; ++k) {
+        p.v[k][i] *= f;
+        s2 += (p.v[k][i] * dt) * (p.v[k][i] * dt);
+      }
+      u = std::max(u, std::sqrt(s2));
+    }
+    EntryBounds eb;
+    eb.two_r = 2.0;
+    eb.margin = 1e-9;
+    eb.dt = dt;
+    eb.wake_h = 0.3 / 16;
+    eb.buckets = 16;
+    eb.bounds = false;
+    eb.step = u;
+    std::vector<std::uint16_t> own(s.n), pair(s.n);
+    entry_bounds(p, L, s.nl, eb, own.data());
+    pair = own;
+    pair_wake_keys(p, L, s.nl, eb, pair.data());
+    const double expire = 16 * eb.wake_h;  // M at the lists' half skin
+    std::size_t later = 0, checked = 0, tight = 0;
+    for (std::size_t i = 0; i < s.n; ++i) {
+      EXPECT_GE(pair[i], own[i]) << "particle " << i;
+      later += pair[i] > own[i];
+      if (pair[i] == 0) continue;
+      const double wake_at = pair[i] * eb.wake_h;
+      for (std::uint32_t q = s.nl.offset[i]; q < s.nl.offset[i + 1]; ++q) {
+        const std::uint32_t j = s.nl.index[q];
+        const double woke = j < s.n ? pair[j] * eb.wake_h : 0.0;  // M at which j's bucket wakes
+        double r0[3] = {0, 0, 0};
+        for (int k = 0; k < dim; ++k) r0[k] = min_image(p.x[k][i] - p.x[k][j], L, 0.5 * L);
+        for (int k = 1; k * u <= expire; ++k) {
+          const int kj = std::min(k, static_cast<int>(std::ceil(woke / u)));  // j's steps on its own path
+          double d2 = 0;
+          for (int c = 0; c < dim; ++c) {
+            const double d = r0[c] + k * p.v[c][i] * dt - kj * p.v[c][j] * dt;
+            d2 += d * d;
+          }
+          if (std::sqrt(d2) - (k - kj) * u < 2.0) {
+            EXPECT_GE(k * u, wake_at)
+                << "dim " << dim << " particle " << i << " entry " << q << " step " << k;
+            ++checked;
+            tight += k * u < wake_at + 2 * eb.wake_h;
+            break;
+          }
+        }
+      }
+    }
+    EXPECT_GT(later, s.n / 20) << "dim " << dim;
+    EXPECT_GT(checked, s.n / 20) << "dim " << dim;
+    EXPECT_GT(tight, checked / 10) << "dim " << dim << " later " << later << " checked " << checked
+                                   << " tight " << tight;
+  }
+}
+
+// Sorting the range that is nobody's ghost by a key (what the engine does at each rebuild, with the wake
+// bucket) keeps each group's order, each particle's list (as ids) and every acceleration, bit for bit.
 TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
   for (int dim : {3, 2}) {
     const double L = dim == 3 ? 40.0 : 60.0, rl = 2.6;  // about half the particles without neighbours
@@ -428,11 +496,14 @@ TEST(Neighbors, PartitionByKeyKeepsListsAndForces) {
       double* a[3] = {const_cast<double*>(t.p.a[0].data()), const_cast<double*>(t.p.a[1].data()),
                       const_cast<double*>(t.p.a[2].data())};
       ForceStats st;
-      if (dim == 3) compute_accel<3, kFull>(t.p, t.nl, law, L, 0, t.n, a, st);
-      else compute_accel<2, kFull>(t.p, t.nl, law, L, 0, t.n, a, st);
+      if (dim == 3)
+        compute_accel<3, kFull>(t.p, t.nl, law, L, 0, t.n, a, st);
+      else
+        compute_accel<2, kFull>(t.p, t.nl, law, L, 0, t.n, a, st);
       for (std::size_t i = 0; i < t.n; ++i) {
         auto& e = m[t.p.id[i]];
-        for (std::uint32_t q = t.nl.offset[i]; q < t.nl.offset[i + 1]; ++q) e.first.push_back(t.p.id[t.nl.index[q]]);
+        for (std::uint32_t q = t.nl.offset[i]; q < t.nl.offset[i + 1]; ++q)
+          e.first.push_back(t.p.id[t.nl.index[q]]);
         for (int k = 0; k < dim; ++k) e.second.push_back(t.p.a[k][i]);
       }
       return std::make_pair(m, st.contacts);

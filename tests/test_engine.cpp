@@ -302,7 +302,8 @@ TEST(Engine, AdaptiveSkinKeepsTheBits) {
 // 300 particles: dozens of blocks, each with several neighbours) created in an order shuffled per step, each task
 // after a random pause of a few microseconds when threads share the graph (tasks.order_seed), so that blocks run in
 // many orders and on many threads. With analysis samples, a checkpoint every 250 steps, the free-flight gate on and
-// off, and a signal at step 777.
+// off, and a signal at step 777. The slabs are cut by work, the same in every run: which particles sleep depends on
+// the cut (a pair split between ranks wakes on the one-sided bound), and by time it follows the clock.
 TEST(Engine, TaskOrderAndBlocksChangeNoBit) {
   int rank = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
@@ -310,8 +311,9 @@ TEST(Engine, TaskOrderAndBlocksChangeNoBit) {
     for (const bool signal : {false, true}) {
       auto s = busy_scene();
       s.back() = "output.checkpoint_at_end=true";
-      s.insert(s.end(), {"analysis.enabled=true", "analysis.samples=12", "output.checkpoint_steps=250",
-                         flight ? "neighbor.free_flight=true" : "neighbor.free_flight=false"});
+      s.insert(s.end(),
+               {"analysis.enabled=true", "analysis.samples=12", "output.checkpoint_steps=250",
+                "balance.by=work", flight ? "neighbor.free_flight=true" : "neighbor.free_flight=false"});
       TestHooks hooks;
       if (signal) hooks.signal_at_step = 777;
       const RunOut ref = run_scene(MPI_COMM_WORLD, s, "tasks_ref", "", hooks);

@@ -124,7 +124,7 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     eb.buckets = kWakeBuckets;
     eb.bounds = false;
     entry_bounds(p_, sc_.L, nl_, eb, wake_key.data());
-    pair_wake_keys(p_, sc_.L, nl_, eb, wake_key.data());
+    pair_wake_keys(p_, sc_.L, nl_, eb, wake_key.data(), &sort_order_);  // (the order is idle until cut_blocks)
     if (opt_.hooks.wake_all) std::fill(wake_key.begin(), wake_key.end(), std::uint16_t{0});  // (test hook)
     // One rank sends nothing (its lists name no ghost): all its particles are interior, in dense segments.
     in_b_ = size_ == 1 ? 0 : std::min(slab_.send_left_end(), n);

@@ -6,6 +6,7 @@
 #include "kernels/task_loop.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <utility>
@@ -255,7 +256,7 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
 }
 
 void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const EntryBounds& eb,
-                    std::uint16_t* wake_key) {
+                    std::uint16_t* wake_key, std::vector<std::uint32_t>* scratch) {
   const std::size_t n = p.nlocal;
   if (!(eb.step > 0.0) || eb.buckets < 1 || n == 0) return;
   const int D = p.dim;
@@ -271,32 +272,39 @@ void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const
   // both-asleep bound D / (own_i + own_j) and the coefficients of the bound once j is awake, D / (1 + own_i)
   // + (1 - own_j) / (1 + own_i) W_j (a ghost: own_j = 1, slope 0). The margin in D covers the rounding in
   // doubles.
-  std::vector<std::uint32_t> live(n + 16);
-  std::size_t m = 0, i0 = 0;
-#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
-  {
-    const __m512i iota = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
-    const __m256i Kv = _mm256_set1_epi16(static_cast<short>(K));
-    for (; i0 + 16 <= n; i0 += 16) {  // (no branch: a quarter of the particles are live, at random)
-      const __m512i o0 = _mm512_loadu_si512(off + i0), o1 = _mm512_loadu_si512(off + i0 + 1);
-      const __m256i k = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(wake_key + i0));
-      const __mmask16 on = _mm512_cmpgt_epu32_mask(o1, o0) & _mm256_cmplt_epu16_mask(k, Kv);
-      _mm512_mask_compressstoreu_epi32(live.data() + m, on,
-                                       _mm512_add_epi32(iota, _mm512_set1_epi32(static_cast<int>(i0))));
-      m += static_cast<std::size_t>(__builtin_popcount(on));
-    }
-  }
-#endif
-  for (std::size_t i = i0; i < n; ++i) {
-    live[m] = static_cast<std::uint32_t>(i);
-    m += off[i + 1] > off[i] && wake_key[i] < K;
+  std::size_t m = 0, E = 0;
+  for (std::size_t i = 0; i < n; ++i) {  // (no branch: a quarter of the particles are live, at random)
+    const std::size_t on = (off[i + 1] > off[i]) & (wake_key[i] < K);
+    m += on;
+    E += (off[i + 1] - off[i]) & (0 - on);
   }
   if (m == 0) return;
-  live.resize(m);
-  std::vector<std::uint32_t> first(m + 1);
+  std::vector<std::uint32_t> own_scratch;
+  std::vector<std::uint32_t>& sc = scratch ? *scratch : own_scratch;
+  sc.resize(std::max(sc.size(), 2 * m + 1 + 2 * E));
+  std::uint32_t* const live = sc.data();
+  std::uint32_t* const first = live + m;
+  std::uint32_t* const at = first + m + 1;
+  std::uint32_t* const nbr = at + E;
+  {
+    std::size_t w = 0, i = 0;
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+    const __m512i iota = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
+    const __m256i Kv = _mm256_set1_epi16(static_cast<short>(K));
+    for (; i + 16 <= n; i += 16) {
+      const __m512i o0 = _mm512_loadu_si512(off + i), o1 = _mm512_loadu_si512(off + i + 1);
+      const __m256i k = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(wake_key + i));
+      const __mmask16 on = _mm512_cmpgt_epu32_mask(o1, o0) & _mm256_cmplt_epu16_mask(k, Kv);
+      _mm512_mask_compressstoreu_epi32(live + w, on,
+                                       _mm512_add_epi32(iota, _mm512_set1_epi32(static_cast<int>(i))));
+      w += static_cast<std::size_t>(__builtin_popcount(on));
+    }
+#endif
+    for (; i < n; ++i)
+      if (off[i + 1] > off[i] && wake_key[i] < K) live[w++] = static_cast<std::uint32_t>(i);
+  }
+  first[0] = 0;
   for (std::size_t w = 0; w < m; ++w) first[w + 1] = first[w] + (off[live[w] + 1] - off[live[w]]);
-  const std::size_t E = first[m];
-  std::vector<std::uint32_t> at(E), nbr(E);
   for (std::size_t w = 0; w < m; ++w) {
     const std::uint32_t q0 = off[live[w]], len = first[w + 1] - first[w];
     for (std::uint32_t c = 0; c < len; ++c) {
@@ -309,61 +317,66 @@ void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const
     float f = static_cast<float>(x);
     return static_cast<double>(f) > x ? std::nextafter(f, -INFINITY) : f;
   };
-  std::size_t q0 = 0;
+  auto coefficients = [&](std::size_t qb, std::size_t qe) {
+    std::size_t q0 = qb;
 #if defined(__AVX512F__) && defined(__AVX512VL__)
-  {
-    const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
-                  zero = _mm512_setzero_pd(), one = _mm512_set1_pd(1.0), dtv = _mm512_set1_pd(eb.dt),
-                  uv = _mm512_set1_pd(u), lostv = _mm512_set1_pd(lost);
-    const __m256i nv = _mm256_set1_epi32(static_cast<int>(n));
-    auto own_of = [&](__m256i pi, __mmask8 lanes) {  // own_share on each lane (1 where not lanes)
-      __m512d s2 = zero;
-      for (int k = 0; k < D; ++k) {
-        const __m512d st = _mm512_mul_pd(_mm512_mask_i32gather_pd(zero, lanes, pi, V[k], 8), dtv);
-        s2 = _mm512_add_pd(s2, _mm512_mul_pd(st, st));
+    {
+      const __m512d Lv = _mm512_set1_pd(L), hv = _mm512_set1_pd(hL), nhv = _mm512_set1_pd(-hL),
+                    zero = _mm512_setzero_pd(), one = _mm512_set1_pd(1.0), dtv = _mm512_set1_pd(eb.dt),
+                    uv = _mm512_set1_pd(u), lostv = _mm512_set1_pd(lost);
+      const __m256i nv = _mm256_set1_epi32(static_cast<int>(n));
+      auto own_of = [&](__m256i pi, __mmask8 lanes) {  // own_share on each lane (1 where not lanes)
+        __m512d s2 = zero;
+        for (int k = 0; k < D; ++k) {
+          const __m512d st = _mm512_mul_pd(_mm512_mask_i32gather_pd(zero, lanes, pi, V[k], 8), dtv);
+          s2 = _mm512_add_pd(s2, _mm512_mul_pd(st, st));
+        }
+        const __m512d r = _mm512_div_pd(_mm512_maskz_sqrt_pd(0xFF, s2), uv);
+        return _mm512_mask_blend_pd(_mm512_cmp_pd_mask(r, one, _CMP_LT_OQ) & lanes, one, r);
+      };
+      auto store_down = [](float* dst, __m512d x) {
+        _mm256_storeu_ps(dst,
+                         _mm512_maskz_cvt_roundpd_ps(0xFF, x, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
+      };
+      for (; q0 + 8 <= qe; q0 += 8) {
+        const __m256i wv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(at + q0));
+        const __m256i iv = _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), 0xFF, wv, live, 4);
+        const __m256i jv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(nbr + q0));
+        const __mmask8 mine = _mm256_cmplt_epu32_mask(jv, nv);
+        __m512d r2 = zero;
+        for (int k = 0; k < D; ++k) {
+          __m512d dk = _mm512_sub_pd(_mm512_mask_i32gather_pd(zero, 0xFF, iv, X[k], 8),
+                                     _mm512_mask_i32gather_pd(zero, 0xFF, jv, X[k], 8));
+          dk = _mm512_mask_sub_pd(dk, _mm512_cmp_pd_mask(dk, hv, _CMP_GT_OQ), dk, Lv);
+          dk = _mm512_mask_add_pd(dk, _mm512_cmp_pd_mask(dk, nhv, _CMP_LT_OQ), dk, Lv);
+          r2 = _mm512_add_pd(r2, _mm512_mul_pd(dk, dk));
+        }
+        const __m512d g = _mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, r2), lostv);
+        const __m512d oi = own_of(iv, 0xFF), oj = own_of(jv, mine);
+        const __m512d inv1 = _mm512_div_pd(one, _mm512_add_pd(one, oi));
+        store_down(both.data() + q0, _mm512_div_pd(g, _mm512_add_pd(oi, oj)));
+        store_down(base.data() + q0, _mm512_mul_pd(g, inv1));
+        store_down(slope.data() + q0, _mm512_mul_pd(_mm512_sub_pd(one, oj), inv1));
       }
-      const __m512d r = _mm512_div_pd(_mm512_maskz_sqrt_pd(0xFF, s2), uv);
-      return _mm512_mask_blend_pd(_mm512_cmp_pd_mask(r, one, _CMP_LT_OQ) & lanes, one, r);
-    };
-    auto store_down = [](float* dst, __m512d x) {
-      _mm256_storeu_ps(dst, _mm512_maskz_cvt_roundpd_ps(0xFF, x, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
-    };
-    for (; q0 + 8 <= E; q0 += 8) {
-      const __m256i wv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(at.data() + q0));
-      const __m256i iv = _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), 0xFF, wv, live.data(), 4);
-      const __m256i jv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(nbr.data() + q0));
-      const __mmask8 mine = _mm256_cmplt_epu32_mask(jv, nv);
-      __m512d r2 = zero;
-      for (int k = 0; k < D; ++k) {
-        __m512d dk = _mm512_sub_pd(_mm512_mask_i32gather_pd(zero, 0xFF, iv, X[k], 8),
-                                   _mm512_mask_i32gather_pd(zero, 0xFF, jv, X[k], 8));
-        dk = _mm512_mask_sub_pd(dk, _mm512_cmp_pd_mask(dk, hv, _CMP_GT_OQ), dk, Lv);
-        dk = _mm512_mask_add_pd(dk, _mm512_cmp_pd_mask(dk, nhv, _CMP_LT_OQ), dk, Lv);
-        r2 = _mm512_add_pd(r2, _mm512_mul_pd(dk, dk));
-      }
-      const __m512d g = _mm512_sub_pd(_mm512_maskz_sqrt_pd(0xFF, r2), lostv);
-      const __m512d oi = own_of(iv, 0xFF), oj = own_of(jv, mine);
-      const __m512d inv1 = _mm512_div_pd(one, _mm512_add_pd(one, oi));
-      store_down(both.data() + q0, _mm512_div_pd(g, _mm512_add_pd(oi, oj)));
-      store_down(base.data() + q0, _mm512_mul_pd(g, inv1));
-      store_down(slope.data() + q0, _mm512_mul_pd(_mm512_sub_pd(one, oj), inv1));
     }
-  }
 #endif
-  for (std::size_t q = q0; q < E; ++q) {
-    const std::size_t i = live[at[q]], j = nbr[q];
-    double r2 = 0;
-    for (int k = 0; k < D; ++k) {
-      const double d = min_image(X[k][i] - X[k][j], L, hL);
-      r2 += d * d;
+    for (std::size_t q = q0; q < qe; ++q) {
+      const std::size_t i = live[at[q]], j = nbr[q];
+      double r2 = 0;
+      for (int k = 0; k < D; ++k) {
+        const double d = min_image(X[k][i] - X[k][j], L, hL);
+        r2 += d * d;
+      }
+      const double g = std::sqrt(r2) - lost;
+      const double oi = own_share(V, i, D, eb.dt, u), oj = j < n ? own_share(V, j, D, eb.dt, u) : 1.0;
+      const double inv1 = 1.0 / (1.0 + oi);
+      both[q] = down(g / (oi + oj));
+      base[q] = down(g * inv1);
+      slope[q] = down((1.0 - oj) * inv1);
     }
-    const double g = std::sqrt(r2) - lost;
-    const double oi = own_share(V, i, D, eb.dt, u), oj = j < n ? own_share(V, j, D, eb.dt, u) : 1.0;
-    const double inv1 = 1.0 / (1.0 + oi);
-    both[q] = down(g / (oi + oj));
-    base[q] = down(g * inv1);
-    slope[q] = down((1.0 - oj) * inv1);
-  }
+  };
+  // (in parts of the live particles, each part's entries a run: every part's output is its own)
+  task_ranges(m, [&](std::size_t w0, std::size_t w1) { coefficients(first[w0], first[w1]); });
   // the bucket of bound g: the largest k <= buckets with k h <= g (the engine wakes bucket k once M >= k h),
   // 0 for a NaN; no branch (the bounds fall on either side of h and of buckets h at random)
   const double Kd = static_cast<double>(K);
@@ -384,60 +397,66 @@ void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const
   // on entry stay (they hold whatever the neighbours do). Each pass: every live entry's bound, the running
   // least per owner (an owner's least at its last entry), then each live particle's key.
   constexpr int kPasses = 24;
-  std::vector<std::uint16_t> entry_key(n + 2), key(m);  // (+2: the gathers read 32 bits at a 16-bit key)
-  std::copy(wake_key, wake_key + n, entry_key.begin());
-  std::vector<std::uint16_t> prev(n + 2);  // (+2: the gathers read 32 bits at a 16-bit key)
+  std::vector<std::uint16_t> entry(m), key(m, K),
+      prev(n + 2);  // (+2: the gathers read 32 bits at a 16-bit key)
   std::copy(wake_key, wake_key + n, prev.begin());
-  for (const std::uint32_t i : live) prev[i] = K;
-  std::vector<double> least(E);
-  bool settled = false;
-  for (int pass = 0; pass < kPasses && !settled; ++pass) {
-    std::size_t q = 0;
+  for (std::size_t w = 0; w < m; ++w) {
+    entry[w] = wake_key[live[w]];
+    prev[live[w]] = K;
+  }
+  std::vector<float> least(E);  // (rounded down: a smaller bound is still a bound)
+  // one pass over the live particles [w0, w1) (their entries a run, so the running least starts afresh at its
+  // first): false where a key changed
+  auto pass_part = [&](std::size_t w0, std::size_t w1) {
+    const std::size_t qb = first[w0], qe = first[w1];
+    std::size_t q = qb;
 #if defined(__AVX512F__) && defined(__AVX512VL__)
     {
       const __m256i nv = _mm256_set1_epi32(static_cast<int>(n)), low = _mm256_set1_epi32(0xFFFF);
       const __m512d hv = _mm512_set1_pd(h);
-      for (; q + 8 <= E; q += 8) {
-        const __m256i jv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(nbr.data() + q));
+      for (; q + 8 <= qe; q += 8) {
+        const __m256i jv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(nbr + q));
         const __mmask8 mine = _mm256_cmplt_epu32_mask(jv, nv);
         const __m256i kj = _mm256_and_si256(
             _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), mine, jv, prev.data(), 2), low);
         const __m512d W =
-            _mm512_mul_pd(_mm512_maskz_cvtepi32_pd(0xFF, kj), hv);  // 0 for a ghost (its slope is 0 too)
+            _mm512_mul_pd(_mm512_maskz_cvtepi32_pd(0xFF, kj), hv);  // 0 for a ghost (slope 0 too)
         const __m512d x =
             _mm512_add_pd(_mm512_maskz_cvtps_pd(0xFF, _mm256_loadu_ps(base.data() + q)),
                           _mm512_mul_pd(_mm512_maskz_cvtps_pd(0xFF, _mm256_loadu_ps(slope.data() + q)), W));
-        _mm512_storeu_pd(
-            least.data() + q,
-            _mm512_maskz_min_pd(0xFF, _mm512_maskz_cvtps_pd(0xFF, _mm256_loadu_ps(both.data() + q)), x));
+        const __m512d G =
+            _mm512_maskz_min_pd(0xFF, _mm512_maskz_cvtps_pd(0xFF, _mm256_loadu_ps(both.data() + q)), x);
+        _mm256_storeu_ps(least.data() + q,
+                         _mm512_maskz_cvt_roundpd_ps(0xFF, G, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
       }
     }
 #endif
-    for (; q < E; ++q) {  // (min_pd's order: the second operand for a NaN)
+    for (; q < qe; ++q) {  // (min_pd's order: the second operand for a NaN)
       const std::uint32_t j = nbr[q];
       const double W = j < n ? static_cast<double>(prev[j]) * h : 0.0;
       const double x = static_cast<double>(base[q]) + static_cast<double>(slope[q]) * W, a = both[q];
-      least[q] = a < x ? a : x;
+      least[q] = down(a < x ? a : x);
     }
-    double run = least[0];  // (in a register: no store-to-load chain through least)
-    for (std::size_t e = 1; e < E; ++e) {
-      const double lo = std::min(run, least[e]);
+    float run = qe > qb ? least[qb] : 0.0f;  // (in a register: no store-to-load chain through least)
+    for (std::size_t e = qb + 1; e < qe; ++e) {
+      const float lo = std::min(run, least[e]);
       run = at[e] == at[e - 1] ? lo : least[e];
       least[e] = run;
     }
-    settled = true;
-    std::size_t w = 0;
+    bool same = true;
+    std::size_t w = w0;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
     {
       // eight live particles at a time, bucket's operations on each lane
       const __m512d hv = _mm512_set1_pd(h), ihv = _mm512_set1_pd(inv_h), zero = _mm512_setzero_pd(),
                     Kv = _mm512_set1_pd(Kd);
-      const __m256i one = _mm256_set1_epi32(1), Ki = _mm256_set1_epi32(K), low = _mm256_set1_epi32(0xFFFF);
+      const __m256i one = _mm256_set1_epi32(1), Ki = _mm256_set1_epi32(K);
       __mmask8 moved = 0;
-      for (; w + 8 <= m; w += 8) {
+      for (; w + 8 <= w1; w += 8) {
         const __m256i lastv =
-            _mm256_sub_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(first.data() + w + 1)), one);
-        const __m512d g = _mm512_mask_i32gather_pd(zero, 0xFF, lastv, least.data(), 8);
+            _mm256_sub_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(first + w + 1)), one);
+        const __m512d g = _mm512_maskz_cvtps_pd(
+            0xFF, _mm256_mmask_i32gather_ps(_mm256_setzero_ps(), 0xFF, lastv, least.data(), 4));
         __m512d t = _mm512_mul_pd(g, ihv);
         t = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(t, zero, _CMP_GT_OQ), zero, t);  // (a NaN: 0)
         t = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(t, Kv, _CMP_LT_OQ), Kv, t);
@@ -450,28 +469,36 @@ void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const
         const __mmask8 under =
             _mm256_cmplt_epi32_mask(k, Ki) & _mm512_cmp_pd_mask(_mm512_mul_pd(k1, hv), g, _CMP_LE_OQ);
         k = _mm256_mask_add_epi32(k, under, k, one);
-        const __m256i iv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(live.data() + w));
-        const __m256i ek = _mm256_and_si256(
-            _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), 0xFF, iv, entry_key.data(), 2), low);
-        const __m256i pk = _mm256_and_si256(
-            _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), 0xFF, iv, prev.data(), 2), low);
+        const __m256i ek =
+            _mm256_cvtepu16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(entry.data() + w)));
+        const __m256i pk =
+            _mm256_cvtepu16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(key.data() + w)));
         k = _mm256_max_epu32(k, ek);
         moved |= _mm256_cmpneq_epu32_mask(k, pk);
         _mm_storeu_si128(reinterpret_cast<__m128i*>(key.data() + w), _mm256_cvtepi32_epi16(k));
       }
-      settled = moved == 0;
+      same = moved == 0;
     }
 #endif
-    for (; w < m; ++w) {
-      const std::uint32_t i = live[w];
-      const std::uint16_t k = std::max(bucket(least[first[w + 1] - 1]), entry_key[i]);
-      settled = settled && k == prev[i];
+    for (; w < w1; ++w) {
+      const std::uint16_t k = std::max(bucket(least[first[w + 1] - 1]), entry[w]);
+      same = same && k == key[w];
       key[w] = k;
     }
-    for (std::size_t c = 0; c < m; ++c) prev[live[c]] = key[c];
+    return same;
+  };
+  bool settled = false;
+  for (int pass = 0; pass < kPasses && !settled; ++pass) {
+    std::atomic<bool> all_same{true};
+    task_ranges(m, [&](std::size_t w0, std::size_t w1) {
+      if (!pass_part(w0, w1)) all_same.store(false, std::memory_order_relaxed);
+    });
+    settled = all_same.load();
+    task_ranges(m, [&](std::size_t w0, std::size_t w1) {
+      for (std::size_t c = w0; c < w1; ++c) prev[live[c]] = key[c];
+    });
   }
-  for (std::size_t c = 0; c < m; ++c) wake_key[live[c]] = key[c];
-  if (!settled) std::copy(entry_key.begin(), entry_key.begin() + static_cast<std::ptrdiff_t>(n), wake_key);
+  for (std::size_t c = 0; c < m; ++c) wake_key[live[c]] = settled ? key[c] : entry[c];
 }
 
 void partition_by_key(Particles& p, NeighborLists& nl, std::size_t b, std::size_t e, const std::uint16_t* key,

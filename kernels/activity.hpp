@@ -71,8 +71,10 @@ void entry_bounds(const Particles& p, double L, NeighborLists& nl, const EntryBo
 // Keys only rise from entry_bounds', so a particle sleeps at least as long, and nothing it could touch is missed:
 // the same bits.
 // eb.step = 0 (no least growth of M known): every own share is 1 and the keys stay as they are.
+// scratch, if given, lends its storage (grown as needed, contents lost): a caller with an idle index array saves
+// that much peak memory.
 void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const EntryBounds& eb,
-                    std::uint16_t* wake_key);
+                    std::uint16_t* wake_key, std::vector<std::uint32_t>* scratch = nullptr);
 
 // Stable counting sort of the owned particles [b, e) by key[i] < nkeys (key indexed by the particle's index before
 // the sort), permuting id, x, v, a and renumbering the lists (gap and flight are cleared: entry_bounds makes them

@@ -305,12 +305,14 @@ void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const
   }
   first[0] = 0;
   for (std::size_t w = 0; w < m; ++w) first[w + 1] = first[w] + (off[live[w] + 1] - off[live[w]]);
-  for (std::size_t w = 0; w < m; ++w) {
-    const std::uint32_t q0 = off[live[w]], len = first[w + 1] - first[w];
-    for (std::uint32_t c = 0; c < len; ++c) {
-      at[first[w] + c] = static_cast<std::uint32_t>(w);
-      nbr[first[w] + c] = idx[q0 + c];
-    }
+  // each entry's owner: a mark at every (non-empty) list's start and a running maximum; then its neighbour
+  // (no loop per list: lists of 1, 2 or 3 entries at random mispredict)
+  std::fill(at, at + E, 0u);
+  for (std::size_t w = 0; w < m; ++w) at[first[w]] = static_cast<std::uint32_t>(w);
+  for (std::size_t e = 1; e < E; ++e) at[e] = at[e] > at[e - 1] ? at[e] : at[e - 1];
+  for (std::size_t e = 0; e < E; ++e) {
+    const std::uint32_t w = at[e];
+    nbr[e] = idx[off[live[w]] + static_cast<std::uint32_t>(e - first[w])];
   }
   std::vector<float> both(E), base(E), slope(E);
   auto down = [](double x) {  // x rounded down to a float

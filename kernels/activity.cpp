@@ -387,8 +387,8 @@ void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const
     t = t > 0.0 ? t : 0.0;
     t = t < Kd ? t : Kd;
     int k = static_cast<int>(t);
-    k -= (k > 0) & (static_cast<double>(k) * h > g) ? 1 : 0;
-    k += (k < K) & (static_cast<double>(k + 1) * h <= g) ? 1 : 0;
+    k -= ((k > 0) & (static_cast<double>(k) * h > g)) ? 1 : 0;
+    k += ((k < K) & (static_cast<double>(k + 1) * h <= g)) ? 1 : 0;
     return static_cast<std::uint16_t>(k);
   };
   // The greatest keys that hold together: each live key starts at buckets (its neighbours asleep until the

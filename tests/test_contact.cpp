@@ -355,33 +355,47 @@ TEST(Neighbors, EntryBoundsMatchTheirFormulas) {
   EXPECT_GT(between, 10u);  // (the dense boxes have keys 0 and 16 only)
 }
 
+namespace {
+// The wake-key tests' gas: make_list_state's dilute box (most particles asleep at first) with speeds over a decade;
+// u its longest step, eb the engine's layout of 16 buckets over a half skin of 0.3 (keys only, no own shares yet).
+struct WakeGas {
+  ListState s;
+  double L = 0, dt = 4e-4, u = 0;
+  EntryBounds eb;
+};
+WakeGas wake_gas(int dim) {
+  WakeGas g;
+  g.L = dim == 3 ? 23.0 : 60.0;
+  g.s = make_list_state(dim, g.L, 2.6, dim == 3 ? 400 : 300, 17);
+  Particles& p = g.s.p;
+  for (std::size_t i = 0; i < p.total(); ++i) {
+    const double f = 5.0 + 40.0 * static_cast<double>(i % 7) / 6.0;
+    double s2 = 0;
+    for (int k = 0; k < dim; ++k) {
+      p.v[k][i] *= f;
+      s2 += (p.v[k][i] * g.dt) * (p.v[k][i] * g.dt);
+    }
+    g.u = std::max(g.u, std::sqrt(s2));
+  }
+  g.eb.two_r = 2.0;
+  g.eb.margin = 1e-9;
+  g.eb.dt = g.dt;
+  g.eb.wake_h = 0.3 / 16;
+  g.eb.buckets = 16;
+  g.eb.bounds = false;
+  return g;
+}
+}  // namespace
+
 // The wake keys with own shares (EntryBounds::step = u > 0): a particle of key k cannot come within 2R of any of
 // its list neighbours before M, growing by u a step, reaches k h, when it moves by exactly its own step and each
 // neighbour by u a step straight at it (the worst case that M allows). The shares only delay keys (u = 0: the half
 // gap rule), and delay some.
 TEST(Neighbors, WakeKeysComeBeforeAnyContact) {
   for (int dim : {3, 2}) {
-    const double L = dim == 3 ? 23.0 : 60.0;  // a dilute gas: most particles asleep at first
-    ListState s = make_list_state(dim, L, 2.6, dim == 3 ? 400 : 300, 17);
+    WakeGas g = wake_gas(dim);
+    auto& [s, L, dt, u, eb] = g;
     Particles& p = s.p;
-    const double dt = 4e-4;
-    double u = 0;
-    for (std::size_t i = 0; i < p.total(); ++i) {
-      const double f = 5.0 + 40.0 * static_cast<double>(i % 7) / 6.0;  // speeds over a decade
-      double s2 = 0;
-      for (int k = 0; k < dim; ++k) {
-        p.v[k][i] *= f;
-        s2 += (p.v[k][i] * dt) * (p.v[k][i] * dt);
-      }
-      u = std::max(u, std::sqrt(s2));
-    }
-    EntryBounds eb;
-    eb.two_r = 2.0;
-    eb.margin = 1e-9;
-    eb.dt = dt;
-    eb.wake_h = 0.3 / 16;
-    eb.buckets = 16;
-    eb.bounds = false;
     std::vector<std::uint16_t> half(s.n), own(s.n);
     entry_bounds(p, L, s.nl, eb, half.data());
     eb.step = u;
@@ -422,27 +436,9 @@ TEST(Neighbors, WakeKeysComeBeforeAnyContact) {
 // step straight at it. Tight for some: the first such contact within two buckets of the wake.
 TEST(Neighbors, PairWakeKeysComeBeforeAnyContact) {
   for (int dim : {3, 2}) {
-    const double L = dim == 3 ? 23.0 : 60.0;
-    ListState s = make_list_state(dim, L, 2.6, dim == 3 ? 400 : 300, 17);
+    WakeGas g = wake_gas(dim);
+    auto& [s, L, dt, u, eb] = g;
     Particles& p = s.p;
-    const double dt = 4e-4;
-    double u = 0;
-    for (std::size_t i = 0; i < p.total(); ++i) {
-      const double f = 5.0 + 40.0 * static_cast<double>(i % 7) / 6.0;  // speeds over a decade
-      double s2 = 0;
-      for (int k = 0; k < dim; ++k) {
-        p.v[k][i] *= f;
-        s2 += (p.v[k][i] * dt) * (p.v[k][i] * dt);
-      }
-      u = std::max(u, std::sqrt(s2));
-    }
-    EntryBounds eb;
-    eb.two_r = 2.0;
-    eb.margin = 1e-9;
-    eb.dt = dt;
-    eb.wake_h = 0.3 / 16;
-    eb.buckets = 16;
-    eb.bounds = false;
     eb.step = u;
     std::vector<std::uint16_t> own(s.n), pair(s.n);
     entry_bounds(p, L, s.nl, eb, own.data());

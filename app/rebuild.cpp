@@ -102,9 +102,10 @@ void Engine::rebuild(std::int64_t step, bool accel_live, double step2) {
     }
     std::vector<std::uint32_t>().swap(nl_.cell_start);  // the partition below reorders the particles: not needed
     moved_bound_ = 0;
-    // Wake buckets from each particle's nearest list entry, then the blocks and the wake partition, then the gap
-    // bounds of the entries (a margin of 1e-9 R covers the rounding of r and M; the float is rounded down): the
-    // bounds are made in the final order, so the partition moves no per-entry array (time, and peak memory).
+    // Wake buckets from each particle's nearest list entry (raised where the owned neighbours' own steps allow:
+    // pair_wake_keys), then the blocks and the wake partition, then the gap bounds of the entries (a margin of 1e-9 R
+    // covers the rounding of r and M; the float is rounded down): the bounds are made in the final order, so the
+    // partition moves no per-entry array (time, and peak memory).
     // With neighbor.free_flight, also each entry's free-flight steps (kernels/force.hpp free_flight_steps): for j
     // owned, from the positions now and s = v dt (a particle with no contact keeps its v bit for bit: a = 0); 0 for a
     // ghost j (its copy is refreshed from elsewhere: no claim).

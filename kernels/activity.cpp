@@ -10,7 +10,6 @@
 #include <cmath>
 #include <cstring>
 #include <utility>
-#include <cstdio>
 #include <omp.h>
 #if defined(__AVX512F__)
 #include <immintrin.h>
@@ -281,11 +280,11 @@ void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const
   if (m == 0) return;
   std::vector<std::uint32_t> own_scratch;
   std::vector<std::uint32_t>& sc = scratch ? *scratch : own_scratch;
-  sc.resize(std::max(sc.size(), 2 * m + 1 + 2 * E));
+  sc.resize(std::max(sc.size(), 2 * m + 2 + 2 * E));
   std::uint32_t* const live = sc.data();
   std::uint32_t* const first = live + m;
-  std::uint32_t* const at = first + m + 1;
-  std::uint32_t* const nbr = at + E;
+  std::uint32_t* const at = first + m + 1;  // (E + 1: list_owners writes one past the last entry)
+  std::uint32_t* const nbr = at + E + 1;
   {
     std::size_t w = 0, i = 0;
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
@@ -305,11 +304,8 @@ void pair_wake_keys(const Particles& p, double L, const NeighborLists& nl, const
   }
   first[0] = 0;
   for (std::size_t w = 0; w < m; ++w) first[w + 1] = first[w] + (off[live[w] + 1] - off[live[w]]);
-  // each entry's owner: a mark at every (non-empty) list's start and a running maximum; then its neighbour
-  // (no loop per list: lists of 1, 2 or 3 entries at random mispredict)
-  std::fill(at, at + E, 0u);
-  for (std::size_t w = 0; w < m; ++w) at[first[w]] = static_cast<std::uint32_t>(w);
-  for (std::size_t e = 1; e < E; ++e) at[e] = at[e] > at[e - 1] ? at[e] : at[e - 1];
+  // each entry's owner (list_owners over the live lists), then its neighbour: no loop per list
+  list_owners(first, 0, m, at);
   for (std::size_t e = 0; e < E; ++e) {
     const std::uint32_t w = at[e];
     nbr[e] = idx[off[live[w]] + static_cast<std::uint32_t>(e - first[w])];
